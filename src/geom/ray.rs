@@ -1,0 +1,231 @@
+//! Rays in f32 world space and robust spawning of secondary rays from hit points.
+
+use glam::{Vec3, Vec3A};
+
+/// A ray `o + t d` for `t` in the half-open interval `[tmin, tmax)`, f32 world space (metres).
+///
+/// `d` need not be unit length: `t` is measured in multiples of `|d|`. `tmax` may be
+/// `f32::INFINITY`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ray {
+    /// Origin (m).
+    pub o: Vec3,
+    /// Direction (any non-zero length).
+    pub d: Vec3,
+    /// Smallest accepted ray parameter (inclusive).
+    pub tmin: f32,
+    /// Largest ray parameter (exclusive); `f32::INFINITY` for an unbounded ray.
+    pub tmax: f32,
+}
+
+impl Ray {
+    /// Creates the ray `o + t d`, `t` in `[tmin, tmax)`. Never fails; see [`Ray::is_valid`].
+    pub fn new(o: Vec3, d: Vec3, tmin: f32, tmax: f32) -> Ray {
+        Ray { o, d, tmin, tmax }
+    }
+
+    /// Point at parameter `t` (m), computed as `o + t d` in f32.
+    #[inline]
+    pub fn at(&self, t: f32) -> Vec3 {
+        self.o + self.d * t
+    }
+
+    /// True when the ray can be traced: `o` and `d` finite, `d` non-zero, `tmin` finite,
+    /// `tmax` not NaN and `tmin <= tmax`. Queries on an invalid ray miss.
+    #[inline]
+    pub fn is_valid(&self) -> bool {
+        self.o.is_finite()
+            && self.d.is_finite()
+            && self.d != Vec3::ZERO
+            && self.tmin.is_finite()
+            && !self.tmax.is_nan()
+            && self.tmin <= self.tmax
+    }
+
+    /// The equivalent `obvhs` ray, or `None` if `!self.is_valid()` (obvhs asserts finite
+    /// input in debug builds and misbehaves on NaN in release builds, so this check comes first).
+    pub fn to_obvhs(&self) -> Option<obvhs::ray::Ray> {
+        self.is_valid().then(|| {
+            obvhs::ray::Ray::new(
+                Vec3A::from(self.o),
+                Vec3A::from(self.d),
+                self.tmin,
+                self.tmax,
+            )
+        })
+    }
+}
+
+/// Below this magnitude (m) a coordinate is offset by a fixed distance instead of by ULPs
+/// (Wächter & Binder's `origin()`, 1/32).
+pub const OFFSET_ORIGIN: f32 = 1.0 / 32.0;
+/// Fixed offset (m per unit normal component) for coordinates below [`OFFSET_ORIGIN`]
+/// (Wächter & Binder's `float_scale()`, 1/65536).
+pub const OFFSET_FLOAT_SCALE: f32 = 1.0 / 65536.0;
+/// ULPs of offset per unit normal component for larger coordinates (Wächter & Binder's
+/// `int_scale()`, 256).
+pub const OFFSET_INT_SCALE: f32 = 256.0;
+
+/// Moves the f32 hit point `p` off its surface so that a ray leaving it in direction `dir`
+/// does not hit the same surface again.
+///
+/// The point is pushed along the geometric normal `ng`, flipped to the side of `dir`
+/// (`+ng` when `dot(dir, ng) >= 0`, so also for `dir` exactly in the plane). Each
+/// coordinate moves by `trunc(256 n_i)` units in the last place, so the offset grows with
+/// the magnitude of the coordinate like the rounding error of the hit point does;
+/// coordinates below 1/32 m move by `n_i / 65536` m instead, because ULPs vanish near
+/// zero. This is the method of Wächter & Binder, "A Fast and Robust Method for Avoiding
+/// Self-Intersection", Ray Tracing Gems (2019), chapter 6, with its constants.
+///
+/// Size of the offset: at most `256 ulp(max_i |p_i|)` along the normal, e.g. 2^-15 m
+/// (3.1e-5 m) for coordinates in [1, 2) m, 2 mm at 100 m, and 2 m for coordinates in
+/// [65536, 131072) m; at least about 1.5e-5 m near the origin. A surface closer than that
+/// to the start point on the side of `dir` is skipped. Measured in the `bvh` tests on a
+/// tilted quad 1e5 m from the origin: the offset there is 1.405 m, a parallel surface
+/// 1 ULP (7.8 mm) beyond it is always found, one at the offset itself is found by 59 % of
+/// the rays, one 1 ULP closer by none. (A gap like 1e-2 m cannot be resolved at 1e5 m in
+/// f32 at all: one ULP there is 7.8e-3 m.)
+///
+/// Why 256: the ULP of a large coordinate also leaks into the normal direction through a
+/// small normal component. E.g. a plane nearly perpendicular to y at x = 1e5 m
+/// (n = (0.01, 1, 0)): with 64 the offset of x truncates to 0 and 2 to 40 % of the rays
+/// re-hit their own quad (more for longer incoming rays); with 256, none of 40,000.
+///
+/// Precondition: `p` lies on the surface within about an ULP per coordinate; compute it by
+/// barycentric interpolation ([`crate::geom::bvh::TriangleBvh::hit_point`]). A hit point
+/// computed as `o + t d` is good enough for rays of moderate length, but not for rays from
+/// far away onto such nearly-axis-perpendicular planes far from the origin (measured: 2.5 %
+/// self-hits for rays from the world origin at 1e5 m). `ng` need not be unit length (it is
+/// normalised here).
+///
+/// Failure modes: if `p` is not finite, or `ng` is zero or not finite, `p` is returned
+/// unchanged; if the offset would overflow to infinity (coordinates within 256 ULPs of
+/// `f32::MAX`) `p` is returned unchanged as well. Never panics, never returns NaN for
+/// finite `p`.
+pub fn offset_ray_origin(p: Vec3, ng: Vec3, dir: Vec3) -> Vec3 {
+    if !p.is_finite() {
+        return p;
+    }
+    let Some(n) = ng.try_normalize() else {
+        return p;
+    };
+    // NaN dir compares false and keeps +n.
+    let n = if n.dot(dir) < 0.0 { -n } else { n };
+    let offset = |p: f32, n: f32| -> f32 {
+        if p.abs() < OFFSET_ORIGIN {
+            return p + OFFSET_FLOAT_SCALE * n;
+        }
+        // Truncation toward zero, as the paper's C cast; |of| <= 256.
+        let of = (OFFSET_INT_SCALE * n) as i32;
+        // For negative p, adding to the bit pattern grows |p|, so the sign flips. |p| >=
+        // 1/32 keeps the pattern far from the sign change; wrapping_add only documents that
+        // the integer itself cannot overflow.
+        let bits = p.to_bits() as i32;
+        let moved = if p < 0.0 {
+            bits.wrapping_sub(of)
+        } else {
+            bits.wrapping_add(of)
+        };
+        f32::from_bits(moved as u32)
+    };
+    let q = Vec3::new(offset(p.x, n.x), offset(p.y, n.y), offset(p.z, n.z));
+    if q.is_finite() { q } else { p }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn offset_moves_to_the_side_of_dir() {
+        let p = Vec3::new(3.0, -200.0, 0.001);
+        let n = Vec3::new(0.3, -0.5, 0.8).normalize();
+        for dir in [n, -n, Vec3::new(1.0, 2.0, 3.0), Vec3::new(-4.0, 0.5, -0.1)] {
+            let q = offset_ray_origin(p, n, dir);
+            let side = (q - p).dot(n);
+            assert!(
+                side != 0.0 && side.signum() == n.dot(dir).signum(),
+                "{dir}: {side}"
+            );
+        }
+        // Direction exactly in the plane (dot = 0): goes to +n.
+        assert!(offset_ray_origin(p, Vec3::Z, Vec3::X).z > p.z);
+        assert!(offset_ray_origin(p, -Vec3::Z, Vec3::X).z < p.z);
+    }
+
+    #[test]
+    fn offset_is_256_ulps_per_unit_component() {
+        let p = Vec3::new(1.0e5, -1.0e5, 1.5);
+        let q = offset_ray_origin(p, Vec3::Z, Vec3::Z);
+        assert_eq!(q.x, p.x);
+        assert_eq!(q.y, p.y);
+        assert_eq!(q.z.to_bits() - p.z.to_bits(), 256);
+        let q = offset_ray_origin(p, Vec3::X, -Vec3::X);
+        assert_eq!(p.x.to_bits() - q.x.to_bits(), 256);
+        assert_eq!(p.x - q.x, 256.0 * 2f32.powi(-7));
+        let q = offset_ray_origin(p, -Vec3::Y, -Vec3::Y);
+        // y < 0 moving to -y: magnitude grows.
+        assert_eq!(q.y.to_bits() - p.y.to_bits(), 256);
+        // Small coordinates: fixed offset.
+        let q = offset_ray_origin(Vec3::ZERO, Vec3::Z, Vec3::Z);
+        assert_eq!(q, Vec3::new(0.0, 0.0, OFFSET_FLOAT_SCALE));
+    }
+
+    #[test]
+    fn offset_failure_modes_return_p() {
+        let p = Vec3::new(1.0, 2.0, 3.0);
+        assert_eq!(offset_ray_origin(p, Vec3::ZERO, Vec3::Z), p);
+        assert_eq!(
+            offset_ray_origin(p, Vec3::new(f32::NAN, 0.0, 1.0), Vec3::Z),
+            p
+        );
+        let bad = Vec3::new(f32::INFINITY, 0.0, 0.0);
+        assert_eq!(offset_ray_origin(bad, Vec3::Z, Vec3::Z), bad);
+        let big = Vec3::splat(f32::MAX);
+        assert_eq!(offset_ray_origin(big, Vec3::ONE, Vec3::ONE), big);
+        // NaN direction: still a finite offset.
+        assert!(offset_ray_origin(p, Vec3::Z, Vec3::NAN).is_finite());
+    }
+
+    #[test]
+    fn ray_validity_and_obvhs_conversion() {
+        let r = Ray::new(Vec3::ONE, Vec3::X, 0.0, f32::INFINITY);
+        assert!(r.is_valid());
+        let o = r.to_obvhs().unwrap();
+        assert_eq!(o.origin, Vec3A::ONE);
+        assert_eq!(o.direction, Vec3A::X);
+        assert_eq!((o.tmin, o.tmax), (0.0, f32::INFINITY));
+        assert_eq!(r.at(2.0), Vec3::new(3.0, 1.0, 1.0));
+        for bad in [
+            Ray::new(Vec3::NAN, Vec3::X, 0.0, 1.0),
+            Ray::new(Vec3::ONE, Vec3::ZERO, 0.0, 1.0),
+            Ray::new(Vec3::ONE, Vec3::new(f32::INFINITY, 0.0, 0.0), 0.0, 1.0),
+            Ray::new(Vec3::ONE, Vec3::X, f32::NAN, 1.0),
+            Ray::new(Vec3::ONE, Vec3::X, 0.0, f32::NAN),
+            Ray::new(Vec3::ONE, Vec3::X, 2.0, 1.0),
+            Ray::new(Vec3::ONE, Vec3::X, f32::NEG_INFINITY, 1.0),
+        ] {
+            assert!(!bad.is_valid() && bad.to_obvhs().is_none(), "{bad:?}");
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn offset_of_finite_input_is_finite_and_on_the_right_side(
+            px in -1e6f32..1e6, py in -1e6f32..1e6, pz in -1e6f32..1e6,
+            nx in -1f32..1.0, ny in -1f32..1.0, nz in -1f32..1.0,
+            dx in -1f32..1.0, dy in -1f32..1.0, dz in -1f32..1.0,
+        ) {
+            let (p, n, d) = (Vec3::new(px, py, pz), Vec3::new(nx, ny, nz), Vec3::new(dx, dy, dz));
+            let q = offset_ray_origin(p, n, d);
+            prop_assert!(q.is_finite());
+            if let Some(nn) = n.try_normalize() {
+                let s = if nn.dot(d) < 0.0 { -1.0 } else { 1.0 };
+                // Evaluated in f64: the move along the normal is strictly towards the chosen side.
+                let mv = (q.as_dvec3() - p.as_dvec3()).dot(nn.as_dvec3()) * s;
+                prop_assert!(mv > 0.0);
+            }
+        }
+    }
+}

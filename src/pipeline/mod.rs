@@ -1,0 +1,5 @@
+//! The four phases of the method (PAPER-NOTES.md): particle tracing, reconstruction,
+//! meshing, rendering. Pure numeric code over the scene model; storage is at the edges.
+
+pub mod params;
+pub mod trace;

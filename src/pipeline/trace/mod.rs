@@ -1,0 +1,230 @@
+//! Particle tracing (paper §2.1, §3.1; PAPER-NOTES.md formula 1): photons from every light,
+//! scattered by the materials, their hits on diffuse and glossy surfaces stored compactly.
+//!
+//! Work is cut into *units* of [`TraceParams::unit_photons`] consecutive photons of one
+//! light; photon k of light i always draws from `Rng::new(seed, i, k)`, so a unit's hits do
+//! not depend on the thread count or on when it is traced. Units are traced in parallel in
+//! *waves*; a wave's hits are grouped by surface (stable, so in photon order) and handed to
+//! the sink, which appends them to the surfaces' hit files. The caller commits the batch
+//! (the new emitted counts m_i) once the sink has everything.
+
+pub mod emit;
+pub mod hit;
+pub mod transport;
+
+use rayon::prelude::*;
+
+pub use transport::{SurfaceRecord, TraceContext, TraceStats, trace_photon};
+
+use crate::pipeline::params::TraceParams;
+use crate::scene::Scene;
+
+/// How many photons a batch adds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case", tag = "for")]
+pub enum Budget {
+    /// `count` photons in all, shared among the lights in proportion to their power.
+    All {
+        /// Photons to add.
+        count: u64,
+    },
+    /// `count` photons for light `light` alone. The paper notes that raising one light
+    /// alone biases the solution; the caller reports it.
+    Light {
+        /// Light index.
+        light: u32,
+        /// Photons to add.
+        count: u64,
+    },
+}
+
+/// Share of each light in the photon budget: its mean power over the RGB channels divided
+/// by the total (lights without power get none).
+pub fn power_shares(scene: &Scene) -> Vec<f64> {
+    let p: Vec<f64> = (0..scene.lights.len())
+        .map(|i| scene.light_power(i).element_sum().max(0.0) / 3.0)
+        .collect();
+    let total: f64 = p.iter().sum();
+    // Guard: a scene without power emits nothing (every share 0).
+    if total > 0.0 {
+        p.iter().map(|x| x / total).collect()
+    } else {
+        vec![0.0; p.len()]
+    }
+}
+
+/// Photons each light should have emitted after `total` photons in all: `total * share`,
+/// rounded by largest remainder so that the counts sum to `total`. Depends on `total` only,
+/// so that several batches reach the same counts as one batch of their sum.
+pub fn target_counts(shares: &[f64], total: u64) -> Vec<u64> {
+    let exact: Vec<f64> = shares.iter().map(|s| s * total as f64).collect();
+    let mut counts: Vec<u64> = exact.iter().map(|x| x.floor() as u64).collect();
+    let assigned: u64 = counts.iter().sum();
+    let mut order: Vec<usize> = (0..shares.len()).filter(|&i| shares[i] > 0.0).collect();
+    order.sort_by(|&a, &b| {
+        let fa = exact[a] - exact[a].floor();
+        let fb = exact[b] - exact[b].floor();
+        fb.total_cmp(&fa).then(a.cmp(&b))
+    });
+    // Shares sum to 1, so fewer than `order.len()` photons are missing (a few more only
+    // through rounding of the shares themselves: cycle then).
+    let missing = total.saturating_sub(assigned) as usize;
+    if !order.is_empty() {
+        for &i in order.iter().cycle().take(missing) {
+            counts[i] += 1;
+        }
+    }
+    counts
+}
+
+/// Photons per light that batch `budget` adds, given the counts emitted so far.
+pub fn allocate(scene: &Scene, emitted: &[u64], budget: Budget) -> Vec<u64> {
+    let mut add = vec![0; scene.lights.len()];
+    match budget {
+        Budget::All { count } => {
+            let done: u64 = emitted.iter().sum();
+            let target = target_counts(&power_shares(scene), done + count);
+            for i in 0..add.len() {
+                add[i] = target[i].saturating_sub(emitted[i]);
+            }
+        }
+        Budget::Light { light, count } => {
+            if let Some(a) = add.get_mut(light as usize) {
+                *a = count;
+            }
+        }
+    }
+    add
+}
+
+/// One unit of parallel work: photons `start..end` of `light`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WorkUnit {
+    /// Light index.
+    pub light: u32,
+    /// First photon index.
+    pub start: u64,
+    /// One past the last photon index.
+    pub end: u64,
+}
+
+/// Cuts the batch (photons `emitted[i]..emitted[i] + add[i]` of each light i) into units.
+pub fn work_units(emitted: &[u64], add: &[u64], params: &TraceParams) -> Vec<WorkUnit> {
+    let mut units = Vec::new();
+    for (i, (&from, &n)) in emitted.iter().zip(add).enumerate() {
+        let mut s = from;
+        while s < from + n {
+            let e = (s + params.unit_photons).min(from + n);
+            units.push(WorkUnit {
+                light: i as u32,
+                start: s,
+                end: e,
+            });
+            s = e;
+        }
+    }
+    units
+}
+
+/// Traces one unit.
+pub fn trace_unit(ctx: &TraceContext, unit: WorkUnit) -> (Vec<SurfaceRecord>, TraceStats) {
+    let mut out = Vec::new();
+    let mut stats = TraceStats::default();
+    for k in unit.start..unit.end {
+        trace_photon(ctx, unit.light, k, &mut out, &mut stats);
+    }
+    (out, stats)
+}
+
+/// Receives a wave's records of one surface: `(surface, records)`.
+pub type Sink<'a, E> = dyn FnMut(u32, &[u8]) -> Result<(), E> + 'a;
+
+/// Traces a batch: every unit, in waves, handing each wave's records to `sink` grouped by
+/// surface (`sink(surface, records)`, records concatenated, photon order kept). `progress`
+/// is told the photons done so far and the total after every wave.
+///
+/// # Errors
+/// The first error the sink returns; the batch is then incomplete and must not be committed.
+pub fn run_batch<E>(
+    ctx: &TraceContext,
+    units: &[WorkUnit],
+    sink: &mut Sink<'_, E>,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<TraceStats, E> {
+    let total: u64 = units.iter().map(|u| u.end - u.start).sum();
+    let mut done = 0;
+    let mut stats = TraceStats::default();
+    let mut bytes = Vec::new();
+    for wave in units.chunks(ctx.params.wave_units.max(1)) {
+        let results: Vec<(Vec<SurfaceRecord>, TraceStats)> =
+            wave.par_iter().map(|u| trace_unit(ctx, *u)).collect();
+        let mut records: Vec<SurfaceRecord> = Vec::new();
+        for (r, s) in results {
+            records.extend(r);
+            stats.add(&s);
+        }
+        // Stable: within a surface, records stay in photon order.
+        records.sort_by_key(|r| r.0);
+        for run in records.chunk_by(|a, b| a.0 == b.0) {
+            bytes.clear();
+            for r in run {
+                bytes.extend_from_slice(&r.1);
+            }
+            sink(run[0].0, &bytes)?;
+        }
+        done += wave.iter().map(|u| u.end - u.start).sum::<u64>();
+        progress(done, total);
+    }
+    Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cumulative_targets_do_not_depend_on_how_the_total_was_split() {
+        let shares = [0.5, 0.3, 0.2 - 1e-9, 1e-9, 0.0];
+        for total in [0, 1, 2, 3, 7, 1000, 12345] {
+            let t = target_counts(&shares, total);
+            assert_eq!(t.iter().sum::<u64>(), total, "{t:?}");
+            assert_eq!(t[4], 0);
+        }
+        // Uniform shares split evenly.
+        assert_eq!(target_counts(&[0.25; 4], 10), vec![3, 3, 2, 2]);
+    }
+
+    #[test]
+    fn units_cover_the_batch_exactly() {
+        let p = TraceParams {
+            unit_photons: 10,
+            ..TraceParams::default()
+        };
+        let u = work_units(&[5, 0], &[25, 3], &p);
+        assert_eq!(u.len(), 4);
+        assert_eq!(
+            u[0],
+            WorkUnit {
+                light: 0,
+                start: 5,
+                end: 15
+            }
+        );
+        assert_eq!(
+            u[2],
+            WorkUnit {
+                light: 0,
+                start: 25,
+                end: 30
+            }
+        );
+        assert_eq!(
+            u[3],
+            WorkUnit {
+                light: 1,
+                start: 0,
+                end: 3
+            }
+        );
+    }
+}

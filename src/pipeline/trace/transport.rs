@@ -1,0 +1,193 @@
+//! Transport: one photon from its light until absorption, escape or the bounce cap, its hits
+//! on diffuse and glossy surfaces recorded (paper §2.1; PAPER-NOTES.md "Photon path").
+
+use glam::DVec3;
+
+use super::emit::Emitter;
+use super::hit::{self, HIT_BYTES, Hit};
+use crate::geom::ray::offset_ray_origin;
+use crate::geom::rng::Rng;
+use crate::material::{Bsdf, ScatterEvent};
+use crate::pipeline::params::TraceParams;
+use crate::scene::Scene;
+use crate::scene::accel::SceneAccel;
+use crate::scene::surface::ChartBounds;
+
+/// Counts of what happened to the photons of a trace.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct TraceStats {
+    /// Photons emitted.
+    pub photons: u64,
+    /// Rays cast (closest-hit queries).
+    pub rays: u64,
+    /// Hits stored.
+    pub hits: u64,
+    /// Surface interactions on surfaces whose hits are not stored (mirrors, glass, black).
+    pub unstored: u64,
+    /// Photons that left the scene.
+    pub escaped: u64,
+    /// Photons absorbed.
+    pub absorbed: u64,
+    /// Photons stopped by the bounce cap ([`TraceParams::max_bounces`]).
+    pub capped: u64,
+    /// Passes through the backs of one-sided surfaces.
+    pub pass_through: u64,
+}
+
+impl TraceStats {
+    /// Adds `o`'s counts to these.
+    pub fn add(&mut self, o: &TraceStats) {
+        self.photons += o.photons;
+        self.rays += o.rays;
+        self.hits += o.hits;
+        self.unstored += o.unstored;
+        self.escaped += o.escaped;
+        self.absorbed += o.absorbed;
+        self.capped += o.capped;
+        self.pass_through += o.pass_through;
+    }
+}
+
+/// What the tracer needs of the scene, prepared once.
+pub struct TraceContext<'a> {
+    /// The scene.
+    pub scene: &'a Scene,
+    /// Its ray-casting structure.
+    pub accel: &'a SceneAccel,
+    /// Per material: its photon scattering model.
+    pub bsdfs: Vec<Bsdf>,
+    /// Per material: whether hits on it are stored (it has a diffuse or glossy part).
+    pub stores_hits: Vec<bool>,
+    /// Per surface: the chart rectangle the records are quantised against.
+    pub bounds: Vec<ChartBounds>,
+    /// Per light: its emission sampler.
+    pub emitters: Vec<Emitter>,
+    /// Parameters.
+    pub params: TraceParams,
+}
+
+impl<'a> TraceContext<'a> {
+    /// Prepares materials, charts and emitters.
+    pub fn new(scene: &'a Scene, accel: &'a SceneAccel, params: TraceParams) -> Self {
+        TraceContext {
+            scene,
+            accel,
+            bsdfs: scene.materials.iter().map(Bsdf::new).collect(),
+            stores_hits: scene
+                .materials
+                .iter()
+                .map(|m| m.has_diffuse() || m.has_glossy())
+                .collect(),
+            bounds: scene
+                .surfaces
+                .iter()
+                .map(|s| s.shape.chart_bounds())
+                .collect(),
+            emitters: (0..scene.lights.len())
+                .map(|i| Emitter::new(scene, accel, i))
+                .collect(),
+            params,
+        }
+    }
+}
+
+/// One encoded hit with its surface.
+pub type SurfaceRecord = (u32, [u8; HIT_BYTES]);
+
+/// Traces photon `k` of light `light`, appending its encoded hits to `out`.
+pub fn trace_photon(
+    ctx: &TraceContext,
+    light: u32,
+    k: u64,
+    out: &mut Vec<SurfaceRecord>,
+    stats: &mut TraceStats,
+) {
+    let mut rng = Rng::new(ctx.params.seed, light as u64, k);
+    stats.photons += 1;
+    let Some(start) = ctx.emitters[light as usize].sample(ctx.scene, &mut rng) else {
+        stats.absorbed += 1;
+        return;
+    };
+    let mut d = start.dir;
+    let mut o = match start.offset_normal {
+        Some(n) => offset(start.origin, n, d),
+        None => start.origin,
+    };
+    let mut rho = DVec3::ONE;
+    let mut bounces = 0u32;
+    let mut passes = 0u32;
+    loop {
+        stats.rays += 1;
+        let Some(h) = ctx.accel.closest_hit(ctx.scene, o, d, 0.0, f64::INFINITY) else {
+            stats.escaped += 1;
+            return;
+        };
+        let surface = h.surface as usize;
+        let material = ctx.scene.surfaces[surface].material as usize;
+        let bsdf = &ctx.bsdfs[material];
+        // The back of a one-sided surface does not exist: continue unchanged.
+        if !bsdf.exists_from(h.front) {
+            stats.pass_through += 1;
+            passes += 1;
+            if passes > ctx.params.max_pass_through {
+                stats.capped += 1;
+                return;
+            }
+            o = offset(h.point, h.triangle_normal, d);
+            continue;
+        }
+        let [t, b, n] = ctx.scene.surfaces[surface]
+            .shape
+            .tangent_frame_in(ctx.accel.frame(surface), h.uv);
+        let wo = DVec3::new(-d.dot(t), -d.dot(b), -d.dot(n));
+        // Record the incident photon where the surface has a diffuse or glossy part.
+        if ctx.stores_hits[material] {
+            let hit = Hit {
+                uv: h.uv,
+                dir: wo.normalize(),
+                light,
+                rho,
+            };
+            out.push((h.surface, hit::encode(&hit, &ctx.bounds[surface])));
+            stats.hits += 1;
+        } else {
+            stats.unstored += 1;
+        }
+        bounces += 1;
+        if bounces >= ctx.params.max_bounces {
+            stats.capped += 1;
+            return;
+        }
+        let u_event = rng.next_f64();
+        let u_dir = rng.next_2d_f64();
+        match bsdf.sample_photon(wo, h.front, u_event, u_dir) {
+            ScatterEvent::Absorbed => {
+                stats.absorbed += 1;
+                return;
+            }
+            ScatterEvent::PassThrough => {
+                stats.pass_through += 1;
+                o = offset(h.point, h.triangle_normal, d);
+            }
+            ScatterEvent::Scattered {
+                wi_local, weight, ..
+            } => {
+                rho *= weight;
+                // Guard: a weight can only shrink rho to zero (never NaN, bounded); a dead
+                // photon carries nothing further.
+                if rho.max_element() <= 0.0 || !rho.is_finite() {
+                    stats.absorbed += 1;
+                    return;
+                }
+                d = (t * wi_local.x + b * wi_local.y + n * wi_local.z).normalize();
+                o = offset(h.point, h.triangle_normal, d);
+            }
+        }
+    }
+}
+
+/// Moves `p` off the surface with normal `ng` to the side of `dir` (f32 ULP-scaled offset,
+/// [`offset_ray_origin`]).
+fn offset(p: DVec3, ng: DVec3, dir: DVec3) -> DVec3 {
+    offset_ray_origin(p.as_vec3(), ng.as_vec3(), dir.as_vec3()).as_dvec3()
+}

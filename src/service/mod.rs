@@ -1,0 +1,5 @@
+//! Use cases that connect the pipeline to storage. (The job state machine and the HTTP
+//! service arrive with the service issue.)
+
+pub mod bench;
+pub mod trace_job;

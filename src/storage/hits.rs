@@ -1,0 +1,489 @@
+//! Hit files: one append-only file per surface (the paper's sort/merge output), plus a
+//! manifest that is the single source of truth for what is committed.
+//!
+//! A trace *batch* appends records past each file's committed end, then [`HitStore::commit`]
+//! syncs the files and replaces the manifest atomically with the new counts, checksums and
+//! emitted photon counts. A batch interrupted before that (a crash, an error, a dropped
+//! [`HitStore`] without commit) leaves only uncommitted tails, which [`HitStore::open`]
+//! truncates: a batch is counted completely or not at all.
+//!
+//! File layout (`s0000042.hits`), little-endian: a 72-byte header (magic `PSHITS01`,
+//! format version u32, surface u32, record size u32, reserved u32, committed record count
+//! u64, FNV-1a-64 checksum of the committed records u64, four f64 of caller metadata, e.g. the
+//! chart bounds the records were quantised against), then the records.
+
+use std::collections::HashMap;
+use std::fs::{self, File, OpenOptions};
+use std::io::{self, Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::atomic::write_atomic;
+
+/// Magic bytes at the start of every hit file.
+pub const MAGIC: &[u8; 8] = b"PSHITS01";
+/// Version of the hit file and manifest format.
+pub const FORMAT_VERSION: u32 = 1;
+/// Header size, bytes.
+pub const HEADER_BYTES: usize = 72;
+/// Most files kept open while a batch appends (the rest are synced and closed).
+const MAX_OPEN: usize = 256;
+const MANIFEST: &str = "manifest.json";
+
+/// FNV-1a 64-bit offset basis (the checksum of no bytes).
+pub const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+
+/// Continues an FNV-1a 64 checksum over `bytes`.
+pub fn fnv1a(mut state: u64, bytes: &[u8]) -> u64 {
+    for &b in bytes {
+        state ^= b as u64;
+        state = state.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    state
+}
+
+/// Why the store failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// An I/O error on a named file.
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: io::Error,
+    },
+    /// The stored data does not match what the caller opened it with, or is damaged.
+    #[error("{path}: {message}")]
+    Corrupt { path: String, message: String },
+}
+
+fn io_err(path: &Path) -> impl FnOnce(io::Error) -> StoreError + '_ {
+    move |source| StoreError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// Committed state of one surface's file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SurfaceEntry {
+    /// Records committed.
+    pub count: u64,
+    /// FNV-1a 64 of the committed records.
+    pub checksum: u64,
+}
+
+/// The manifest: what is committed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Format version.
+    pub version: u32,
+    /// The caller's identity of what the hits belong to (e.g. a hash of the scene and the
+    /// trace parameters): a store opened with another tag is refused.
+    pub tag: String,
+    /// Bytes per record.
+    pub record_bytes: u32,
+    /// Batches committed so far.
+    pub batches: u64,
+    /// Photons emitted so far, per light (the m_i of PAPER-NOTES.md formula 1).
+    pub emitted: Vec<u64>,
+    /// Per surface: committed records and checksum.
+    pub surfaces: Vec<SurfaceEntry>,
+}
+
+/// The hit files of one scene.
+pub struct HitStore {
+    dir: PathBuf,
+    meta: Vec<[f64; 4]>,
+    manifest: Manifest,
+    /// Uncommitted appends: surface -> (records, checksum) including the committed part.
+    pending: HashMap<u32, SurfaceEntry>,
+    open: HashMap<u32, File>,
+    /// Surfaces appended to whose files were closed early and already synced.
+    synced: Vec<u32>,
+}
+
+impl HitStore {
+    /// Opens the store in `dir`, creating it if needed, for `meta.len()` surfaces (one
+    /// metadata quadruple each) and `lights` lights. Uncommitted tails of an interrupted
+    /// batch are truncated and stale headers repaired.
+    ///
+    /// # Errors
+    /// I/O errors, or [`StoreError::Corrupt`] when the stored manifest has other dimensions
+    /// or a file is shorter than its committed count.
+    pub fn open(
+        dir: &Path,
+        tag: &str,
+        meta: Vec<[f64; 4]>,
+        lights: usize,
+        record_bytes: usize,
+    ) -> Result<HitStore, StoreError> {
+        fs::create_dir_all(dir).map_err(io_err(dir))?;
+        let mpath = dir.join(MANIFEST);
+        let manifest = if mpath.exists() {
+            let text = fs::read(&mpath).map_err(io_err(&mpath))?;
+            let m: Manifest = serde_json::from_slice(&text).map_err(|e| StoreError::Corrupt {
+                path: mpath.display().to_string(),
+                message: format!("unreadable manifest: {e}"),
+            })?;
+            if m.tag != tag {
+                return Err(StoreError::Corrupt {
+                    path: mpath.display().to_string(),
+                    message: format!(
+                        "the hits belong to '{}', not to '{tag}' (another scene or other trace \
+                         parameters)",
+                        m.tag
+                    ),
+                });
+            }
+            if m.version != FORMAT_VERSION
+                || m.record_bytes as usize != record_bytes
+                || m.surfaces.len() != meta.len()
+                || m.emitted.len() != lights
+            {
+                return Err(StoreError::Corrupt {
+                    path: mpath.display().to_string(),
+                    message: format!(
+                        "manifest is for {} surfaces, {} lights, {}-byte records (version {}); \
+                         opened for {}, {lights}, {record_bytes}",
+                        m.surfaces.len(),
+                        m.emitted.len(),
+                        m.record_bytes,
+                        m.version,
+                        meta.len()
+                    ),
+                });
+            }
+            m
+        } else {
+            Manifest {
+                version: FORMAT_VERSION,
+                tag: tag.to_string(),
+                record_bytes: record_bytes as u32,
+                batches: 0,
+                emitted: vec![0; lights],
+                surfaces: vec![
+                    SurfaceEntry {
+                        count: 0,
+                        checksum: FNV_OFFSET,
+                    };
+                    meta.len()
+                ],
+            }
+        };
+        let store = HitStore {
+            dir: dir.to_path_buf(),
+            meta,
+            manifest,
+            pending: HashMap::new(),
+            open: HashMap::new(),
+            synced: Vec::new(),
+        };
+        store.recover()?;
+        if !mpath.exists() {
+            store.write_manifest()?;
+        }
+        Ok(store)
+    }
+
+    /// Truncates every file to its committed length and rewrites stale headers.
+    fn recover(&self) -> Result<(), StoreError> {
+        for (i, e) in self.manifest.surfaces.iter().enumerate() {
+            let path = self.path(i as u32);
+            if !path.exists() {
+                if e.count > 0 {
+                    return Err(StoreError::Corrupt {
+                        path: path.display().to_string(),
+                        message: format!("missing, but {} records are committed", e.count),
+                    });
+                }
+                continue;
+            }
+            let want = HEADER_BYTES as u64 + e.count * self.manifest.record_bytes as u64;
+            let f = OpenOptions::new()
+                .read(true)
+                .write(true)
+                .open(&path)
+                .map_err(io_err(&path))?;
+            let len = f.metadata().map_err(io_err(&path))?.len();
+            if len < want {
+                return Err(StoreError::Corrupt {
+                    path: path.display().to_string(),
+                    message: format!("{len} bytes, but {want} are committed"),
+                });
+            }
+            if len > want {
+                f.set_len(want).map_err(io_err(&path))?;
+            }
+            self.write_header(&f, i as u32, *e, &path)?;
+            f.sync_all().map_err(io_err(&path))?;
+        }
+        Ok(())
+    }
+
+    fn path(&self, surface: u32) -> PathBuf {
+        self.dir.join(format!("s{surface:07}.hits"))
+    }
+
+    fn write_header(
+        &self,
+        mut f: &File,
+        surface: u32,
+        e: SurfaceEntry,
+        path: &Path,
+    ) -> Result<(), StoreError> {
+        let mut h = Vec::with_capacity(HEADER_BYTES);
+        h.extend_from_slice(MAGIC);
+        h.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        h.extend_from_slice(&surface.to_le_bytes());
+        h.extend_from_slice(&self.manifest.record_bytes.to_le_bytes());
+        h.extend_from_slice(&0u32.to_le_bytes());
+        h.extend_from_slice(&e.count.to_le_bytes());
+        h.extend_from_slice(&e.checksum.to_le_bytes());
+        for x in self.meta[surface as usize] {
+            h.extend_from_slice(&x.to_le_bytes());
+        }
+        debug_assert_eq!(h.len(), HEADER_BYTES);
+        f.seek(SeekFrom::Start(0)).map_err(io_err(path))?;
+        f.write_all(&h).map_err(io_err(path))
+    }
+
+    fn write_manifest(&self) -> Result<(), StoreError> {
+        let path = self.dir.join(MANIFEST);
+        let text = serde_json::to_vec(&self.manifest).map_err(|e| StoreError::Corrupt {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        write_atomic(&path, &text).map_err(io_err(&path))
+    }
+
+    /// The committed manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// Photons emitted so far per light (committed).
+    pub fn emitted(&self) -> &[u64] {
+        &self.manifest.emitted
+    }
+
+    /// Appends `records` (a multiple of the record size) to `surface`'s file, uncommitted.
+    ///
+    /// # Errors
+    /// I/O errors; [`StoreError::Corrupt`] for a wrong length or surface index.
+    pub fn append(&mut self, surface: u32, records: &[u8]) -> Result<(), StoreError> {
+        let rb = self.manifest.record_bytes as usize;
+        let path = self.path(surface);
+        if surface as usize >= self.manifest.surfaces.len() || !records.len().is_multiple_of(rb) {
+            return Err(StoreError::Corrupt {
+                path: path.display().to_string(),
+                message: format!(
+                    "append of {} bytes to surface {surface} of {}",
+                    records.len(),
+                    self.manifest.surfaces.len()
+                ),
+            });
+        }
+        if records.is_empty() {
+            return Ok(());
+        }
+        if !self.open.contains_key(&surface) {
+            if self.open.len() >= MAX_OPEN {
+                self.close_open()?;
+            }
+            let f = OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(false)
+                .open(&path)
+                .map_err(io_err(&path))?;
+            let committed = self.manifest.surfaces[surface as usize];
+            if f.metadata().map_err(io_err(&path))?.len() == 0 {
+                self.write_header(&f, surface, committed, &path)?;
+            }
+            self.open.insert(surface, f);
+        }
+        let entry = self
+            .pending
+            .entry(surface)
+            .or_insert(self.manifest.surfaces[surface as usize]);
+        let at = HEADER_BYTES as u64 + entry.count * rb as u64;
+        let mut f = &self.open[&surface];
+        f.seek(SeekFrom::Start(at)).map_err(io_err(&path))?;
+        f.write_all(records).map_err(io_err(&path))?;
+        entry.count += (records.len() / rb) as u64;
+        entry.checksum = fnv1a(entry.checksum, records);
+        Ok(())
+    }
+
+    fn close_open(&mut self) -> Result<(), StoreError> {
+        for (s, f) in self.open.drain() {
+            f.sync_all().map_err(io_err(&self.dir))?;
+            self.synced.push(s);
+        }
+        Ok(())
+    }
+
+    /// Commits the appended records and adds `emitted` photons per light: files are synced,
+    /// then the manifest is replaced atomically, then headers are updated.
+    ///
+    /// # Errors
+    /// I/O errors; the store then still holds the previous committed state.
+    pub fn commit(&mut self, emitted: &[u64]) -> Result<(), StoreError> {
+        self.close_open()?;
+        let mut next = self.manifest.clone();
+        for (s, e) in &self.pending {
+            next.surfaces[*s as usize] = *e;
+        }
+        for (m, add) in next.emitted.iter_mut().zip(emitted) {
+            *m += add;
+        }
+        next.batches += 1;
+        let previous = std::mem::replace(&mut self.manifest, next);
+        if let Err(e) = self.write_manifest() {
+            self.manifest = previous;
+            return Err(e);
+        }
+        let touched: Vec<u32> = self.pending.keys().copied().collect();
+        self.pending.clear();
+        self.synced.clear();
+        for s in touched {
+            let path = self.path(s);
+            let f = OpenOptions::new()
+                .write(true)
+                .open(&path)
+                .map_err(io_err(&path))?;
+            self.write_header(&f, s, self.manifest.surfaces[s as usize], &path)?;
+        }
+        Ok(())
+    }
+
+    /// Discards the appended records of the running batch.
+    ///
+    /// # Errors
+    /// I/O errors while truncating.
+    pub fn abort(&mut self) -> Result<(), StoreError> {
+        self.open.clear();
+        self.pending.clear();
+        self.synced.clear();
+        self.recover()
+    }
+
+    /// The committed records of `surface`, checked against the manifest's checksum.
+    ///
+    /// # Errors
+    /// I/O errors; [`StoreError::Corrupt`] when the file is short or its checksum differs.
+    pub fn read(&self, surface: u32) -> Result<Vec<u8>, StoreError> {
+        let e = self.manifest.surfaces[surface as usize];
+        if e.count == 0 {
+            return Ok(Vec::new());
+        }
+        let path = self.path(surface);
+        let n = e.count as usize * self.manifest.record_bytes as usize;
+        let mut f = File::open(&path).map_err(io_err(&path))?;
+        f.seek(SeekFrom::Start(HEADER_BYTES as u64))
+            .map_err(io_err(&path))?;
+        let mut buf = vec![0; n];
+        f.read_exact(&mut buf).map_err(io_err(&path))?;
+        if fnv1a(FNV_OFFSET, &buf) != e.checksum {
+            return Err(StoreError::Corrupt {
+                path: path.display().to_string(),
+                message: "checksum mismatch".into(),
+            });
+        }
+        Ok(buf)
+    }
+
+    /// Total size of the committed hit files, bytes (headers included).
+    pub fn bytes(&self) -> u64 {
+        self.manifest
+            .surfaces
+            .iter()
+            .filter(|e| e.count > 0)
+            .map(|e| HEADER_BYTES as u64 + e.count * self.manifest.record_bytes as u64)
+            .sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmp(name: &str) -> PathBuf {
+        let d =
+            std::env::temp_dir().join(format!("photonstore-hits-{name}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn committed_batches_survive_and_uncommitted_ones_vanish() {
+        let dir = tmp("commit");
+        let meta = vec![[0.0, 0.0, 1.0, 1.0]; 3];
+        {
+            let mut s = HitStore::open(&dir, "t", meta.clone(), 2, 4).unwrap();
+            s.append(0, &[1, 2, 3, 4, 5, 6, 7, 8]).unwrap();
+            s.append(2, &[9, 9, 9, 9]).unwrap();
+            s.commit(&[10, 5]).unwrap();
+            // An interrupted batch: appended, never committed.
+            s.append(0, &[7, 7, 7, 7]).unwrap();
+            s.append(1, &[8, 8, 8, 8]).unwrap();
+        }
+        let s = HitStore::open(&dir, "t", meta.clone(), 2, 4).unwrap();
+        assert_eq!(s.emitted(), &[10, 5]);
+        assert_eq!(s.read(0).unwrap(), vec![1, 2, 3, 4, 5, 6, 7, 8]);
+        assert!(s.read(1).unwrap().is_empty());
+        assert_eq!(s.read(2).unwrap(), vec![9, 9, 9, 9]);
+        assert_eq!(
+            fs::metadata(dir.join("s0000000.hits")).unwrap().len(),
+            HEADER_BYTES as u64 + 8
+        );
+        assert_eq!(s.manifest().batches, 1);
+        // Another scene's store is refused, and so is another shape of store.
+        let e = HitStore::open(&dir, "u", meta.clone(), 2, 4).err().unwrap();
+        assert!(e.to_string().contains("belong"), "{e}");
+        let e = HitStore::open(&dir, "t", meta, 3, 4).err().unwrap();
+        assert!(e.to_string().contains("manifest"), "{e}");
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn damaged_files_are_detected() {
+        let dir = tmp("damage");
+        let meta = vec![[0.0; 4]];
+        let mut s = HitStore::open(&dir, "t", meta.clone(), 1, 4).unwrap();
+        s.append(0, &[1, 2, 3, 4]).unwrap();
+        s.commit(&[1]).unwrap();
+        let p = dir.join("s0000000.hits");
+        let mut bytes = fs::read(&p).unwrap();
+        bytes[HEADER_BYTES] ^= 0xff;
+        fs::write(&p, &bytes).unwrap();
+        let e = s.read(0).unwrap_err();
+        assert!(e.to_string().contains("checksum"), "{e}");
+        // A truncated file is refused on open.
+        fs::write(&p, &bytes[..HEADER_BYTES]).unwrap();
+        let e = HitStore::open(&dir, "t", meta, 1, 4).err().unwrap();
+        assert!(e.to_string().contains("committed"), "{e}");
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn abort_discards_the_running_batch_and_many_files_work() {
+        let dir = tmp("abort");
+        let meta = vec![[0.0; 4]; 600];
+        let mut s = HitStore::open(&dir, "t", meta, 1, 4).unwrap();
+        for i in 0..600u32 {
+            s.append(i, &i.to_le_bytes()).unwrap();
+        }
+        s.commit(&[600]).unwrap();
+        s.append(5, &[0; 4]).unwrap();
+        s.abort().unwrap();
+        for i in 0..600u32 {
+            assert_eq!(s.read(i).unwrap(), i.to_le_bytes());
+        }
+        assert_eq!(s.bytes(), 600 * (HEADER_BYTES as u64 + 4));
+        fs::remove_dir_all(&dir).unwrap();
+    }
+}
