@@ -92,7 +92,10 @@ pub const MAX_COORDINATE: f32 = 1e18;
 /// The unit geometric normal, or `None` for a degenerate triangle or one with a coordinate
 /// that is not finite or exceeds [`MAX_COORDINATE`].
 fn unit_normal(v: &[Vec3; 3]) -> Option<Vec3> {
-    if !v.iter().all(|p| p.abs().max_element() <= MAX_COORDINATE) {
+    if !v
+        .iter()
+        .all(|p| p.is_finite() && p.abs().max_element() <= MAX_COORDINATE)
+    {
         return None;
     }
     // try_normalize rejects zero and non-finite lengths (guard for the division).

@@ -81,53 +81,53 @@ impl WatertightRay {
         WatertightRay::new(ray.o, ray.d, ray.tmin, ray.tmax)
     }
 
-    /// Intersects the triangle `v` with this ray on `[self.tmin, self.tmax)`.
+    /// Intersects the triangle `tri` with this ray on `[self.tmin, self.tmax)`.
     /// `None` on a miss, for a degenerate triangle seen with zero projected area, and for
     /// non-finite vertices. Never NaN.
     #[inline]
-    pub fn intersect(&self, v: &[Vec3; 3]) -> Option<TriangleHit> {
-        self.intersect_before(v, self.tmax)
+    pub fn intersect(&self, tri: &[Vec3; 3]) -> Option<TriangleHit> {
+        self.intersect_before(tri, self.tmax)
     }
 
     /// Like [`WatertightRay::intersect`] but with `tmax` replaced (exclusive), as the
     /// closest-hit traversal shrinks it.
     #[inline]
-    pub fn intersect_before(&self, v: &[Vec3; 3], tmax: f32) -> Option<TriangleHit> {
+    pub fn intersect_before(&self, tri: &[Vec3; 3], tmax: f32) -> Option<TriangleHit> {
         let (kx, ky, kz) = (self.kx, self.ky, self.kz);
         // Vertices relative to the origin, then sheared so that the ray is the +z axis.
-        let a = v[0] - self.o;
-        let b = v[1] - self.o;
-        let c = v[2] - self.o;
+        let a = tri[0] - self.o;
+        let b = tri[1] - self.o;
+        let c = tri[2] - self.o;
         let (ax, ay) = (a[kx] - self.sx * a[kz], a[ky] - self.sy * a[kz]);
         let (bx, by) = (b[kx] - self.sx * b[kz], b[ky] - self.sy * b[kz]);
         let (cx, cy) = (c[kx] - self.sx * c[kz], c[ky] - self.sy * c[kz]);
         let (az, bz, cz) = (self.sz * a[kz], self.sz * b[kz], self.sz * c[kz]);
         // Edge functions: u for edge bc (weight of v0), v for ca (v1), w for ab (v2).
         let u = cx * by - cy * bx;
-        let v_ = ax * cy - ay * cx;
+        let v = ax * cy - ay * cx;
         let w = bx * ay - by * ax;
-        if u == 0.0 || v_ == 0.0 || w == 0.0 {
+        if u == 0.0 || v == 0.0 || w == 0.0 {
             return self.finish_f64([ax, ay, bx, by, cx, cy], [az, bz, cz], tmax);
         }
         // Inside iff all three have one sign (NaN compares false everywhere and is caught
         // by the finiteness test of det below).
-        if (u < 0.0 || v_ < 0.0 || w < 0.0) && (u > 0.0 || v_ > 0.0 || w > 0.0) {
+        if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
             return None;
         }
-        let det = u + v_ + w;
+        let det = u + v + w;
         // Guard for the divisions: det is non-zero and finite (all terms share a sign, so
         // det == 0 only for a zero projected area).
         if det == 0.0 || !det.is_finite() {
             return None;
         }
-        let t = (u * az + v_ * bz + w * cz) / det;
+        let t = (u * az + v * bz + w * cz) / det;
         if !(t >= self.tmin && t < tmax && t.is_finite()) {
             return None;
         }
         let inv = 1.0 / det;
         Some(TriangleHit {
             t,
-            bary: [(v_ * inv).clamp(0.0, 1.0), (w * inv).clamp(0.0, 1.0)],
+            bary: [(v * inv).clamp(0.0, 1.0), (w * inv).clamp(0.0, 1.0)],
         })
     }
 
@@ -164,10 +164,10 @@ impl WatertightRay {
     }
 }
 
-/// One-shot watertight test of `ray` against triangle `v`; `None` on a miss or an invalid
-/// ray. Prefer [`WatertightRay`] when testing one ray against many triangles.
-pub fn intersect_triangle(ray: &Ray, v: &[Vec3; 3]) -> Option<TriangleHit> {
-    WatertightRay::from_ray(ray)?.intersect(v)
+/// One-shot watertight test of `ray` against triangle `tri`; `None` on a miss or an
+/// invalid ray. Prefer [`WatertightRay`] when testing one ray against many triangles.
+pub fn intersect_triangle(ray: &Ray, tri: &[Vec3; 3]) -> Option<TriangleHit> {
+    WatertightRay::from_ray(ray)?.intersect(tri)
 }
 
 #[cfg(test)]

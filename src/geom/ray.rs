@@ -44,11 +44,17 @@ impl Ray {
 
     /// The equivalent `obvhs` ray, or `None` if `!self.is_valid()` (obvhs asserts finite
     /// input in debug builds and misbehaves on NaN in release builds, so this check comes first).
+    ///
+    /// `-0.0` direction components become `+0.0`: obvhs takes the traversal octant from
+    /// `d < 0` but the inverse direction from the sign bit, and a ray with a `-0.0`
+    /// component (such as `-Vec3::Z`) then misses every box. For traversal with this crate's
+    /// intersector use [`crate::geom::bvh::TriangleBvh`], which also handles obvhs' other limits.
     pub fn to_obvhs(&self) -> Option<obvhs::ray::Ray> {
         self.is_valid().then(|| {
             obvhs::ray::Ray::new(
                 Vec3A::from(self.o),
-                Vec3A::from(self.d),
+                // -0.0 + 0.0 = +0.0.
+                Vec3A::from(self.d) + Vec3A::ZERO,
                 self.tmin,
                 self.tmax,
             )
@@ -197,6 +203,12 @@ mod tests {
         assert_eq!(o.direction, Vec3A::X);
         assert_eq!((o.tmin, o.tmax), (0.0, f32::INFINITY));
         assert_eq!(r.at(2.0), Vec3::new(3.0, 1.0, 1.0));
+        let o = Ray::new(Vec3::ONE, -Vec3::Z, 0.0, 1.0).to_obvhs().unwrap();
+        assert_eq!(
+            o.direction.to_array().map(f32::to_bits),
+            [0, 0, (-1.0f32).to_bits()]
+        );
+        assert!(o.inv_direction.x > 0.0 && o.inv_direction.y > 0.0);
         for bad in [
             Ray::new(Vec3::NAN, Vec3::X, 0.0, 1.0),
             Ray::new(Vec3::ONE, Vec3::ZERO, 0.0, 1.0),

@@ -120,13 +120,16 @@ pub fn square_to_uniform_cone(u: DVec2, cos_max: f64) -> DVec3 {
 }
 
 /// Solid-angle pdf of [`square_to_uniform_cone`] at the local direction `w`:
-/// `1 / (2 pi (1 - cos_max))` if `w.z >= cos_max`, else 0.
-/// Guard: a degenerate cone (`cos_max >= 1`, a delta distribution without a density)
-/// returns 0 rather than dividing by zero, so callers reject the sample; treat such a
-/// source as a delta light instead. `cos_max < -1` is clamped to -1.
+/// `1 / (2 pi (1 - cos_max))` if `w.z >= cos_max`, else 0. `cos_max < -1` is clamped to -1.
+/// Guard: a degenerate cone (`cos_max >= 1`, a delta distribution without a density) and a
+/// NaN `cos_max` return 0 rather than dividing by zero, so callers reject the sample; treat
+/// such a source as a delta light instead.
 pub fn square_to_uniform_cone_pdf(w: DVec3, cos_max: f64) -> f64 {
+    if cos_max.is_nan() || cos_max >= 1.0 {
+        return 0.0;
+    }
     let cos_max = cos_max.max(-1.0);
-    if cos_max < 1.0 && w.z >= cos_max {
+    if w.z >= cos_max {
         1.0 / (TAU * (1.0 - cos_max))
     } else {
         0.0
@@ -134,7 +137,7 @@ pub fn square_to_uniform_cone_pdf(w: DVec3, cos_max: f64) -> f64 {
 }
 
 /// Solid angle of the cone of half-angle `acos(cos_max)` in steradians: `2 pi (1 - cos_max)`,
-/// with `cos_max` clamped to `[-1, 1]`.
+/// with `cos_max` clamped to `[-1, 1]` (NaN gives NaN).
 pub fn cone_solid_angle(cos_max: f64) -> f64 {
     TAU * (1.0 - cos_max.clamp(-1.0, 1.0))
 }
@@ -399,6 +402,7 @@ mod tests {
     fn pdfs_are_guarded() {
         assert_eq!(square_to_uniform_cone_pdf(DVec3::Z, 1.0), 0.0);
         assert_eq!(square_to_uniform_cone_pdf(DVec3::Z, 2.0), 0.0);
+        assert_eq!(square_to_uniform_cone_pdf(DVec3::Z, f64::NAN), 0.0);
         assert_eq!(
             square_to_uniform_cone_pdf(-DVec3::Z, -3.0),
             0.25 * FRAC_1_PI

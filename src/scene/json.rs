@@ -75,7 +75,72 @@ pub struct SceneDoc {
     pub lights: Vec<Light>,
     /// Named cameras.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub cameras: Vec<NamedCamera>,
+    pub cameras: Vec<CameraDoc>,
+}
+
+/// A named camera in the document (fields as [`crate::scene::Camera`]; unknown fields are
+/// refused, so a misspelt `fov` is reported rather than ignored).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraDoc {
+    /// Unique name.
+    pub name: String,
+    /// Eye position, metres.
+    pub eye: glam::DVec3,
+    /// Point looked at, metres.
+    pub look: glam::DVec3,
+    /// Up direction (default +y).
+    #[serde(default = "up")]
+    pub up: glam::DVec3,
+    /// Vertical field of view, degrees (default 40).
+    #[serde(default = "fov")]
+    pub fov_deg: f64,
+    /// Image width, pixels (default 256).
+    #[serde(default = "side")]
+    pub width: u32,
+    /// Image height, pixels (default 256).
+    #[serde(default = "side")]
+    pub height: u32,
+}
+
+fn up() -> glam::DVec3 {
+    glam::DVec3::Y
+}
+fn fov() -> f64 {
+    40.0
+}
+fn side() -> u32 {
+    256
+}
+
+impl From<CameraDoc> for NamedCamera {
+    fn from(c: CameraDoc) -> NamedCamera {
+        NamedCamera {
+            name: c.name,
+            camera: crate::scene::Camera {
+                eye: c.eye,
+                look: c.look,
+                up: c.up,
+                fov_deg: c.fov_deg,
+                width: c.width,
+                height: c.height,
+            },
+        }
+    }
+}
+
+impl From<&NamedCamera> for CameraDoc {
+    fn from(c: &NamedCamera) -> CameraDoc {
+        CameraDoc {
+            name: c.name.clone(),
+            eye: c.camera.eye,
+            look: c.camera.look,
+            up: c.camera.up,
+            fov_deg: c.camera.fov_deg,
+            width: c.camera.width,
+            height: c.camera.height,
+        }
+    }
 }
 
 /// A surface in the document: its material by name.
@@ -224,7 +289,8 @@ pub fn from_doc(file: &str, doc: SceneDoc) -> Result<Loaded, JsonError> {
             ));
         }
     }
-    let scene = Scene::new(materials, surfaces, doc.lights, doc.cameras).map_err(|e| {
+    let cameras = doc.cameras.into_iter().map(NamedCamera::from).collect();
+    let scene = Scene::new(materials, surfaces, doc.lights, cameras).map_err(|e| {
         let path = match &e {
             SceneError::Light { .. } | SceneError::ExplicitAreaLight(_) => "lights",
             SceneError::Camera { .. } => "cameras",
@@ -243,18 +309,9 @@ pub fn from_doc(file: &str, doc: SceneDoc) -> Result<Loaded, JsonError> {
     Ok(Loaded { scene, warnings })
 }
 
-/// Converts a scene to a document. Material names that repeat (MGF allows a material to be
-/// redefined after surfaces used it) get a `#k` suffix so that the document is readable.
+/// Converts a scene to a document (material names are unique in a scene).
 pub fn to_doc(scene: &Scene) -> SceneDoc {
-    let mut seen: HashMap<String, u32> = HashMap::new();
-    let mut materials = scene.materials.clone();
-    for m in &mut materials {
-        let k = seen.entry(m.name.clone()).or_insert(0);
-        *k += 1;
-        if *k > 1 {
-            m.name = format!("{}#{k}", m.name);
-        }
-    }
+    let materials = scene.materials.clone();
     let surfaces = scene
         .surfaces
         .iter()
@@ -270,7 +327,7 @@ pub fn to_doc(scene: &Scene) -> SceneDoc {
         materials,
         surfaces,
         lights: scene.explicit_lights().cloned().collect(),
-        cameras: scene.cameras.clone(),
+        cameras: scene.cameras.iter().map(CameraDoc::from).collect(),
     }
 }
 
@@ -354,6 +411,16 @@ mod tests {
         let e = err(r#"{"format":"photonstore-scene","version":1,
             "lights":[{"name":"s","type":"spot","position":[0,0,0],"direction":[0,0,1],"intensity":[1,1,1],"cutoff_deg":200}]}"#);
         assert!(e.contains("lights") && e.contains("cutoff_deg"), "{e}");
+        let e = err(
+            r#"{"format":"photonstore-scene","version":1,
+            "cameras":[{"name":"c","eye":[0,0,0],"look":[0,0,1],"fov":30}]}"#,
+        );
+        assert!(e.contains("fov"), "{e}");
+        let e = err(
+            r#"{"format":"photonstore-scene","version":1,
+            "cameras":[{"name":"c","eye":[0,0,0],"look":[0,0,0]}]}"#,
+        );
+        assert!(e.contains("cameras") && e.contains("coincide"), "{e}");
     }
 
     #[test]

@@ -120,6 +120,28 @@ pub enum LoadError {
     UnknownFormat(String),
 }
 
+/// Renames materials whose names repeat (MGF lets a material be redefined after surfaces
+/// used it, so two snapshots can share a name): the second gets `#2`, the third `#3`, ...
+/// so that names identify materials, as [`Scene::new`] requires.
+pub fn make_material_names_unique(materials: &mut [Material]) {
+    let mut seen: HashMap<String, u32> = HashMap::new();
+    let mut taken: std::collections::HashSet<String> =
+        materials.iter().map(|m| m.name.clone()).collect();
+    for m in materials.iter_mut() {
+        let k = seen.entry(m.name.clone()).or_insert(0);
+        *k += 1;
+        if *k > 1 {
+            let mut n = *k;
+            while taken.contains(&format!("{}#{n}", m.name)) {
+                n += 1;
+            }
+            *k = n;
+            m.name = format!("{}#{n}", m.name);
+            taken.insert(m.name.clone());
+        }
+    }
+}
+
 impl Scene {
     /// Builds and validates a scene. Area lights are derived: one per surface whose
     /// material emits, named after the surface. `extra_lights` holds point and spot lights.
@@ -132,8 +154,15 @@ impl Scene {
         extra_lights: Vec<Light>,
         cameras: Vec<NamedCamera>,
     ) -> Result<Scene, SceneError> {
+        let mut names = std::collections::HashSet::new();
         for m in &materials {
             m.validate()?;
+            if !names.insert(m.name.as_str()) {
+                return Err(SceneError::DuplicateName {
+                    what: "material",
+                    name: m.name.clone(),
+                });
+            }
         }
         for (i, s) in surfaces.iter().enumerate() {
             if s.material as usize >= materials.len() {
@@ -271,5 +300,54 @@ pub fn load_path(path: &Path) -> Result<Loaded, LoadError> {
         Some("mgf") | Some("inc") => Ok(mgf::read_file(path, &mgf::MgfOptions::default())?),
         Some("json") => Ok(json::read_file(path)?),
         _ => Err(LoadError::UnknownFormat(path.display().to_string())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(material: u32) -> Surface {
+        Surface {
+            name: "sq".into(),
+            material,
+            shape: Shape::Polygon(Polygon {
+                vertices: vec![DVec3::ZERO, DVec3::X, DVec3::X + DVec3::Y, DVec3::Y],
+                holes: vec![],
+                normals: None,
+            }),
+        }
+    }
+
+    #[test]
+    fn repeated_material_names_are_made_unique_and_required_unique() {
+        let m = |name: &str| Material {
+            name: name.into(),
+            ..Material::default()
+        };
+        let mut list = vec![m("a"), m("a"), m("a#2"), m("a")];
+        make_material_names_unique(&mut list);
+        let names: Vec<_> = list.iter().map(|m| m.name.as_str()).collect();
+        assert_eq!(names, ["a", "a#3", "a#2", "a#4"]);
+        let e = Scene::new(vec![m("x"), m("x")], vec![], vec![], vec![]).unwrap_err();
+        assert!(e.to_string().contains("duplicate material name 'x'"), "{e}");
+    }
+
+    #[test]
+    fn emitting_surfaces_become_uniquely_named_area_lights() {
+        let lamp = Material {
+            name: "lamp".into(),
+            emission: Rgb::ONE,
+            two_sided: false,
+            ..Material::default()
+        };
+        let s = Scene::new(vec![lamp], vec![square(0), square(0)], vec![], vec![]).unwrap();
+        assert_eq!(s.lights.len(), 2);
+        assert_eq!(s.lights[0].name, "sq");
+        assert_eq!(s.lights[1].name, "sq#2");
+        // One-sided, area 1, radiance 1: pi watts per channel.
+        assert!((s.light_power(0).x - std::f64::consts::PI).abs() < 1e-12);
+        let e = Scene::new(vec![Material::default()], vec![square(3)], vec![], vec![]).unwrap_err();
+        assert!(e.to_string().contains("material index 3"), "{e}");
     }
 }

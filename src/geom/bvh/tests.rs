@@ -557,7 +557,10 @@ fn offset_origins_still_find_a_surface_just_beyond_the_offset() {
 fn extreme_coordinates_never_panic() {
     // Beyond the documented range results may be wrong, but nothing panics or aborts.
     for scale in [1e-30f32, 1e-8, 1e12, 1e30, 3e38] {
-        let tris: Vec<[Vec3; 3]> = soup(64, 16).iter().map(|t| t.map(|p| p * (scale / 5.0))).collect();
+        let tris: Vec<[Vec3; 3]> = soup(64, 16)
+            .iter()
+            .map(|t| t.map(|p| p * (scale / 5.0)))
+            .collect();
         let bvh = TriangleBvh::new(&tris, &vec![0; tris.len()]);
         let mut r = Rng::new(17, 0, 0);
         for _ in 0..200 {

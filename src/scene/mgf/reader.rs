@@ -717,6 +717,7 @@ impl Reader<'_> {
                 message: format!("{} more warnings suppressed", self.suppressed),
             });
         }
+        crate::scene::make_material_names_unique(&mut self.out_materials);
         let scene = Scene::new(self.out_materials, self.surfaces, Vec::new(), Vec::new())
             .map_err(|e| MgfError::new(main_name, 0, format!("invalid scene: {e}")))?;
         Ok(Loaded {

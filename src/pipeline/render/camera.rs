@@ -1,0 +1,89 @@
+//! The pinhole camera: primary rays for pixel positions.
+
+use glam::{DVec2, DVec3};
+
+use crate::scene::Camera;
+
+/// A camera prepared for ray generation: an orthonormal basis and the image-plane scale.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PinholeCamera {
+    eye: DVec3,
+    forward: DVec3,
+    right: DVec3,
+    up: DVec3,
+    /// tan(fov/2): half the image plane's height at distance 1.
+    tan_half: f64,
+    width: u32,
+    height: u32,
+}
+
+impl PinholeCamera {
+    /// Prepares `camera`. Right-handed: the image's right is forward x up, so in the Cornell
+    /// box seen from (278, 273, -800) the red wall at x = 556 is on the left.
+    ///
+    /// # Errors
+    /// [`Camera::validate`]'s message.
+    pub fn new(camera: &Camera) -> Result<PinholeCamera, String> {
+        camera.validate()?;
+        let forward = (camera.look - camera.eye).normalize();
+        let right = forward.cross(camera.up).normalize();
+        let up = right.cross(forward);
+        Ok(PinholeCamera {
+            eye: camera.eye,
+            forward,
+            right,
+            up,
+            tan_half: (camera.fov_deg.to_radians() * 0.5).tan(),
+            width: camera.width,
+            height: camera.height,
+        })
+    }
+
+    /// Image width, pixels.
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+    /// Image height, pixels.
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    /// The primary ray (origin, unit direction) through image position `p` in pixels:
+    /// (0, 0) is the top-left corner of the top-left pixel, (width, height) the bottom-right
+    /// corner of the last pixel.
+    pub fn ray(&self, p: DVec2) -> (DVec3, DVec3) {
+        let aspect = self.width as f64 / self.height as f64;
+        let sx = (2.0 * p.x / self.width as f64 - 1.0) * self.tan_half * aspect;
+        let sy = (1.0 - 2.0 * p.y / self.height as f64) * self.tan_half;
+        let d = self.forward + self.right * sx + self.up * sy;
+        (self.eye, d.normalize())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cornell_camera_puts_positive_x_on_the_left_and_y_up() {
+        let cam = PinholeCamera::new(&Camera {
+            eye: DVec3::new(278.0, 273.0, -800.0),
+            look: DVec3::new(278.0, 273.0, 0.0),
+            up: DVec3::Y,
+            fov_deg: 39.3077,
+            width: 256,
+            height: 256,
+        })
+        .unwrap();
+        let (_, centre) = cam.ray(DVec2::new(128.0, 128.0));
+        assert!((centre - DVec3::Z).length() < 1e-12);
+        let (_, left) = cam.ray(DVec2::new(0.0, 128.0));
+        assert!(left.x > 0.0, "the left edge looks toward +x: {left}");
+        let (_, top) = cam.ray(DVec2::new(128.0, 0.0));
+        assert!(top.y > 0.0);
+        // The vertical field of view spans the image height.
+        let (_, bottom) = cam.ray(DVec2::new(128.0, 256.0));
+        let angle = top.dot(bottom).acos().to_degrees();
+        assert!((angle - 39.3077).abs() < 1e-9, "{angle}");
+    }
+}

@@ -1,0 +1,231 @@
+//! Rendering (paper §2.4, §3.4): rays from the eye; the first hit's outgoing radiance comes
+//! from the stored solution: emitters show their radiance, diffuse parts show
+//! `rho_d / pi * E` (E interpolated in the mesh), mirrors and glass shoot recursive rays
+//! (Fresnel-weighted for dielectrics) up to a depth limit. Image stripes render in parallel
+//! (rayon); every pixel's samples draw from `Rng::new(seed, pixel, 0)`, so the image does not
+//! depend on the thread count.
+
+pub mod camera;
+pub mod image;
+
+use glam::{DVec2, DVec3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::geom::ray::offset_ray_origin;
+use crate::geom::rng::Rng;
+use crate::material::dielectric::{fresnel_dielectric, refract};
+use crate::material::{ALPHA_MIN, Bsdf};
+use crate::scene::Scene;
+use crate::scene::accel::{SceneAccel, SurfaceHit};
+
+pub use camera::PinholeCamera;
+pub use image::Image;
+
+/// The stored irradiance the renderer reads: E (W/m^2 per channel) arriving at chart point
+/// `uv` of `surface` on side `front`, and the same quantity for every surface a ray can hit.
+pub trait IrradianceField: Sync {
+    /// Irradiance on side `front` of `surface` at chart point `uv` (world point `p`).
+    fn irradiance(&self, surface: u32, front: bool, uv: DVec2, p: DVec3) -> DVec3;
+}
+
+/// Rendering parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RenderParams {
+    /// Samples per pixel (stratified jittered on a sqrt(spp) x sqrt(spp) grid when spp is a
+    /// square, jittered otherwise), box filter.
+    pub spp: u32,
+    /// Seed of the pixel jitter and of glossy sampling.
+    pub seed: u64,
+    /// Largest number of specular bounces (mirror, glass) along a path. Default 12: a glass
+    /// slab's internal reflections fall below 1e-7 after a few.
+    pub max_depth: u32,
+    /// Rows per parallel stripe.
+    pub stripe_rows: u32,
+}
+
+impl Default for RenderParams {
+    fn default() -> Self {
+        RenderParams {
+            spp: 4,
+            seed: 1,
+            max_depth: 12,
+            stripe_rows: 8,
+        }
+    }
+}
+
+/// What the renderer needs of the scene, prepared once.
+pub struct RenderContext<'a, F: IrradianceField> {
+    /// The scene.
+    pub scene: &'a Scene,
+    /// Its ray-casting structure.
+    pub accel: &'a SceneAccel,
+    /// The stored solution.
+    pub field: &'a F,
+    /// Per material: its scattering model (for glossy sampling and the one-sided test).
+    pub bsdfs: Vec<Bsdf>,
+    /// Parameters.
+    pub params: RenderParams,
+}
+
+impl<'a, F: IrradianceField> RenderContext<'a, F> {
+    /// Prepares a render of `scene` from `field`.
+    pub fn new(scene: &'a Scene, accel: &'a SceneAccel, field: &'a F, params: RenderParams) -> Self {
+        RenderContext {
+            scene,
+            accel,
+            field,
+            bsdfs: scene.materials.iter().map(Bsdf::new).collect(),
+            params,
+        }
+    }
+
+    /// Renders the image seen by `camera`.
+    pub fn render(&self, camera: &PinholeCamera) -> Image {
+        let (w, h) = (camera.width() as usize, camera.height() as usize);
+        let mut img = Image::new(camera.width(), camera.height());
+        let stripe = self.params.stripe_rows.max(1) as usize * w;
+        img.pixels
+            .par_chunks_mut(stripe.max(1))
+            .enumerate()
+            .for_each(|(s, rows)| {
+                for (k, px) in rows.iter_mut().enumerate() {
+                    let index = s * stripe + k;
+                    let (x, y) = (index % w, index / w);
+                    *px = self.pixel(camera, x, y, (y * w + x) as u64).to_array().map(|c| c as f32);
+                }
+            });
+        let _ = h;
+        img
+    }
+
+    /// The box-filtered radiance of pixel (x, y).
+    fn pixel(&self, camera: &PinholeCamera, x: usize, y: usize, index: u64) -> DVec3 {
+        let spp = self.params.spp.max(1);
+        let side = (spp as f64).sqrt().round() as u32;
+        let stratified = side * side == spp;
+        let mut rng = Rng::new(self.params.seed, index, 0);
+        let mut sum = DVec3::ZERO;
+        for s in 0..spp {
+            let j = rng.next_2d_f64();
+            let offset = if stratified {
+                DVec2::new(
+                    ((s % side) as f64 + j.x) / side as f64,
+                    ((s / side) as f64 + j.y) / side as f64,
+                )
+            } else {
+                j
+            };
+            let (o, d) = camera.ray(DVec2::new(x as f64, y as f64) + offset);
+            sum += self.radiance(o, d, 0, &mut rng);
+        }
+        let l = sum / spp as f64;
+        // No NaN or Inf may reach a pixel: a non-finite sample means a defect upstream;
+        // black is the safe value and keeps the image usable.
+        if l.is_finite() { l.max(DVec3::ZERO) } else { DVec3::ZERO }
+    }
+
+    /// Radiance arriving at `o` from direction `-d` (the ray `o + t d`).
+    pub fn radiance(&self, o: DVec3, d: DVec3, depth: u32, rng: &mut Rng) -> DVec3 {
+        let mut o = o;
+        // One-sided backs are skipped (bounded, against loops in coincident geometry).
+        for _ in 0..64 {
+            let Some(h) = self.accel.closest_hit(self.scene, o, d, 0.0, f64::INFINITY) else {
+                return DVec3::ZERO;
+            };
+            let m = self.scene.surfaces[h.surface as usize].material as usize;
+            if !self.bsdfs[m].exists_from(h.front) {
+                o = offset(&h, d);
+                continue;
+            }
+            return self.shade(&h, d, depth, rng);
+        }
+        DVec3::ZERO
+    }
+
+    /// Outgoing radiance toward `-d` at hit `h`.
+    fn shade(&self, h: &SurfaceHit, d: DVec3, depth: u32, rng: &mut Rng) -> DVec3 {
+        let s = h.surface as usize;
+        let m = &self.scene.materials[self.scene.surfaces[s].material as usize];
+        let mut l = DVec3::ZERO;
+        // Emission: Lambertian, from the front (both faces for a two-sided emitter).
+        if m.is_emitter() && (h.front || m.two_sided) {
+            l += m.emission;
+        }
+        // Diffuse reflection and transmission from the stored irradiance.
+        if m.rd.max_element() > 0.0 {
+            l += m.rd / std::f64::consts::PI * self.field.irradiance(h.surface, h.front, h.uv, h.point);
+        }
+        if m.td.max_element() > 0.0 {
+            l += m.td / std::f64::consts::PI * self.field.irradiance(h.surface, !h.front, h.uv, h.point);
+        }
+        if depth >= self.params.max_depth {
+            return l;
+        }
+        let n = if h.front { h.normal } else { -h.normal };
+        let wo = -d;
+        // Specular reflection: an ideal mirror, or the glossy lobe sampled (one sample per
+        // visit: the pixel's samples average it) until directional irradiance lands.
+        if m.rs.max_element() > 0.0 {
+            if m.alpha_r < ALPHA_MIN {
+                let r = (2.0 * wo.dot(n) * n - wo).normalize();
+                l += m.rs * self.radiance(offset(h, r), r, depth + 1, rng);
+            } else {
+                l += self.glossy_sample(h, m, wo, depth, rng);
+            }
+        }
+        // Specular transmission.
+        if m.ts.max_element() > 0.0 {
+            let bsdf = &self.bsdfs[self.scene.surfaces[s].material as usize];
+            if bsdf.is_solid_dielectric() {
+                // Fresnel split: both branches traced (deterministic), eta by side.
+                let eta = if h.front { m.ior } else { 1.0 / m.ior };
+                let cos_i = wo.dot(n).clamp(0.0, 1.0);
+                let f = fresnel_dielectric(cos_i, eta);
+                let r = (2.0 * wo.dot(n) * n - wo).normalize();
+                l += m.ts * f * self.radiance(offset(h, r), r, depth + 1, rng);
+                let frame = crate::geom::frame::Frame::from_normal(n);
+                if let Some(t_local) = refract(frame.to_local(wo), eta) {
+                    let t = frame.to_world(t_local).normalize();
+                    l += m.ts * (1.0 - f) * self.radiance(offset(h, t), t, depth + 1, rng);
+                }
+            } else {
+                // Thin pane: straight through.
+                l += m.ts * self.radiance(offset(h, d), d, depth + 1, rng);
+            }
+        }
+        l
+    }
+
+    /// One sample of the glossy lobe: a reflected ray drawn from the Ward lobe, weighted by
+    /// rs times the lobe's sample weight (its directional albedo is at most 1).
+    fn glossy_sample(
+        &self,
+        h: &SurfaceHit,
+        m: &crate::scene::Material,
+        wo: DVec3,
+        depth: u32,
+        rng: &mut Rng,
+    ) -> DVec3 {
+        let Some(ward) = crate::material::Ward::isotropic(m.alpha_r) else {
+            return DVec3::ZERO;
+        };
+        let n = if h.front { h.normal } else { -h.normal };
+        let frame = crate::geom::frame::Frame::from_normal(n);
+        let wo_l = frame.to_local(wo);
+        let Some((wi_l, _pdf)) = ward.sample(wo_l, rng.next_2d_f64()) else {
+            return DVec3::ZERO;
+        };
+        let weight = crate::material::Ward::sample_weight(wi_l, wo_l);
+        let wi = frame.to_world(wi_l).normalize();
+        m.rs * weight * self.radiance(offset(h, wi), wi, depth + 1, rng)
+    }
+}
+
+/// A ray origin just off the hit toward `dir`.
+fn offset(h: &SurfaceHit, dir: DVec3) -> DVec3 {
+    offset_ray_origin(h.point.as_vec3(), h.triangle_normal.as_vec3(), dir.as_vec3()).as_dvec3()
+}
+
