@@ -5,9 +5,64 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use glam::DVec3;
 use photonstore::pipeline::params::TraceParams;
+use photonstore::pipeline::render::{PinholeCamera, RenderContext, RenderParams};
 use photonstore::pipeline::trace::Budget;
+use photonstore::scene::accel::SceneAccel;
+use photonstore::service::solve::{self, SolveParams, SolveStats};
 use photonstore::service::trace_job;
+use std::time::Instant;
+
+/// Parses `x,y,z`.
+fn parse_vec3(s: &str) -> Result<DVec3, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>().map_err(|e| format!("'{t}': {e}")))
+        .collect::<Result<_, _>>()?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(DVec3::new(*x, *y, *z)),
+        _ => Err(format!("'{s}': expected three finite numbers x,y,z")),
+    }
+}
+
+/// A temporary folder removed when dropped.
+struct TempDir(PathBuf);
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn budget_for(
+    scene: &photonstore::scene::Scene,
+    photons: u64,
+    light: Option<String>,
+) -> anyhow::Result<Budget> {
+    Ok(match light {
+        None => Budget::All { count: photons },
+        Some(name) => {
+            let i = scene
+                .lights
+                .iter()
+                .position(|l| l.name == name)
+                .with_context(|| format!("no light named '{name}'"))?;
+            Budget::Light {
+                light: i as u32,
+                count: photons,
+            }
+        }
+    })
+}
+
+fn print_stats(st: &SolveStats, file: Option<&std::path::Path>) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(st)?;
+    if let Some(f) = file {
+        std::fs::write(f, &text).with_context(|| format!("writing {}", f.display()))?;
+    }
+    println!("{text}");
+    Ok(())
+}
 
 /// photonstore: view-independent global illumination, stored and rendered on demand.
 #[derive(Parser)]
@@ -48,6 +103,90 @@ enum Command {
         /// Random seed (a store keeps the seed it was made with).
         #[arg(long, default_value_t = 1)]
         seed: u64,
+    },
+    /// Compute a solution: trace photons, reconstruct and mesh, store it in DIR.
+    Solve {
+        /// Path to a .mgf or .json scene.
+        scene: PathBuf,
+        /// Photons to trace.
+        #[arg(long, default_value_t = 1_000_000)]
+        photons: u64,
+        /// Folder of the solution (created).
+        #[arg(long)]
+        out: PathBuf,
+        /// Random seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Write the statistics JSON here too.
+        #[arg(long)]
+        stats: Option<PathBuf>,
+    },
+    /// Add photons to a stored solution (all lights, or one) and publish the next version.
+    Refine {
+        /// Folder of the solution.
+        dir: PathBuf,
+        /// Photons to add.
+        #[arg(long, default_value_t = 1_000_000)]
+        photons: u64,
+        /// Add photons for this light only (biases the solution: reported).
+        #[arg(long)]
+        light: Option<String>,
+        /// Write the statistics JSON here too.
+        #[arg(long)]
+        stats: Option<PathBuf>,
+    },
+    /// Render an image: of a stored solution (--solution DIR), or of a scene solved on the
+    /// fly with --photons.
+    Render {
+        /// Path to a .mgf or .json scene (omit with --solution).
+        scene: Option<PathBuf>,
+        /// Render this stored solution.
+        #[arg(long)]
+        solution: Option<PathBuf>,
+        /// Photons when solving on the fly.
+        #[arg(long, default_value_t = 1_000_000)]
+        photons: u64,
+        /// Eye position x,y,z (metres).
+        #[arg(long, value_parser = parse_vec3)]
+        eye: DVec3,
+        /// Point looked at x,y,z.
+        #[arg(long, value_parser = parse_vec3)]
+        look: DVec3,
+        /// Up direction x,y,z.
+        #[arg(long, value_parser = parse_vec3, default_value = "0,1,0")]
+        up: DVec3,
+        /// Vertical field of view, degrees.
+        #[arg(long, default_value_t = 40.0)]
+        fov: f64,
+        /// Image width, pixels.
+        #[arg(long, default_value_t = 512)]
+        width: u32,
+        /// Image height, pixels.
+        #[arg(long, default_value_t = 512)]
+        height: u32,
+        /// Samples per pixel.
+        #[arg(long, default_value_t = 4)]
+        spp: u32,
+        /// Random seed (photons and pixels).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Exposure factor for PNG output (ignored for EXR); "auto" maps the 99th percentile
+        /// of luminance to white.
+        #[arg(long, default_value = "auto")]
+        exposure: String,
+        /// Output image: .exr (linear radiance) or .png (sRGB).
+        #[arg(long)]
+        out: PathBuf,
+        /// Write the statistics JSON here.
+        #[arg(long)]
+        stats: Option<PathBuf>,
+    },
+    /// Compare an EXR image with a reference EXR: relative RMSE and means, as JSON.
+    Compare {
+        /// The image.
+        image: PathBuf,
+        /// The reference.
+        reference: PathBuf,
     },
     /// Benchmark photon tracing on a scene against the ray-cast ceiling; prints JSON.
     Bench {
@@ -109,20 +248,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         } => {
             let loaded = photonstore::scene::load_path(&scene)?;
             let scene = loaded.scene;
-            let budget = match light {
-                None => Budget::All { count: photons },
-                Some(name) => {
-                    let i = scene
-                        .lights
-                        .iter()
-                        .position(|l| l.name == name)
-                        .with_context(|| format!("no light named '{name}'"))?;
-                    Budget::Light {
-                        light: i as u32,
-                        count: photons,
-                    }
-                }
-            };
+            let budget = budget_for(&scene, photons, light)?;
             let params = TraceParams {
                 seed,
                 ..TraceParams::default()
@@ -148,6 +274,141 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 &TraceParams::default(),
             )?;
             println!("{}", serde_json::to_string_pretty(&report)?);
+        }
+        Command::Solve {
+            scene,
+            photons,
+            out,
+            seed,
+            stats,
+        } => {
+            let loaded = photonstore::scene::load_path(&scene)?;
+            let warnings = loaded.warnings.iter().map(ToString::to_string).collect();
+            let mut params = SolveParams::default();
+            params.trace.seed = seed;
+            let st = solve::solve(
+                &loaded.scene,
+                &params,
+                &out,
+                Budget::All { count: photons },
+                warnings,
+            )?;
+            print_stats(&st, stats.as_deref())?;
+        }
+        Command::Refine {
+            dir,
+            photons,
+            light,
+            stats,
+        } => {
+            let sol = solve::Solution::open(&dir)?;
+            let params: SolveParams = serde_json::from_value(sol.manifest.params.clone())?;
+            let budget = budget_for(&sol.scene, photons, light)?;
+            let st = solve::solve(&sol.scene, &params, &dir, budget, Vec::new())?;
+            if st.single_light {
+                eprintln!(
+                    "note: one light was raised alone; the paper notes that this biases the solution"
+                );
+            }
+            print_stats(&st, stats.as_deref())?;
+        }
+        Command::Render {
+            scene,
+            solution,
+            photons,
+            eye,
+            look,
+            up,
+            fov,
+            width,
+            height,
+            spp,
+            seed,
+            exposure,
+            out,
+            stats,
+        } => {
+            let (dir, mut st, _tmp) = match (solution, scene) {
+                (Some(dir), None) => (dir, None, None),
+                (None, Some(scene)) => {
+                    let loaded = photonstore::scene::load_path(&scene)?;
+                    let warnings = loaded.warnings.iter().map(ToString::to_string).collect();
+                    let tmp = std::env::temp_dir()
+                        .join(format!("photonstore-render-{}", std::process::id()));
+                    let _ = std::fs::remove_dir_all(&tmp);
+                    let mut params = SolveParams::default();
+                    params.trace.seed = seed;
+                    let st = solve::solve(
+                        &loaded.scene,
+                        &params,
+                        &tmp,
+                        Budget::All { count: photons },
+                        warnings,
+                    )?;
+                    (tmp.clone(), Some(st), Some(TempDir(tmp)))
+                }
+                _ => anyhow::bail!("give either a SCENE or --solution DIR"),
+            };
+            let sol = solve::Solution::open(&dir)?;
+            let camera = photonstore::scene::Camera {
+                eye,
+                look,
+                up,
+                fov_deg: fov,
+                width,
+                height,
+            };
+            let cam = PinholeCamera::new(&camera).map_err(anyhow::Error::msg)?;
+            let accel = SceneAccel::new(&sol.scene);
+            let params = RenderParams {
+                spp,
+                seed,
+                ..RenderParams::default()
+            };
+            let t = Instant::now();
+            let ctx = RenderContext::new(&sol.scene, &accel, &sol, params);
+            let img = ctx.render(&cam);
+            let render_s = t.elapsed().as_secs_f64();
+            let bytes = match out.extension().and_then(|e| e.to_str()) {
+                Some("exr") => img.to_exr()?,
+                Some("png") => {
+                    let k = if exposure == "auto" {
+                        img.auto_exposure()
+                    } else {
+                        exposure
+                            .parse::<f64>()
+                            .with_context(|| format!("--exposure {exposure}: not a number"))?
+                    };
+                    img.to_png(k)?
+                }
+                _ => anyhow::bail!("{}: the output must end in .exr or .png", out.display()),
+            };
+            std::fs::write(&out, bytes).with_context(|| format!("writing {}", out.display()))?;
+            let mut st = match st.take() {
+                Some(s) => s,
+                None => serde_json::from_value(sol.manifest.stats.clone()).unwrap_or_default(),
+            };
+            st.seconds.render = render_s;
+            st.peak_rss_bytes = photonstore::service::bench::peak_rss_bytes();
+            print_stats(&st, stats.as_deref())?;
+        }
+        Command::Compare { image, reference } => {
+            let read = |p: &PathBuf| -> anyhow::Result<photonstore::pipeline::render::Image> {
+                let b = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+                Ok(photonstore::pipeline::render::Image::from_exr(&b)
+                    .with_context(|| format!("decoding {}", p.display()))?)
+            };
+            let (a, r) = (read(&image)?, read(&reference)?);
+            let rel = photonstore::pipeline::render::image::relative_rmse(&a, &r)
+                .context("the images differ in size, or the reference is black")?;
+            println!(
+                "{}",
+                serde_json::json!({
+                    "relative_rmse": rel,
+                    "mean": a.mean(),
+                    "reference_mean": r.mean(),
+                })
+            );
         }
         Command::Serve { addr, data } => {
             eprintln!(

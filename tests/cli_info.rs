@@ -80,7 +80,10 @@ fn info_succeeds_on_every_shared_scene_and_matches_the_library() {
             assert!(p.iter().all(|x| x.as_f64().unwrap() >= 0.0), "{rel}");
         }
         assert!(v["total_area"].as_f64().unwrap() > 0.0, "{rel}");
-        assert_eq!(v["warnings"].as_array().unwrap().len(), loaded.warnings.len());
+        assert_eq!(
+            v["warnings"].as_array().unwrap().len(),
+            loaded.warnings.len()
+        );
         // The JSON conversion reads back to the same scene.
         let text = photonstore::scene::json::to_string(scene);
         let again = photonstore::scene::json::read_bytes("x.json", text.as_bytes())

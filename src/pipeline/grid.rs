@@ -40,8 +40,7 @@ impl Grid {
 
     /// Spacing (du, dv) of the lattice, metres of chart.
     pub fn spacing(&self) -> DVec2 {
-        (self.bounds.max - self.bounds.min)
-            / DVec2::new((self.nu - 1) as f64, (self.nv - 1) as f64)
+        (self.bounds.max - self.bounds.min) / DVec2::new((self.nu - 1) as f64, (self.nv - 1) as f64)
     }
 
     /// Chart coordinates of point (i, j).
@@ -60,11 +59,22 @@ impl Grid {
     pub fn bilinear(&self, uv: DVec2) -> DVec3 {
         let s = self.spacing();
         // Guard: a zero-width rectangle has spacing 0; map everything to the first column.
-        let fx = if s.x > 0.0 { (uv.x - self.bounds.min.x) / s.x } else { 0.0 };
-        let fy = if s.y > 0.0 { (uv.y - self.bounds.min.y) / s.y } else { 0.0 };
+        let fx = if s.x > 0.0 {
+            (uv.x - self.bounds.min.x) / s.x
+        } else {
+            0.0
+        };
+        let fy = if s.y > 0.0 {
+            (uv.y - self.bounds.min.y) / s.y
+        } else {
+            0.0
+        };
         let fx = fx.clamp(0.0, (self.nu - 1) as f64);
         let fy = fy.clamp(0.0, (self.nv - 1) as f64);
-        let (i, j) = ((fx as usize).min(self.nu - 2), (fy as usize).min(self.nv - 2));
+        let (i, j) = (
+            (fx as usize).min(self.nu - 2),
+            (fy as usize).min(self.nv - 2),
+        );
         let (tx, ty) = (fx - i as f64, fy - j as f64);
         let a = self.at(i, j) * (1.0 - tx) + self.at(i + 1, j) * tx;
         let b = self.at(i, j + 1) * (1.0 - tx) + self.at(i + 1, j + 1) * tx;
@@ -98,7 +108,11 @@ mod tests {
                 g.values[j * g.nu + i] = [v, 2.0 * v, 0.0];
             }
         }
-        for uv in [DVec2::new(0.3, 2.7), DVec2::new(-1.0, 4.0), DVec2::new(2.99, 2.01)] {
+        for uv in [
+            DVec2::new(0.3, 2.7),
+            DVec2::new(-1.0, 4.0),
+            DVec2::new(2.99, 2.01),
+        ] {
             let want = 2.0 * uv.x + uv.y + 10.0;
             assert!((g.bilinear(uv).x - want).abs() < 1e-5);
         }

@@ -2,6 +2,8 @@
 //! meshing, rendering. Pure numeric code over the scene model; storage is at the edges.
 
 pub mod grid;
+pub mod mesh;
 pub mod params;
+pub mod reconstruct;
 pub mod render;
 pub mod trace;

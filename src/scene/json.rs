@@ -411,15 +411,11 @@ mod tests {
         let e = err(r#"{"format":"photonstore-scene","version":1,
             "lights":[{"name":"s","type":"spot","position":[0,0,0],"direction":[0,0,1],"intensity":[1,1,1],"cutoff_deg":200}]}"#);
         assert!(e.contains("lights") && e.contains("cutoff_deg"), "{e}");
-        let e = err(
-            r#"{"format":"photonstore-scene","version":1,
-            "cameras":[{"name":"c","eye":[0,0,0],"look":[0,0,1],"fov":30}]}"#,
-        );
+        let e = err(r#"{"format":"photonstore-scene","version":1,
+            "cameras":[{"name":"c","eye":[0,0,0],"look":[0,0,1],"fov":30}]}"#);
         assert!(e.contains("fov"), "{e}");
-        let e = err(
-            r#"{"format":"photonstore-scene","version":1,
-            "cameras":[{"name":"c","eye":[0,0,0],"look":[0,0,0]}]}"#,
-        );
+        let e = err(r#"{"format":"photonstore-scene","version":1,
+            "cameras":[{"name":"c","eye":[0,0,0],"look":[0,0,0]}]}"#);
         assert!(e.contains("cameras") && e.contains("coincide"), "{e}");
     }
 

@@ -2,4 +2,5 @@
 //! service arrive with the service issue.)
 
 pub mod bench;
+pub mod solve;
 pub mod trace_job;

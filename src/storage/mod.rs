@@ -3,3 +3,4 @@
 
 pub mod atomic;
 pub mod hits;
+pub mod solution;

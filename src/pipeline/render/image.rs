@@ -82,7 +82,9 @@ impl Image {
             .largest_resolution_level()
             .rgb_channels(
                 |res: Vec2<usize>, _| (res.width(), vec![[0f32; 3]; res.width() * res.height()]),
-                |(w, px): &mut (usize, Vec<[f32; 3]>), p: Vec2<usize>, (r, g, b): (f32, f32, f32)| {
+                |(w, px): &mut (usize, Vec<[f32; 3]>),
+                 p: Vec2<usize>,
+                 (r, g, b): (f32, f32, f32)| {
                     px[p.y() * *w + p.x()] = [r, g, b];
                 },
             )
@@ -104,7 +106,13 @@ impl Image {
         let mut lum: Vec<f64> = self
             .pixels
             .iter()
-            .map(|p| crate::scene::colour::rgb_luminance(glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64)))
+            .map(|p| {
+                crate::scene::colour::rgb_luminance(glam::DVec3::new(
+                    p[0] as f64,
+                    p[1] as f64,
+                    p[2] as f64,
+                ))
+            })
             .filter(|l| l.is_finite() && *l > 0.0)
             .collect();
         if lum.is_empty() {

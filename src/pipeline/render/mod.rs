@@ -43,6 +43,14 @@ pub struct RenderParams {
     pub max_depth: u32,
     /// Rows per parallel stripe.
     pub stripe_rows: u32,
+    /// Sample multiplier for high-contrast pixels (1 turns adaptive sampling off).
+    /// Default 16.
+    pub adaptive_factor: u32,
+    /// Contrast (largest / smallest sample, per pixel) that triggers resampling. Default 8.
+    pub adaptive_contrast: f64,
+    /// Radiance the largest sample must exceed to trigger resampling, W/sr/m^2. Default 1
+    /// (only emitters and their reflections are that bright in MGF scenes).
+    pub adaptive_min_radiance: f64,
 }
 
 impl Default for RenderParams {
@@ -52,6 +60,9 @@ impl Default for RenderParams {
             seed: 1,
             max_depth: 12,
             stripe_rows: 8,
+            adaptive_factor: 16,
+            adaptive_contrast: 8.0,
+            adaptive_min_radiance: 1.0,
         }
     }
 }
@@ -72,7 +83,12 @@ pub struct RenderContext<'a, F: IrradianceField> {
 
 impl<'a, F: IrradianceField> RenderContext<'a, F> {
     /// Prepares a render of `scene` from `field`.
-    pub fn new(scene: &'a Scene, accel: &'a SceneAccel, field: &'a F, params: RenderParams) -> Self {
+    pub fn new(
+        scene: &'a Scene,
+        accel: &'a SceneAccel,
+        field: &'a F,
+        params: RenderParams,
+    ) -> Self {
         RenderContext {
             scene,
             accel,
@@ -94,37 +110,59 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                 for (k, px) in rows.iter_mut().enumerate() {
                     let index = s * stripe + k;
                     let (x, y) = (index % w, index / w);
-                    *px = self.pixel(camera, x, y, (y * w + x) as u64).to_array().map(|c| c as f32);
+                    *px = self
+                        .pixel(camera, x, y, (y * w + x) as u64)
+                        .to_array()
+                        .map(|c| c as f32);
                 }
             });
         let _ = h;
         img
     }
 
-    /// The box-filtered radiance of pixel (x, y).
+    /// The box-filtered radiance of pixel (x, y): `spp` samples placed by multi-jittered
+    /// sampling (Chiu, Shirley & Wang, "Multi-Jittered Sampling", Graphics Gems IV, 1994):
+    /// stratified on an m x n grid and, at the same time, each sample alone in its row and
+    /// column of the fine m*n x m*n grid, so that edges in any direction (the light's, in
+    /// the Cornell box) are estimated with resolution 1/spp along both axes.
+    ///
+    /// A pixel whose samples disagree strongly (an emitter's edge crosses it: the largest
+    /// sample exceeds `adaptive_contrast` times the smallest and by more than
+    /// `adaptive_min_radiance`) is sampled again with `adaptive_factor` times as many
+    /// samples: a few hundred pixels of the Cornell box, whose light is 100 times brighter
+    /// than the walls, where a fixed 16 samples leave +-1/16 of that contrast as noise.
     fn pixel(&self, camera: &PinholeCamera, x: usize, y: usize, index: u64) -> DVec3 {
-        let spp = self.params.spp.max(1);
-        let side = (spp as f64).sqrt().round() as u32;
-        let stratified = side * side == spp;
+        let spp = self.params.spp.max(1) as usize;
         let mut rng = Rng::new(self.params.seed, index, 0);
-        let mut sum = DVec3::ZERO;
-        for s in 0..spp {
-            let j = rng.next_2d_f64();
-            let offset = if stratified {
-                DVec2::new(
-                    ((s % side) as f64 + j.x) / side as f64,
-                    ((s / side) as f64 + j.y) / side as f64,
-                )
-            } else {
-                j
-            };
-            let (o, d) = camera.ray(DVec2::new(x as f64, y as f64) + offset);
-            sum += self.radiance(o, d, 0, &mut rng);
+        let estimate = |count: usize, rng: &mut Rng| {
+            let mut sum = DVec3::ZERO;
+            let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+            for offset in multi_jitter(count, rng) {
+                let (o, d) = camera.ray(DVec2::new(x as f64, y as f64) + offset);
+                let l = self.radiance(o, d, 0, rng);
+                let y = l.max_element();
+                lo = lo.min(y);
+                hi = hi.max(y);
+                sum += l;
+            }
+            (sum / count as f64, lo, hi)
+        };
+        let (mut l, lo, hi) = estimate(spp, &mut rng);
+        let p = &self.params;
+        if p.adaptive_factor > 1
+            && spp > 1
+            && hi > p.adaptive_min_radiance
+            && hi > p.adaptive_contrast * lo
+        {
+            l = estimate(spp * p.adaptive_factor as usize, &mut rng).0;
         }
-        let l = sum / spp as f64;
         // No NaN or Inf may reach a pixel: a non-finite sample means a defect upstream;
         // black is the safe value and keeps the image usable.
-        if l.is_finite() { l.max(DVec3::ZERO) } else { DVec3::ZERO }
+        if l.is_finite() {
+            l.max(DVec3::ZERO)
+        } else {
+            DVec3::ZERO
+        }
     }
 
     /// Radiance arriving at `o` from direction `-d` (the ray `o + t d`).
@@ -156,10 +194,12 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         }
         // Diffuse reflection and transmission from the stored irradiance.
         if m.rd.max_element() > 0.0 {
-            l += m.rd / std::f64::consts::PI * self.field.irradiance(h.surface, h.front, h.uv, h.point);
+            l += m.rd / std::f64::consts::PI
+                * self.field.irradiance(h.surface, h.front, h.uv, h.point);
         }
         if m.td.max_element() > 0.0 {
-            l += m.td / std::f64::consts::PI * self.field.irradiance(h.surface, !h.front, h.uv, h.point);
+            l += m.td / std::f64::consts::PI
+                * self.field.irradiance(h.surface, !h.front, h.uv, h.point);
         }
         if depth >= self.params.max_depth {
             return l;
@@ -224,8 +264,83 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     }
 }
 
-/// A ray origin just off the hit toward `dir`.
-fn offset(h: &SurfaceHit, dir: DVec3) -> DVec3 {
-    offset_ray_origin(h.point.as_vec3(), h.triangle_normal.as_vec3(), dir.as_vec3()).as_dvec3()
+/// `count` multi-jittered sample positions in the unit square. With m = floor(sqrt(count))
+/// and n = ceil(count / m), the canonical arrangement puts sample (i, j) of the m x n grid
+/// at sub-cell (j, i) of its cell; random swaps of the fine columns within each coarse
+/// column and of the fine rows within each coarse row keep both stratifications. Samples
+/// beyond `count` are dropped (then the fine-row property holds for all but the last row).
+pub fn multi_jitter(count: usize, rng: &mut Rng) -> Vec<DVec2> {
+    let count = count.max(1);
+    let m = ((count as f64).sqrt().floor() as usize).max(1);
+    let n = count.div_ceil(m);
+    let mut p = vec![DVec2::ZERO; m * n];
+    // Canonical arrangement: cell (i, j) with i < m along x, j < n along y.
+    for j in 0..n {
+        for i in 0..m {
+            p[j * m + i] = DVec2::new(
+                (i as f64 + (j as f64 + rng.next_f64()) / n as f64) / m as f64,
+                (j as f64 + (i as f64 + rng.next_f64()) / m as f64) / n as f64,
+            );
+        }
+    }
+    // Shuffle x among the samples of each column i (same coarse x cell), and y among those
+    // of each row j.
+    for i in 0..m {
+        for j in (1..n).rev() {
+            let k = (rng.next_f64() * (j + 1) as f64) as usize;
+            let (a, b) = (j * m + i, k.min(j) * m + i);
+            let t = p[a].x;
+            p[a].x = p[b].x;
+            p[b].x = t;
+        }
+    }
+    for j in 0..n {
+        for i in (1..m).rev() {
+            let k = (rng.next_f64() * (i + 1) as f64) as usize;
+            let (a, b) = (j * m + i, j * m + k.min(i));
+            let t = p[a].y;
+            p[a].y = p[b].y;
+            p[b].y = t;
+        }
+    }
+    p.truncate(count);
+    p
 }
 
+/// A ray origin just off the hit toward `dir`.
+fn offset(h: &SurfaceHit, dir: DVec3) -> DVec3 {
+    offset_ray_origin(
+        h.point.as_vec3(),
+        h.triangle_normal.as_vec3(),
+        dir.as_vec3(),
+    )
+    .as_dvec3()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn multi_jitter_is_stratified_on_both_grids() {
+        let mut rng = Rng::new(5, 0, 0);
+        for count in [1usize, 4, 16, 9, 64] {
+            let p = multi_jitter(count, &mut rng);
+            assert_eq!(p.len(), count);
+            let m = (count as f64).sqrt() as usize;
+            let fine = count;
+            let mut rows = vec![0; fine];
+            let mut cols = vec![0; fine];
+            let mut cells = vec![0; count];
+            for q in &p {
+                assert!(q.x >= 0.0 && q.x < 1.0 && q.y >= 0.0 && q.y < 1.0);
+                cols[(q.x * fine as f64) as usize] += 1;
+                rows[(q.y * fine as f64) as usize] += 1;
+                cells[(q.y * m as f64) as usize * m + (q.x * m as f64) as usize] += 1;
+            }
+            assert!(rows.iter().all(|&c| c == 1), "{count}: rows {rows:?}");
+            assert!(cols.iter().all(|&c| c == 1), "{count}: cols {cols:?}");
+            assert!(cells.iter().all(|&c| c == 1), "{count}: cells {cells:?}");
+        }
+    }
+}

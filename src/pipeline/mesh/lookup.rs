@@ -1,0 +1,263 @@
+//! Point location and interpolation in a mesh: a uniform grid of cells over the chart
+//! rectangle, each listing the triangles that overlap it, built once per mesh (at
+//! construction or load). A lookup clamps the point onto the rectangle, finds its cell in
+//! O(1), tests the few triangles listed there with precomputed barycentric planes and
+//! interpolates the three vertex values. No walk, no locks: the index is plain data, so a
+//! mesh is `Send + Sync` and many render threads share it.
+//!
+//! The cell count is [`CELLS_PER_TRIANGLE`] times the triangle count, laid out with the
+//! rectangle's lattice aspect ratio; a triangle is listed in every cell its closed region
+//! meets (bounding box, then a separating-edge test), so the cells cover the rectangle and
+//! every cell lists at least one triangle.
+
+use glam::{DVec2, DVec3};
+
+use crate::scene::surface::ChartBounds;
+
+/// Cells per triangle. Adaptive meshes crowd small triangles together, so the cells are
+/// made finer than one per triangle; 2 keeps the mean list at about 3 entries.
+pub const CELLS_PER_TRIANGLE: f64 = 2.0;
+
+/// Most cells of one index (keeps cell numbers in u32 for any mesh that validates).
+const MAX_CELLS: f64 = (1u64 << 26) as f64;
+
+/// Barycentric slack: a point this far outside a triangle (in barycentric units) still
+/// counts as inside it (the error it makes is of the same order, ~1e-9 of a value).
+const INSIDE_EPS: f64 = 1e-9;
+
+/// A triangle ready for lookups: barycentric weights of corners 1 and 2 as planes over
+/// lattice coordinates, `l_k = a_k (x - ox) + b_k (y - oy)`, and the corner values.
+#[derive(Debug, Clone, Copy)]
+struct FastTri {
+    o: [f64; 2],
+    w1: [f64; 2],
+    w2: [f64; 2],
+    z: [[f32; 3]; 3],
+}
+
+impl FastTri {
+    /// Barycentric weights (l0, l1, l2) of lattice point (x, y).
+    #[inline(always)]
+    fn weights(&self, x: f64, y: f64) -> (f64, f64, f64) {
+        let (dx, dy) = (x - self.o[0], y - self.o[1]);
+        let l1 = self.w1[0] * dx + self.w1[1] * dy;
+        let l2 = self.w2[0] * dx + self.w2[1] * dy;
+        (1.0 - l1 - l2, l1, l2)
+    }
+
+    /// The value at weights (l0, l1, l2).
+    #[inline(always)]
+    fn interpolate(&self, l0: f64, l1: f64, l2: f64) -> DVec3 {
+        let z = |k: usize| {
+            DVec3::new(
+                self.z[k][0] as f64,
+                self.z[k][1] as f64,
+                self.z[k][2] as f64,
+            )
+        };
+        z(0) * l0 + z(1) * l1 + z(2) * l2
+    }
+}
+
+/// The per-mesh cell index (see the module doc).
+#[derive(Debug, Clone)]
+pub(crate) struct TriangleIndex {
+    /// Chart lower corner, metres.
+    min: DVec2,
+    /// Lattice units per metre (0 along a zero-width side).
+    to_lattice: DVec2,
+    /// Upper lattice coordinates (nu - 1, nv - 1).
+    hi: DVec2,
+    /// Cells per lattice unit.
+    to_cell: DVec2,
+    gx: u32,
+    gy: u32,
+    /// Cell c lists `cell_tris[cell_start[c]..cell_start[c + 1]]`.
+    cell_start: Vec<u32>,
+    cell_tris: Vec<u32>,
+    tris: Vec<FastTri>,
+}
+
+impl TriangleIndex {
+    /// Builds the index of a mesh that satisfies the [`super::IrradianceMesh`] invariants.
+    pub fn new(
+        b: ChartBounds,
+        nu: u32,
+        nv: u32,
+        vertices: &[[u16; 2]],
+        values: &[[f32; 3]],
+        triangles: &[[u32; 3]],
+    ) -> TriangleIndex {
+        let hi = DVec2::new((nu - 1) as f64, (nv - 1) as f64);
+        let ext = b.max - b.min;
+        let to_lattice = DVec2::new(
+            if ext.x > 0.0 { hi.x / ext.x } else { 0.0 },
+            if ext.y > 0.0 { hi.y / ext.y } else { 0.0 },
+        );
+
+        // Precompute barycentric planes (CCW, non-degenerate: checked by validate).
+        let tris: Vec<FastTri> = triangles
+            .iter()
+            .map(|t| {
+                let p = t.map(|k| {
+                    let [i, j] = vertices[k as usize];
+                    [i as f64, j as f64]
+                });
+                let (e1, e2) = (
+                    [p[1][0] - p[0][0], p[1][1] - p[0][1]],
+                    [p[2][0] - p[0][0], p[2][1] - p[0][1]],
+                );
+                let d = e1[0] * e2[1] - e1[1] * e2[0];
+                FastTri {
+                    o: p[0],
+                    // l1 = cross(q, e2) / d, l2 = cross(e1, q) / d with q = p - p0.
+                    w1: [e2[1] / d, -e2[0] / d],
+                    w2: [-e1[1] / d, e1[0] / d],
+                    z: t.map(|k| values[k as usize]),
+                }
+            })
+            .collect();
+
+        // Cell layout: about CELLS_PER_TRIANGLE cells a triangle, square in lattice units,
+        // never finer than the lattice.
+        let target = (triangles.len() as f64 * CELLS_PER_TRIANGLE).clamp(1.0, MAX_CELLS);
+        let gx = (target * hi.x / hi.y).sqrt().round().clamp(1.0, hi.x) as u32;
+        let gy = (target / gx as f64).round().clamp(1.0, hi.y) as u32;
+        let to_cell = DVec2::new(gx as f64 / hi.x, gy as f64 / hi.y);
+        let cell_size = DVec2::new(hi.x / gx as f64, hi.y / gy as f64);
+
+        // Two passes over (triangle, overlapped cell): count, then fill (CSR layout).
+        let ncell = gx as usize * gy as usize;
+        let mut cell_start = vec![0u32; ncell + 1];
+        let mut cell_tris = Vec::new();
+        for pass in 0..2 {
+            let mut fill = cell_start.clone();
+            if pass == 1 {
+                cell_tris = vec![0u32; cell_start[ncell] as usize];
+            }
+            for (t, tri) in triangles.iter().enumerate() {
+                let p = tri.map(|k| {
+                    let [i, j] = vertices[k as usize];
+                    DVec2::new(i as f64, j as f64)
+                });
+                let lo = p[0].min(p[1]).min(p[2]);
+                let up = p[0].max(p[1]).max(p[2]);
+                let c0 = cell_of(lo * to_cell - 1e-9, gx, gy);
+                let c1 = cell_of(up * to_cell + 1e-9, gx, gy);
+                for cj in c0.1..=c1.1 {
+                    for ci in c0.0..=c1.0 {
+                        let r0 = DVec2::new(ci as f64, cj as f64) * cell_size;
+                        if !overlaps(&p, r0, r0 + cell_size) {
+                            continue;
+                        }
+                        let c = (cj * gx + ci) as usize;
+                        if pass == 0 {
+                            cell_start[c + 1] += 1;
+                        } else {
+                            cell_tris[fill[c] as usize] = t as u32;
+                            fill[c] += 1;
+                        }
+                    }
+                }
+            }
+            if pass == 0 {
+                for c in 0..ncell {
+                    cell_start[c + 1] += cell_start[c];
+                }
+            }
+        }
+
+        TriangleIndex {
+            min: b.min,
+            to_lattice,
+            hi,
+            to_cell,
+            gx,
+            gy,
+            cell_start,
+            cell_tris,
+            tris,
+        }
+    }
+
+    /// The value at chart point `uv` (see [`super::IrradianceMesh::lookup`]).
+    #[inline]
+    pub fn lookup(&self, uv: DVec2) -> DVec3 {
+        // Clamp onto the rectangle in lattice units (`max` first: it maps NaN to 0).
+        let x = ((uv.x - self.min.x) * self.to_lattice.x)
+            .max(0.0)
+            .min(self.hi.x);
+        let y = ((uv.y - self.min.y) * self.to_lattice.y)
+            .max(0.0)
+            .min(self.hi.y);
+        let ci = ((x * self.to_cell.x) as u32).min(self.gx - 1);
+        let cj = ((y * self.to_cell.y) as u32).min(self.gy - 1);
+        let c = (cj * self.gx + ci) as usize;
+        let list = &self.cell_tris[self.cell_start[c] as usize..self.cell_start[c + 1] as usize];
+
+        // First triangle that holds the point; else the least-outside one, clamped.
+        let mut best = (f64::NEG_INFINITY, 0usize);
+        for &t in list {
+            let tri = &self.tris[t as usize];
+            let (l0, l1, l2) = tri.weights(x, y);
+            let m = l0.min(l1).min(l2);
+            if m >= -INSIDE_EPS {
+                return tri.interpolate(l0, l1, l2);
+            }
+            if m > best.0 {
+                best = (m, t as usize);
+            }
+        }
+        self.clamped(best.1, x, y)
+    }
+
+    /// Interpolation in triangle `t` with its weights clamped to >= 0 and renormalised
+    /// (for rounding cases on edges; their sum is 1 before clamping, so at least one is
+    /// positive).
+    #[cold]
+    fn clamped(&self, t: usize, x: f64, y: f64) -> DVec3 {
+        let Some(tri) = self.tris.get(t) else {
+            return DVec3::ZERO;
+        };
+        let (l0, l1, l2) = tri.weights(x, y);
+        let (l0, l1, l2) = (l0.max(0.0), l1.max(0.0), l2.max(0.0));
+        let s = l0 + l1 + l2;
+        if s.is_nan() || s <= 0.0 {
+            return tri.interpolate(1.0, 0.0, 0.0);
+        }
+        tri.interpolate(l0 / s, l1 / s, l2 / s)
+    }
+
+    /// Bytes held.
+    pub fn memory_bytes(&self) -> usize {
+        self.cell_start.len() * 4
+            + self.cell_tris.len() * 4
+            + self.tris.len() * size_of::<FastTri>()
+    }
+
+    /// Mean triangles listed per cell (for tuning and the bench report).
+    #[cfg(test)]
+    pub fn mean_list_len(&self) -> f64 {
+        self.cell_tris.len() as f64 / (self.gx as f64 * self.gy as f64)
+    }
+}
+
+/// Cell (i, j) of a point in cell units, clamped onto the cell grid.
+fn cell_of(p: DVec2, gx: u32, gy: u32) -> (u32, u32) {
+    (
+        (p.x.max(0.0) as u32).min(gx - 1),
+        (p.y.max(0.0) as u32).min(gy - 1),
+    )
+}
+
+/// Whether the closed CCW triangle `p` meets the rectangle `[r0, r1]` (with a small slack,
+/// so that touching counts). The boxes are known to overlap; this tests the edge lines.
+fn overlaps(p: &[DVec2; 3], r0: DVec2, r1: DVec2) -> bool {
+    let corners = [r0, DVec2::new(r1.x, r0.y), r1, DVec2::new(r0.x, r1.y)];
+    (0..3).all(|k| {
+        let (a, b) = (p[k], p[(k + 1) % 3]);
+        let e = b - a;
+        let tol = 1e-7 * (e.x.abs() + e.y.abs());
+        corners.iter().any(|&c| e.perp_dot(c - a) >= -tol)
+    })
+}

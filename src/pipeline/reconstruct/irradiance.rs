@@ -1,0 +1,689 @@
+//! Irradiance on one surface or coplanar group: the kernel density estimate of formula 2,
+//! `E(x) = 1/h^2 sum_j phi_j k(|x - x_j| / h)`, on a regular grid, border-corrected.
+//!
+//! Distances are metres on the surface: a chart step (du, dv) from grid point x measures
+//! `sqrt((su(x) du)^2 + dv^2)` (the chart's metric with su taken at the grid point; sv = 1
+//! on every chart), and u (and v on the torus) wraps by its period to the nearest image.
+//!
+//! Each hit is *splatted* into the grid points within its support: O(n * support). The
+//! grid's rows are cut into bands of [`BAND_ROWS`] rows; each band (one rayon task) owns
+//! its rows' accumulators and scans the hits that reach it, in v-sorted order. The sums
+//! (f64) therefore run in an order fixed by the data, not by the thread count, and the
+//! result is bit-for-bit the same for any number of threads. Values are stored as f32.
+
+use glam::{DVec2, DVec3};
+use rayon::prelude::*;
+
+use super::Reconstruction;
+use super::bandwidth::plan_grid;
+use super::border::{
+    BorderCorrection, CellMask, Lattice, MomentTable, Moments, extrapolate, flat_moments,
+    row_moments, support_cells,
+};
+use super::domain::{Domain, Region, in_spans};
+use crate::pipeline::grid::Grid;
+use crate::pipeline::params::ReconstructParams;
+use crate::pipeline::trace::hit::Hit;
+use crate::scene::surface::Shape;
+
+/// Grid rows per parallel band (fixed, so that the summation order does not depend on the
+/// thread count).
+pub const BAND_ROWS: usize = 8;
+
+/// One hit as the estimator sees it: chart position and power (W per channel).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Sample {
+    pub uv: DVec2,
+    pub phi: DVec3,
+}
+
+/// Turns the hits of one side into samples: `phi = power_per_photon[light] * rho`
+/// (PAPER-NOTES.md formula 1). Returns the samples and the number of hits of that side
+/// dropped (unknown light, non-finite position or power).
+pub(crate) fn side_samples(
+    hits: &[Hit],
+    front: bool,
+    power_per_photon: &[DVec3],
+    map: impl Fn(DVec2) -> DVec2,
+    out: &mut Vec<Sample>,
+) -> usize {
+    let mut dropped = 0;
+    for h in hits {
+        if h.front() != front {
+            continue;
+        }
+        let Some(p) = power_per_photon.get(h.light as usize) else {
+            dropped += 1;
+            continue;
+        };
+        let phi = *p * h.rho;
+        let uv = map(h.uv);
+        if !(uv.is_finite() && phi.is_finite() && phi.min_element() >= 0.0) {
+            dropped += 1;
+            continue;
+        }
+        out.push(Sample { uv, phi });
+    }
+    dropped
+}
+
+/// Reconstructs the irradiance E (W/m^2 per channel) on one side of a surface from its hits
+/// (formula 2 with the kernel width and grid of formula 6, border-corrected as
+/// [`ReconstructParams::border`] says).
+///
+/// `front` selects the hits with `dir.z > 0` (else those with `dir.z <= 0`): a two-sided
+/// surface has one E per side, and photons of one side never reach the other's grid.
+/// `power_per_photon[i]` is `Phi_i / m_i` of light i (W per channel per emitted photon).
+///
+/// Never fails and never produces NaN: with fewer than [`ReconstructParams::min_hits`]
+/// hits, or a chart that cannot hold a grid, `grid` is `None` and `note` says why.
+pub fn reconstruct_irradiance(
+    shape: &Shape,
+    hits: &[Hit],
+    front: bool,
+    power_per_photon: &[DVec3],
+    params: &ReconstructParams,
+) -> Reconstruction {
+    let mut samples = Vec::new();
+    let dropped = side_samples(hits, front, power_per_photon, |uv| uv, &mut samples);
+    let domain = Domain::of_shape(shape);
+    let mut r = reconstruct_domain(&domain, samples, params);
+    if dropped > 0 {
+        r.add_note(format!(
+            "{dropped} hits dropped (light index without power, or non-finite values)"
+        ));
+    }
+    r
+}
+
+/// The estimator over a prepared domain.
+pub(crate) fn reconstruct_domain(
+    domain: &Domain,
+    samples: Vec<Sample>,
+    params: &ReconstructParams,
+) -> Reconstruction {
+    let t0 = std::time::Instant::now();
+    let n = samples.len();
+    let total: DVec3 = samples.iter().map(|s| s.phi).sum();
+    // Guard: every domain has positive area (validated shapes); if not, no mean.
+    let mean = if domain.area > 0.0 {
+        total / domain.area
+    } else {
+        DVec3::ZERO
+    };
+    let mut out = Reconstruction {
+        grid: None,
+        hits_used: n,
+        h: 0.0,
+        d: 0.0,
+        mean_irradiance: mean,
+        note: None,
+    };
+    if n < params.min_hits.max(1) {
+        out.note = Some(format!(
+            "{n} hits, fewer than min_hits = {}: no grid",
+            params.min_hits.max(1)
+        ));
+        return out;
+    }
+    let periods = (domain.period_u, domain.period_v);
+    let plan = match plan_grid(domain.area, n, &domain.bounds, domain.size, periods, params) {
+        Ok(p) => p,
+        Err(e) => {
+            out.note = Some(format!("no grid: {e}"));
+            return out;
+        }
+    };
+    out.h = plan.h;
+    out.d = plan.d;
+    let b = domain.bounds;
+    let lat = Lattice {
+        min: b.min,
+        du: (b.max.x - b.min.x) / (plan.nu - 1) as f64,
+        dv: (b.max.y - b.min.y) / (plan.nv - 1) as f64,
+        nu: plan.nu,
+        nv: plan.nv,
+    };
+    // Guard: every later index computation divides by du and dv.
+    if !(lat.du > 0.0 && lat.dv > 0.0) {
+        out.note = Some("no grid: the chart rectangle has zero width".into());
+        return out;
+    }
+    let (h, kernel, npts) = (plan.h, params.kernel, lat.nu * lat.nv);
+    let inside = inside_flags(domain, &lat);
+
+    let t1 = t0.elapsed();
+    // Which points need kernel moments (their support leaves the surface), and those.
+    let corrected = matches!(
+        params.border,
+        BorderCorrection::Renormalise | BorderCorrection::LocalLinear
+    );
+    let q = params.quadrature.max(2) as usize;
+    let mut moments: Vec<Option<Moments>> = vec![None; npts];
+    if corrected {
+        match domain.region {
+            Region::Polygons(_) => {
+                // Sub-samples per cell: q per kernel radius (at most 8, a u64 mask).
+                let s = ((q as f64 * lat.du.max(lat.dv) / h).ceil() as usize).clamp(2, 8);
+                let mask = CellMask::build(domain, &lat, s);
+                let table = MomentTable::new(&lat, h, s, kernel);
+                let border: Vec<usize> = (0..npts)
+                    .into_par_iter()
+                    .filter(|&k| {
+                        let (ci0, ci1, cj0, cj1) =
+                            support_cells(&lat, lat.point(k % lat.nu, k / lat.nu), h);
+                        inside[k] && !mask.box_inside(ci0, ci1, cj0, cj1)
+                    })
+                    .collect();
+                let m: Vec<Moments> = border
+                    .par_iter()
+                    .map(|&k| flat_moments(&mask, &table, &lat, k % lat.nu, k / lat.nu, h, kernel))
+                    .collect();
+                for (k, m) in border.into_iter().zip(m) {
+                    moments[k] = Some(m);
+                }
+            }
+            Region::Rect => {
+                let rows: Vec<Moments> = (0..lat.nv)
+                    .into_par_iter()
+                    .map(|j| row_moments(domain, lat.point(0, j).y, h, kernel, 2 * q))
+                    .collect();
+                for (j, m) in rows.into_iter().enumerate() {
+                    for i in 0..lat.nu {
+                        moments[j * lat.nu + i] = Some(m);
+                    }
+                }
+            }
+        }
+    }
+    // The linear weights: only local linear points with moments carry first-moment sums.
+    let full = Moments::full(kernel);
+    let coef: Vec<Option<(DVec2, f64)>> = (0..npts)
+        .map(|k| {
+            inside[k]
+                .then(|| {
+                    moments[k]
+                        .unwrap_or(full)
+                        .coefficients(params.border, params.border_variance_cap)
+                })
+                .flatten()
+        })
+        .collect();
+    let mut s1_index = vec![NO_S1; npts];
+    let mut s1_count = 0u32;
+    for k in 0..npts {
+        if let Some((c, _)) = coef[k]
+            && c != DVec2::ZERO
+        {
+            s1_index[k] = s1_count;
+            s1_count += 1;
+        }
+    }
+
+    let t2 = t0.elapsed();
+    // The paper's correction scales each hit by its lattice points' ratio.
+    let mut samples = samples;
+    if params.border == BorderCorrection::PaperHitScaling {
+        let f: Vec<f64> = samples
+            .par_iter()
+            .map(|s| paper_factor(domain, &lat, &inside, s.uv, h))
+            .collect();
+        for (s, f) in samples.iter_mut().zip(f) {
+            s.phi *= f;
+        }
+    }
+
+    let t3 = t0.elapsed();
+    // Splat, band by band: each band owns its rows of both accumulators.
+    let buckets = RowBuckets::new(&samples, &lat, domain.period_v.is_some());
+    let su_rows: Vec<f64> = (0..lat.nv).map(|j| domain.su(lat.point(0, j).y)).collect();
+    let mut acc0 = vec![[0.0f64; 3]; npts];
+    let mut acc1 = vec![[0.0f64; 6]; s1_count as usize];
+    let splat = Splat {
+        lat: &lat,
+        su_rows: &su_rows,
+        s1_index: &s1_index,
+        h,
+        kernel,
+        period_u: domain.period_u,
+        period_v: domain.period_v,
+    };
+    {
+        let mut bands: Vec<(usize, &mut [[f64; 3]], &mut [[f64; 6]])> = Vec::new();
+        let mut rest0: &mut [[f64; 3]] = &mut acc0;
+        let mut rest1: &mut [[f64; 6]] = &mut acc1;
+        let mut j0 = 0;
+        while j0 < lat.nv {
+            let j1 = (j0 + BAND_ROWS).min(lat.nv);
+            let (a, r0) = std::mem::take(&mut rest0).split_at_mut((j1 - j0) * lat.nu);
+            let count = s1_index[j0 * lat.nu..j1 * lat.nu]
+                .iter()
+                .filter(|&&x| x != NO_S1)
+                .count();
+            let (b1, r1) = std::mem::take(&mut rest1).split_at_mut(count);
+            bands.push((j0, a, b1));
+            rest0 = r0;
+            rest1 = r1;
+            j0 = j1;
+        }
+        bands
+            .into_par_iter()
+            .for_each(|(j0, a0, a1)| splat.band(a0, a1, j0, &buckets));
+    }
+
+    let t4 = t0.elapsed();
+    // The estimate at every point on the surface.
+    let inv_h2 = 1.0 / (h * h);
+    let mut values = vec![DVec3::ZERO; npts];
+    let mut valid = vec![false; npts];
+    for k in 0..npts {
+        let Some((c, denom)) = coef[k] else {
+            continue;
+        };
+        let s0 = DVec3::from_array(acc0[k]);
+        let mut e = s0;
+        if s1_index[k] != NO_S1 {
+            let a = &acc1[s1_index[k] as usize];
+            e -= DVec3::new(a[0], a[1], a[2]) * c.x + DVec3::new(a[3], a[4], a[5]) * c.y;
+        }
+        // Guard: denom >= 0.1 M0 >= 0.002 (or 1) by `coefficients`.
+        values[k] = (e * (inv_h2 / denom)).max(DVec3::ZERO);
+        valid[k] = true;
+    }
+    // A wrapping chart's last column (row) is its first.
+    if domain.period_u.is_some() {
+        for j in 0..lat.nv {
+            values[j * lat.nu + lat.nu - 1] = values[j * lat.nu];
+            valid[j * lat.nu + lat.nu - 1] = valid[j * lat.nu];
+        }
+    }
+    if domain.period_v.is_some() {
+        for i in 0..lat.nu {
+            values[(lat.nv - 1) * lat.nu + i] = values[i];
+            valid[(lat.nv - 1) * lat.nu + i] = valid[i];
+        }
+    }
+    if !extrapolate(&mut values, &valid, lat.nu, lat.nv) {
+        values.fill(mean);
+        out.add_note(
+            "no grid point lies on the surface with enough kernel mass: the grid holds the mean irradiance"
+                .into(),
+        );
+    }
+    if plan.h_capped {
+        out.add_note(format!(
+            "h capped at {:.3e} m (max_h_fraction of the surface's size)",
+            plan.h
+        ));
+    }
+    if plan.coarsened {
+        out.add_note(format!(
+            "grid coarsened to {} x {} (max_grid_points)",
+            plan.nu, plan.nv
+        ));
+    }
+    if std::env::var("RC_TIMING").is_ok() {
+        eprintln!("TIMING {t1:?} {t2:?} {t3:?} {t4:?} {:?}", t0.elapsed());
+    }
+    out.grid = Some(Grid {
+        bounds: domain.bounds,
+        nu: lat.nu,
+        nv: lat.nv,
+        values: values
+            .iter()
+            .map(|v| [v.x as f32, v.y as f32, v.z as f32])
+            .collect(),
+        inside,
+    });
+    out
+}
+
+/// No first-moment accumulator for this point.
+const NO_S1: u32 = u32::MAX;
+
+/// Samples grouped by the grid row below them (a stable counting sort: within a row, in
+/// input order), stored contiguously so a band reads its samples in sequence.
+struct RowBuckets {
+    /// Bucket b holds `samples[start[b]..start[b + 1]]`.
+    start: Vec<usize>,
+    samples: Vec<Sample>,
+    /// Buckets (rows) that carry samples: nv, or nv - 1 for a chart wrapping in v.
+    rows: usize,
+}
+
+impl RowBuckets {
+    fn new(input: &[Sample], lat: &Lattice, wrap_v: bool) -> RowBuckets {
+        let rows = if wrap_v { lat.nv - 1 } else { lat.nv };
+        let row_of = |s: &Sample| {
+            let f = ((s.uv.y - lat.min.y) / lat.dv).floor();
+            if wrap_v {
+                (f as i64).rem_euclid(rows as i64) as usize
+            } else {
+                f.clamp(0.0, (rows - 1) as f64) as usize
+            }
+        };
+        let bucket: Vec<u32> = input.par_iter().map(|s| row_of(s) as u32).collect();
+        let mut start = vec![0usize; rows + 1];
+        for &b in &bucket {
+            start[b as usize + 1] += 1;
+        }
+        for b in 0..rows {
+            start[b + 1] += start[b];
+        }
+        let mut fill = start.clone();
+        let mut samples = vec![
+            Sample {
+                uv: DVec2::ZERO,
+                phi: DVec3::ZERO
+            };
+            input.len()
+        ];
+        for (s, &b) in input.iter().zip(&bucket) {
+            samples[fill[b as usize]] = *s;
+            fill[b as usize] += 1;
+        }
+        RowBuckets {
+            start,
+            samples,
+            rows,
+        }
+    }
+}
+
+/// Whether each grid point lies on the surface; points within 1e-9 of the rectangle's
+/// diagonal of a border count as on it (the polygon's own corners and edges are samples).
+fn inside_flags(domain: &Domain, lat: &Lattice) -> Vec<bool> {
+    if matches!(domain.region, Region::Rect) {
+        return vec![true; lat.nu * lat.nv];
+    }
+    let eps = 1e-9 * (domain.bounds.max - domain.bounds.min).length();
+    let rows: Vec<Vec<bool>> = (0..lat.nv)
+        .into_par_iter()
+        .map(|j| {
+            let y = lat.point(0, j).y;
+            let (mut s0, mut s1, mut s2) = (Vec::new(), Vec::new(), Vec::new());
+            domain.spans(y, &mut s0);
+            domain.spans(y - eps, &mut s1);
+            domain.spans(y + eps, &mut s2);
+            (0..lat.nu)
+                .map(|i| {
+                    let x = lat.point(i, j).x;
+                    in_spans(&s0, x)
+                        || [&s1, &s2]
+                            .iter()
+                            .any(|s| in_spans(s, x - eps) || in_spans(s, x + eps))
+                })
+                .collect()
+        })
+        .collect();
+    rows.concat()
+}
+
+/// The paper's per-hit factor: lattice points within the hit's support (the lattice
+/// continued beyond the chart rectangle) over those on the surface; 0 when none is on it.
+fn paper_factor(domain: &Domain, lat: &Lattice, inside: &[bool], uv: DVec2, h: f64) -> f64 {
+    let j0 = ((uv.y - h - lat.min.y) / lat.dv).ceil() as i64;
+    let j1 = ((uv.y + h - lat.min.y) / lat.dv).floor() as i64;
+    let (mut all, mut on) = (0.0f64, 0.0f64);
+    let nuq = if domain.period_u.is_some() {
+        lat.nu - 1
+    } else {
+        lat.nu
+    } as i64;
+    let nvq = if domain.period_v.is_some() {
+        lat.nv - 1
+    } else {
+        lat.nv
+    } as i64;
+    for jj in j0..=j1 {
+        let y = lat.min.y + jj as f64 * lat.dv;
+        let dy = y - uv.y;
+        let rem = h * h - dy * dy;
+        if rem <= 0.0 {
+            continue;
+        }
+        let j = if domain.period_v.is_some() {
+            Some(jj.rem_euclid(nvq))
+        } else {
+            (0..nvq).contains(&jj).then_some(jj)
+        };
+        let su = domain.su(y.clamp(domain.bounds.min.y, domain.bounds.max.y));
+        let w = if su > 0.0 {
+            rem.sqrt() / su
+        } else {
+            f64::INFINITY
+        };
+        let lo = ((uv.x - w - lat.min.x) / lat.du).ceil();
+        let hi = ((uv.x + w - lat.min.x) / lat.du).floor();
+        let count = if domain.period_u.is_some() {
+            (hi - lo + 1.0).clamp(0.0, nuq as f64)
+        } else {
+            (hi - lo + 1.0).max(0.0)
+        };
+        all += count;
+        let Some(j) = j else { continue };
+        if count <= 0.0 {
+            continue;
+        }
+        let (i0, i1) = if domain.period_u.is_some() && count >= nuq as f64 {
+            (0, nuq - 1)
+        } else {
+            (lo as i64, hi as i64)
+        };
+        for ii in i0..=i1 {
+            let i = if domain.period_u.is_some() {
+                ii.rem_euclid(nuq)
+            } else if (0..nuq).contains(&ii) {
+                ii
+            } else {
+                continue;
+            };
+            if inside[j as usize * lat.nu + i as usize] {
+                on += 1.0;
+            }
+        }
+    }
+    // Guard: no lattice point of the support on the surface means the hit reaches no
+    // estimate at all.
+    if on > 0.0 { all / on } else { 0.0 }
+}
+
+/// `floor(t)` as an integer without a libm call (baseline x86-64 has no rounding
+/// instruction); exact for |t| < 2^52, saturating beyond.
+#[inline(always)]
+fn floor_i(t: f64) -> i64 {
+    let i = t as i64;
+    if (i as f64) > t { i - 1 } else { i }
+}
+
+/// `ceil(t)` as an integer, like [`floor_i`].
+#[inline(always)]
+fn ceil_i(t: f64) -> i64 {
+    let i = t as i64;
+    if (i as f64) < t { i + 1 } else { i }
+}
+
+/// What every band's splatting shares.
+struct Splat<'a> {
+    lat: &'a Lattice,
+    su_rows: &'a [f64],
+    s1_index: &'a [u32],
+    h: f64,
+    kernel: super::kernel::KernelKind,
+    period_u: Option<f64>,
+    period_v: Option<f64>,
+}
+
+impl Splat<'_> {
+    /// Splats every sample that reaches rows `j0..` (as many as `acc0` holds) into them;
+    /// `acc1` holds the first-moment sums of those rows' points that have one, in order.
+    fn band(&self, acc0: &mut [[f64; 3]], acc1: &mut [[f64; 6]], j0: usize, buckets: &RowBuckets) {
+        // One monomorphised loop per kernel: no dispatch per grid point.
+        match self.kernel {
+            super::kernel::KernelKind::Epanechnikov => {
+                self.band_with(acc0, acc1, j0, buckets, |r2: f64| {
+                    std::f64::consts::FRAC_2_PI * (1.0 - r2)
+                })
+            }
+            super::kernel::KernelKind::Biweight => {
+                self.band_with(acc0, acc1, j0, buckets, |r2: f64| {
+                    let t = 1.0 - r2;
+                    3.0 / std::f64::consts::PI * t * t
+                })
+            }
+        }
+    }
+
+    /// [`Splat::band`] with the kernel `k(r2)` for r2 < 1 (the caller tests the support).
+    fn band_with(
+        &self,
+        acc0: &mut [[f64; 3]],
+        acc1: &mut [[f64; 6]],
+        j0: usize,
+        buckets: &RowBuckets,
+        k: impl Fn(f64) -> f64 + Copy,
+    ) {
+        let lat = self.lat;
+        let nu = lat.nu;
+        // Rows that carry their own values (a wrapping chart's last row copies the first).
+        let last_row = if self.period_v.is_some() {
+            lat.nv - 2
+        } else {
+            lat.nv - 1
+        };
+        let j1 = (j0 + acc0.len() / nu - 1).min(last_row);
+        if j0 > j1 {
+            return;
+        }
+        let s1_base = self.s1_index[j0 * nu..]
+            .iter()
+            .find(|&&x| x != NO_S1)
+            .copied()
+            .unwrap_or(0);
+        let inv_dv = 1.0 / lat.dv;
+        // Buckets (rows below a sample) that can reach rows j0..=j1.
+        let reach = ceil_i(self.h * inv_dv) + 1;
+        let (b0, b1) = (j0 as i64 - reach, j1 as i64 + reach);
+        let nb = buckets.rows as i64;
+        for bb in b0..=b1 {
+            let (bucket, shift) = match self.period_v {
+                Some(p) => {
+                    let b = bb.rem_euclid(nb);
+                    (b, ((bb - b) / nb) as f64 * p)
+                }
+                None if (0..nb).contains(&bb) => (bb, 0.0),
+                None => continue,
+            };
+            let range = buckets.start[bucket as usize]..buckets.start[bucket as usize + 1];
+            for s in &buckets.samples[range] {
+                let v = s.uv.y + shift;
+                let r0 = ceil_i((v - self.h - lat.min.y) * inv_dv).max(j0 as i64);
+                let r1 = floor_i((v + self.h - lat.min.y) * inv_dv).min(j1 as i64);
+                for j in r0..=r1 {
+                    let j = j as usize;
+                    let row0 = &mut acc0[(j - j0) * nu..(j - j0 + 1) * nu];
+                    let idx = &self.s1_index[j * nu..(j + 1) * nu];
+                    let dv = v - (lat.min.y + j as f64 * lat.dv);
+                    self.row(row0, acc1, idx, s1_base, self.su_rows[j], dv, s, k);
+                }
+            }
+        }
+    }
+
+    /// Splats sample `s` into one row at v-offset `dv` (sample minus row) with scale su.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn row(
+        &self,
+        row0: &mut [[f64; 3]],
+        acc1: &mut [[f64; 6]],
+        idx: &[u32],
+        s1_base: u32,
+        su: f64,
+        dv: f64,
+        s: &Sample,
+        k: impl Fn(f64) -> f64 + Copy,
+    ) {
+        let lat = self.lat;
+        let h = self.h;
+        let rem = h * h - dv * dv;
+        if rem <= 0.0 {
+            return;
+        }
+        let inv_h = 1.0 / h;
+        let b = dv * inv_h;
+        let b2 = b * b;
+        let sa = su * inv_h;
+        // Half-width of the support in chart u; a zero su (pole, apex) reaches the whole row.
+        let w = if su > 0.0 {
+            rem.sqrt() / su
+        } else {
+            f64::INFINITY
+        };
+        let phi = s.phi;
+        let mut add = |i: usize, du: f64| {
+            let a = sa * du;
+            let r2 = a * a + b2;
+            if r2 < 1.0 {
+                let p = phi * k(r2);
+                let acc = &mut row0[i];
+                acc[0] += p.x;
+                acc[1] += p.y;
+                acc[2] += p.z;
+                let x = idx[i];
+                if x != NO_S1 {
+                    let m = &mut acc1[(x - s1_base) as usize];
+                    m[0] += p.x * a;
+                    m[1] += p.y * a;
+                    m[2] += p.z * a;
+                    m[3] += p.x * b;
+                    m[4] += p.y * b;
+                    m[5] += p.z * b;
+                }
+            }
+        };
+        let inv_du = 1.0 / lat.du;
+        match self.period_u {
+            None => {
+                let lo = if w.is_finite() {
+                    ceil_i((s.uv.x - w - lat.min.x) * inv_du).max(0)
+                } else {
+                    0
+                };
+                let hi = if w.is_finite() {
+                    floor_i((s.uv.x + w - lat.min.x) * inv_du).min(lat.nu as i64 - 1)
+                } else {
+                    lat.nu as i64 - 1
+                };
+                let mut du = s.uv.x - (lat.min.x + lo as f64 * lat.du);
+                for i in lo..=hi {
+                    add(i as usize, du);
+                    du -= lat.du;
+                }
+            }
+            Some(p) => {
+                let nuq = lat.nu - 1;
+                let (lo, hi) = if 2.0 * w < p {
+                    (
+                        ceil_i((s.uv.x - w - lat.min.x) * inv_du),
+                        floor_i((s.uv.x + w - lat.min.x) * inv_du),
+                    )
+                } else {
+                    (0, i64::MAX)
+                };
+                if hi == i64::MAX || hi - lo + 1 >= nuq as i64 {
+                    // Every column once, at its nearest image.
+                    for i in 0..nuq {
+                        let du = s.uv.x - (lat.min.x + i as f64 * lat.du);
+                        add(i, du - p * (du / p).round());
+                    }
+                } else {
+                    for ii in lo..=hi {
+                        let i = ii.rem_euclid(nuq as i64) as usize;
+                        add(i, s.uv.x - (lat.min.x + ii as f64 * lat.du));
+                    }
+                }
+            }
+        }
+    }
+}

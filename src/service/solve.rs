@@ -1,0 +1,570 @@
+//! Solving and refining a stored solution: trace a batch, reconstruct and mesh what changed,
+//! publish a new version atomically; and loading a version for rendering.
+//!
+//! What is left out, and reported in [`SolveStats::left_out`]:
+//! - no hit records on surfaces without a diffuse or glossy part (mirrors, glass, black);
+//! - no E grid where rd and td are zero;
+//! - after a refinement, a side whose hits all come from one light and that received no new
+//!   hits is not recomputed: its function file stores the light-independent density
+//!   S = sum rho k / h^2 and E = Phi_i / m_i * S at lookup, exact for any m_i.
+
+use std::path::Path;
+use std::time::Instant;
+
+use glam::{DVec2, DVec3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::pipeline::mesh::{IrradianceMesh, simplify};
+use crate::pipeline::params::{MeshParams, ReconstructParams, TraceParams};
+use crate::pipeline::reconstruct::groups::MemberMap;
+use crate::pipeline::reconstruct::groups::chart_groups_with;
+use crate::pipeline::reconstruct::{ChartGroup, reconstruct_group};
+use crate::pipeline::render::IrradianceField;
+use crate::pipeline::trace::Budget;
+use crate::pipeline::trace::hit::{self, HIT_BYTES, Hit};
+use crate::scene::{Scene, json};
+use crate::storage::hits::StoreError;
+use crate::storage::solution::{GroupEntry, SideEntry, SolutionManifest, SolutionStore};
+
+use super::bench::peak_rss_bytes;
+use super::trace_job::{TraceJobError, TraceReport, open_store, trace_batch};
+
+/// Every parameter of a solution.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SolveParams {
+    /// Particle tracing.
+    pub trace: TraceParams,
+    /// Reconstruction.
+    pub reconstruct: ReconstructParams,
+    /// Meshing.
+    pub mesh: MeshParams,
+}
+
+/// One thing the solution leaves out because the scene does not need it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LeftOut {
+    /// What was left out.
+    pub what: String,
+    /// How many (surfaces, groups or sides).
+    pub count: u64,
+    /// Why.
+    pub reason: String,
+}
+
+/// Wall seconds per phase.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PhaseSeconds {
+    /// Particle tracing (with the BVH build).
+    pub trace: f64,
+    /// Reconstruction.
+    pub reconstruct: f64,
+    /// Meshing (and writing function files).
+    pub mesh: f64,
+    /// Rendering (filled in by the render command).
+    pub render: f64,
+}
+
+/// What a solve or refine did, and the solution it published.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SolveStats {
+    /// Solution version published.
+    pub version: u64,
+    /// Photons emitted in all (sum of m_i).
+    pub photons: u64,
+    /// Photons emitted per light.
+    pub emitted: Vec<u64>,
+    /// Hits stored in all.
+    pub hits: u64,
+    /// Bytes per stored hit.
+    pub bytes_per_hit: usize,
+    /// Wall seconds per phase.
+    pub seconds: PhaseSeconds,
+    /// Dense grid points of the current version.
+    pub grid_points: u64,
+    /// Mesh vertices of the current version.
+    pub mesh_vertices: u64,
+    /// Mesh triangles of the current version.
+    pub mesh_triangles: u64,
+    /// Chart groups, and how many sides were recomputed by this run.
+    pub groups: u64,
+    /// Sides recomputed by this run.
+    pub sides_recomputed: u64,
+    /// Bytes of the stored solution (function files and manifest; hits excluded).
+    pub solution_bytes: u64,
+    /// Bytes of the hit files.
+    pub hit_bytes: u64,
+    /// Peak resident memory of the process, bytes.
+    pub peak_rss_bytes: u64,
+    /// `true` when this run raised one light alone (biases the solution).
+    pub single_light: bool,
+    /// What the scene does not need, with counts.
+    pub left_out: Vec<LeftOut>,
+    /// Warnings (reader, reconstruction notes).
+    pub warnings: Vec<String>,
+}
+
+/// Why a solve failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SolveError {
+    /// Tracing failed.
+    #[error(transparent)]
+    Trace(#[from] TraceJobError),
+    /// Storage failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The folder holds something else.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Traces `budget` more photons into the solution in `dir` (creating it for `scene`), then
+/// reconstructs and meshes every side that changed and publishes the next version.
+///
+/// # Errors
+/// [`SolveError`]; the previous version stays current on any error.
+pub fn solve(
+    scene: &Scene,
+    params: &SolveParams,
+    dir: &Path,
+    budget: Budget,
+    warnings: Vec<String>,
+) -> Result<SolveStats, SolveError> {
+    let store = SolutionStore::open(dir)?;
+    let scene_json = json::to_string(scene);
+    match store.read_scene()? {
+        Some(b) if b != scene_json.as_bytes() => {
+            return Err(SolveError::Invalid(format!(
+                "{} holds the solution of another scene",
+                dir.display()
+            )));
+        }
+        Some(_) => {}
+        None => store.write_scene(scene_json.as_bytes())?,
+    }
+    let previous = store.manifest()?;
+    if let Some(p) = &previous {
+        let stored: SolveParams = serde_json::from_value(p.params.clone())
+            .map_err(|e| SolveError::Invalid(format!("stored parameters unreadable: {e}")))?;
+        if &stored != params {
+            return Err(SolveError::Invalid(
+                "the solution was made with other parameters; refine it with those".into(),
+            ));
+        }
+    }
+    // Phase 1: trace.
+    let t0 = Instant::now();
+    let report: TraceReport = trace_batch(
+        scene,
+        &params.trace,
+        &store.hits_dir(),
+        budget,
+        &mut |_, _| {},
+    )?;
+    let trace_s = t0.elapsed().as_secs_f64();
+    let hits_store = open_store(scene, &params.trace, &store.hits_dir())?;
+    let emitted = hits_store.emitted().to_vec();
+
+    // Which sides to recompute.
+    let groups = chart_groups_with(scene, &params.reconstruct);
+    let version = previous.as_ref().map_or(0, |p| p.version) + 1;
+    let touched: std::collections::HashSet<u32> = report.surfaces_touched.iter().copied().collect();
+    let prev_groups = previous
+        .as_ref()
+        .filter(|p| p.groups.len() == groups.len())
+        .map(|p| p.groups.clone());
+    let needs = |gi: usize, side: usize| -> bool {
+        let Some(pg) = &prev_groups else { return true };
+        let g = &groups[gi];
+        if g.surfaces.iter().any(|s| touched.contains(s)) || pg[gi].surfaces != g.surfaces {
+            return true;
+        }
+        let entry = if side == 0 {
+            &pg[gi].front
+        } else {
+            &pg[gi].back
+        };
+        match entry {
+            None => false,
+            Some(e) => e.light.is_none() && e.emitted_at != emitted,
+        }
+    };
+    let power: Vec<DVec3> = (0..scene.lights.len())
+        .map(|i| scene.light_power(i))
+        .collect();
+
+    // Phase 2: reconstruct the sides that need it, in parallel over groups.
+    let t1 = Instant::now();
+    let jobs: Vec<(usize, bool)> = (0..groups.len())
+        .flat_map(|g| [(g, true), (g, false)])
+        .filter(|&(g, front)| needs(g, if front { 0 } else { 1 }))
+        .filter(|&(g, _)| {
+            groups[g]
+                .surfaces
+                .iter()
+                .any(|&s| scene.material_of(s as usize).has_diffuse())
+        })
+        .collect();
+    let read_err = std::sync::Mutex::new(None);
+    let recon: Vec<(usize, bool, Option<Reconstructed>)> = jobs
+        .par_iter()
+        .map(
+            |&(g, front)| match read_group_hits(scene, &groups[g], &hits_store) {
+                Ok(hits) => (
+                    g,
+                    front,
+                    reconstruct_side(scene, &groups[g], &hits, front, &power, &emitted, params),
+                ),
+                Err(e) => {
+                    *read_err.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+                    (g, front, None)
+                }
+            },
+        )
+        .collect();
+    if let Some(e) = read_err.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        return Err(e.into());
+    }
+    let reconstruct_s = t1.elapsed().as_secs_f64();
+
+    // Phase 3: mesh and write the function files.
+    let t2 = Instant::now();
+    let meshed: Vec<Result<(usize, bool, Option<SideEntry>), StoreError>> = recon
+        .into_par_iter()
+        .map(|(g, front, r)| {
+            let Some(r) = r else {
+                return Ok((g, front, None));
+            };
+            let mut entry = r.entry;
+            if let Some(grid) = r.grid {
+                let (mesh, ms) = simplify(&grid, &params.mesh);
+                let file = format!("g{g:06}-{}-v{version}.mesh", if front { "f" } else { "b" });
+                store.write_mesh(&file, &mesh.to_bytes())?;
+                entry.file = Some(file);
+                entry.grid_points = ms.grid_points as u64;
+                entry.vertices = ms.vertices as u64;
+                entry.triangles = ms.triangles as u64;
+                entry.max_error = ms.max_error;
+                entry.rms_error = ms.rms_error;
+            }
+            Ok((g, front, Some(entry)))
+        })
+        .collect();
+    let mesh_s = t2.elapsed().as_secs_f64();
+
+    // Phase 4: the manifest of the new version (kept sides carried over).
+    let mut entries: Vec<GroupEntry> = groups
+        .iter()
+        .enumerate()
+        .map(|(g, grp)| {
+            let keep = prev_groups.as_ref().map(|p| &p[g]);
+            GroupEntry {
+                surfaces: grp.surfaces.clone(),
+                front: keep.filter(|_| !needs(g, 0)).and_then(|k| k.front.clone()),
+                back: keep.filter(|_| !needs(g, 1)).and_then(|k| k.back.clone()),
+            }
+        })
+        .collect();
+    let mut recomputed = 0;
+    for m in meshed {
+        let (g, front, e) = m?;
+        recomputed += e.is_some() as u64;
+        if front {
+            entries[g].front = e;
+        } else {
+            entries[g].back = e;
+        }
+    }
+    let mut stats = SolveStats {
+        version,
+        photons: emitted.iter().sum(),
+        emitted: emitted.clone(),
+        hits: hits_store.manifest().surfaces.iter().map(|e| e.count).sum(),
+        bytes_per_hit: HIT_BYTES,
+        seconds: PhaseSeconds {
+            trace: trace_s,
+            reconstruct: reconstruct_s,
+            mesh: mesh_s,
+            render: 0.0,
+        },
+        groups: groups.len() as u64,
+        sides_recomputed: recomputed,
+        hit_bytes: hits_store.bytes(),
+        single_light: report.single_light,
+        left_out: left_out(scene, &groups, &entries, &jobs, prev_groups.is_some()),
+        warnings,
+        ..SolveStats::default()
+    };
+    for e in entries.iter().flat_map(|g| [&g.front, &g.back]).flatten() {
+        stats.grid_points += e.grid_points;
+        stats.mesh_vertices += e.vertices;
+        stats.mesh_triangles += e.triangles;
+        if let Some(n) = &e.note {
+            if stats.warnings.len() < 100 {
+                stats.warnings.push(n.clone());
+            }
+        }
+    }
+    let mut manifest = SolutionManifest {
+        format: crate::storage::solution::MANIFEST_VERSION,
+        version,
+        emitted,
+        groups: entries,
+        params: serde_json::to_value(params).unwrap_or_default(),
+        stats: serde_json::Value::Null,
+    };
+    stats.peak_rss_bytes = peak_rss_bytes();
+    manifest.stats = serde_json::to_value(&stats).unwrap_or_default();
+    store.publish(&manifest)?;
+    stats.solution_bytes = store.solution_bytes();
+    Ok(stats)
+}
+
+/// A reconstructed side before meshing.
+struct Reconstructed {
+    grid: Option<crate::pipeline::grid::Grid>,
+    entry: SideEntry,
+}
+
+/// Reads and decodes the committed hits of every member of `group`, each member's records
+/// sorted bytewise first so that the estimate does not depend on the order batches laid
+/// them down in (identical hit sets give bit-identical grids).
+fn read_group_hits(
+    scene: &Scene,
+    group: &ChartGroup,
+    store: &crate::storage::hits::HitStore,
+) -> Result<Vec<(u32, Vec<Hit>)>, StoreError> {
+    let mut out = Vec::with_capacity(group.surfaces.len());
+    for &s in &group.surfaces {
+        let bytes = store.read(s)?;
+        let mut recs: Vec<[u8; HIT_BYTES]> = bytes
+            .chunks_exact(HIT_BYTES)
+            .map(|c| c.try_into().unwrap_or([0; HIT_BYTES]))
+            .collect();
+        recs.sort_unstable();
+        let bounds = scene.surfaces[s as usize].shape.chart_bounds();
+        out.push((s, recs.iter().map(|r| hit::decode(r, &bounds)).collect()));
+    }
+    Ok(out)
+}
+
+/// Reconstructs one side: with the light-independent density when one light made every hit.
+fn reconstruct_side(
+    scene: &Scene,
+    group: &ChartGroup,
+    hits: &[(u32, Vec<Hit>)],
+    front: bool,
+    power: &[DVec3],
+    emitted: &[u64],
+    params: &SolveParams,
+) -> Option<Reconstructed> {
+    let mut lights = hits
+        .iter()
+        .flat_map(|(_, h)| h.iter())
+        .filter(|h| h.front() == front)
+        .map(|h| h.light);
+    let first = lights.next()?;
+    let single = lights.all(|l| l == first);
+    let ppp: Vec<DVec3> = (0..power.len())
+        .map(|i| {
+            if single {
+                if i as u32 == first {
+                    DVec3::ONE
+                } else {
+                    DVec3::ZERO
+                }
+            } else {
+                // Guard: a light with hits has emitted at least one photon.
+                power[i] / emitted[i].max(1) as f64
+            }
+        })
+        .collect();
+    let r = reconstruct_group(scene, group, hits, front, &ppp, &params.reconstruct);
+    Some(Reconstructed {
+        entry: SideEntry {
+            file: None,
+            mean: r.mean_irradiance.to_array(),
+            note: r.note.clone(),
+            hits: r.hits_used as u64,
+            h: r.h,
+            d: r.d,
+            grid_points: 0,
+            vertices: 0,
+            triangles: 0,
+            max_error: 0.0,
+            rms_error: 0.0,
+            light: single.then_some(first),
+            emitted_at: emitted.to_vec(),
+        },
+        grid: r.grid,
+    })
+}
+
+fn left_out(
+    scene: &Scene,
+    groups: &[ChartGroup],
+    entries: &[GroupEntry],
+    jobs: &[(usize, bool)],
+    refinement: bool,
+) -> Vec<LeftOut> {
+    let no_hits = scene
+        .materials
+        .iter()
+        .enumerate()
+        .filter(|(_, m)| !(m.has_diffuse() || m.has_glossy()))
+        .map(|(i, _)| {
+            scene
+                .surfaces
+                .iter()
+                .filter(|s| s.material as usize == i)
+                .count() as u64
+        })
+        .sum();
+    let no_e = groups
+        .iter()
+        .filter(|g| {
+            g.surfaces
+                .iter()
+                .all(|&s| !scene.material_of(s as usize).has_diffuse())
+        })
+        .count() as u64;
+    let mut out = vec![
+        LeftOut {
+            what: "hit records on surfaces without a diffuse or glossy part".into(),
+            count: no_hits,
+            reason: "mirrors, glass and black surfaces are rendered by recursive rays or not at all: their hits would never be read".into(),
+        },
+        LeftOut {
+            what: "irradiance grids on chart groups whose materials have no rd or td".into(),
+            count: no_e,
+            reason: "nothing diffuse reads E there".into(),
+        },
+        LeftOut {
+            what: "directional irradiance grids".into(),
+            count: scene
+                .surfaces
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| !scene.material_of(*i).has_glossy())
+                .count() as u64,
+            reason: "surfaces without a glossy part need no D(u,v,theta,psi)".into(),
+        },
+    ];
+    if refinement {
+        let sides = entries
+            .iter()
+            .flat_map(|g| [&g.front, &g.back])
+            .flatten()
+            .count();
+        out.push(LeftOut {
+            what: "sides not reconstructed again after this refinement".into(),
+            count: sides.saturating_sub(jobs.len()) as u64,
+            reason: "no new hits, and every hit from one light: the stored density is exact for the new photon counts".into(),
+        });
+    }
+    out
+}
+
+/// A published solution version, loaded for rendering.
+pub struct Solution {
+    /// The scene.
+    pub scene: Scene,
+    /// The manifest of the loaded version.
+    pub manifest: SolutionManifest,
+    /// Per surface: its group's index, and the map of its chart into the group chart.
+    surface_map: Vec<Option<(usize, MemberMap)>>,
+    /// Per group, front and back.
+    sides: Vec<[Option<LoadedSide>; 2]>,
+}
+
+struct LoadedSide {
+    mesh: Option<IrradianceMesh>,
+    mean: DVec3,
+    /// Multiplies stored values into irradiance: Phi_i / m_i for a single-light side, 1
+    /// otherwise.
+    scale: DVec3,
+}
+
+impl Solution {
+    /// Loads the current version of the solution in `dir`.
+    ///
+    /// # Errors
+    /// [`SolveError::Invalid`] before the first version; storage errors for damaged files.
+    pub fn open(dir: &Path) -> Result<Solution, SolveError> {
+        let store = SolutionStore::open(dir)?;
+        let scene_json = store
+            .read_scene()?
+            .ok_or_else(|| SolveError::Invalid(format!("{} holds no solution", dir.display())))?;
+        let scene = json::read_bytes("scene.json", &scene_json)
+            .map_err(|e| SolveError::Invalid(e.to_string()))?
+            .scene;
+        let manifest = store.manifest()?.ok_or_else(|| {
+            SolveError::Invalid(format!("{} has no complete version yet", dir.display()))
+        })?;
+        let params: SolveParams = serde_json::from_value(manifest.params.clone())
+            .map_err(|e| SolveError::Invalid(format!("stored parameters unreadable: {e}")))?;
+        let groups = chart_groups_with(&scene, &params.reconstruct);
+        if groups.len() != manifest.groups.len() {
+            return Err(SolveError::Invalid(
+                "the manifest's groups do not match the scene".into(),
+            ));
+        }
+        let mut surface_map = vec![None; scene.surfaces.len()];
+        for (gi, g) in groups.iter().enumerate() {
+            for m in g.member_maps(&scene) {
+                surface_map[m.surface as usize] = Some((gi, m));
+            }
+        }
+        let power: Vec<DVec3> = (0..scene.lights.len())
+            .map(|i| scene.light_power(i))
+            .collect();
+        let mut sides = Vec::with_capacity(groups.len());
+        for e in &manifest.groups {
+            let mut pair: [Option<LoadedSide>; 2] = [None, None];
+            for (k, side) in [&e.front, &e.back].into_iter().enumerate() {
+                let Some(side) = side else { continue };
+                let mesh = match &side.file {
+                    Some(f) => Some(
+                        IrradianceMesh::from_bytes(&store.read_mesh(f)?)
+                            .map_err(|e| SolveError::Invalid(format!("{f}: {e}")))?,
+                    ),
+                    None => None,
+                };
+                let scale = match side.light {
+                    // Guard: m_i >= 1 whenever the side has hits of light i.
+                    Some(i) => power[i as usize] / manifest.emitted[i as usize].max(1) as f64,
+                    None => DVec3::ONE,
+                };
+                pair[k] = Some(LoadedSide {
+                    mesh,
+                    mean: DVec3::from_array(side.mean),
+                    scale,
+                });
+            }
+            sides.push(pair);
+        }
+        Ok(Solution {
+            scene,
+            manifest,
+            surface_map,
+            sides,
+        })
+    }
+}
+
+impl IrradianceField for Solution {
+    fn irradiance(&self, surface: u32, front: bool, uv: DVec2, _p: DVec3) -> DVec3 {
+        let Some((g, map)) = &self.surface_map[surface as usize] else {
+            return DVec3::ZERO;
+        };
+        let Some(side) = &self.sides[*g][if front { 0 } else { 1 }] else {
+            return DVec3::ZERO;
+        };
+        let v = match &side.mesh {
+            Some(m) => m.lookup(map.to_group(uv)),
+            None => side.mean,
+        };
+        (v * side.scale).max(DVec3::ZERO)
+    }
+}

@@ -1,0 +1,235 @@
+//! A stored solution: a folder with the scene, its hit store, one function file per
+//! (chart group, side) and a manifest that says which files make the current version.
+//!
+//! ```text
+//! DIR/scene.json        the scene, native JSON (so a solution renders without its source)
+//! DIR/solution.json     the manifest (this file's `SolutionManifest`), replaced atomically
+//! DIR/hits/             the hit store (storage::hits)
+//! DIR/meshes/*.mesh     function files, named by group, side and the version that wrote them
+//! ```
+//!
+//! Publishing a version writes the new function files (each atomically, under names no
+//! earlier version used), then replaces the manifest atomically, then deletes files no longer
+//! referenced. A crash at any point leaves the previous version complete and servable.
+
+use std::collections::HashSet;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::atomic::write_atomic;
+use super::hits::StoreError;
+
+/// Current manifest format version.
+pub const MANIFEST_VERSION: u32 = 1;
+const MANIFEST: &str = "solution.json";
+
+/// One side of one chart group in the manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SideEntry {
+    /// Function file name under `meshes/`; `None` when there were too few hits for a grid
+    /// (then `mean` stands for the whole side).
+    pub file: Option<String>,
+    /// Mean value over the side (same units as the file's values), the stand-in without a
+    /// grid.
+    pub mean: [f64; 3],
+    /// Why there is no grid, or what reconstruction adjusted.
+    pub note: Option<String>,
+    /// Hits the grid was reconstructed from.
+    pub hits: u64,
+    /// Kernel width h, metres.
+    pub h: f64,
+    /// Grid spacing d, metres.
+    pub d: f64,
+    /// Dense grid points.
+    pub grid_points: u64,
+    /// Mesh vertices.
+    pub vertices: u64,
+    /// Mesh triangles.
+    pub triangles: u64,
+    /// Largest and RMS meshing error, relative to the grid's maximum.
+    pub max_error: f64,
+    /// RMS meshing error, relative to the grid's maximum.
+    pub rms_error: f64,
+    /// When `Some(i)`, every hit came from light i and the file stores the light-independent
+    /// density S = sum rho k / h^2 (per photon emitted): E = Phi_i / m_i * S at lookup, so
+    /// more photons elsewhere never require recomputing it. `None`: the file stores E for
+    /// the emitted counts `emitted_at`.
+    pub light: Option<u32>,
+    /// Photons emitted per light when the file was computed.
+    pub emitted_at: Vec<u64>,
+}
+
+/// One chart group: its member surfaces and, per side, the stored grid (if any).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GroupEntry {
+    /// Member surface indices.
+    pub surfaces: Vec<u32>,
+    /// Front side, `None` when it has no grid (no hits, or not needed).
+    pub front: Option<SideEntry>,
+    /// Back side.
+    pub back: Option<SideEntry>,
+}
+
+/// The manifest of a solution.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SolutionManifest {
+    /// Format version.
+    pub format: u32,
+    /// Solution version: 0 before the first complete solution, +1 per publication.
+    pub version: u64,
+    /// Photons emitted per light in this version.
+    pub emitted: Vec<u64>,
+    /// Chart groups in a fixed order.
+    pub groups: Vec<GroupEntry>,
+    /// Parameters used (opaque JSON; the service checks them).
+    pub params: serde_json::Value,
+    /// Statistics of the run that published this version (opaque JSON).
+    pub stats: serde_json::Value,
+}
+
+/// A solution folder.
+pub struct SolutionStore {
+    dir: PathBuf,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
+    move |source| StoreError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+impl SolutionStore {
+    /// Opens (creating) the folder `dir`.
+    ///
+    /// # Errors
+    /// I/O errors creating it.
+    pub fn open(dir: &Path) -> Result<SolutionStore, StoreError> {
+        fs::create_dir_all(dir.join("meshes")).map_err(io(dir))?;
+        Ok(SolutionStore {
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// The folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The hit store's folder.
+    pub fn hits_dir(&self) -> PathBuf {
+        self.dir.join("hits")
+    }
+
+    /// The stored scene JSON, if any.
+    ///
+    /// # Errors
+    /// I/O errors other than absence.
+    pub fn read_scene(&self) -> Result<Option<Vec<u8>>, StoreError> {
+        let p = self.dir.join("scene.json");
+        match fs::read(&p) {
+            Ok(b) => Ok(Some(b)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(io(&p)(e)),
+        }
+    }
+
+    /// Stores the scene JSON (atomically).
+    ///
+    /// # Errors
+    /// I/O errors.
+    pub fn write_scene(&self, json: &[u8]) -> Result<(), StoreError> {
+        let p = self.dir.join("scene.json");
+        write_atomic(&p, json).map_err(io(&p))
+    }
+
+    /// The current manifest, or `None` before the first publication.
+    ///
+    /// # Errors
+    /// I/O errors; [`StoreError::Corrupt`] for an unreadable manifest.
+    pub fn manifest(&self) -> Result<Option<SolutionManifest>, StoreError> {
+        let p = self.dir.join(MANIFEST);
+        let bytes = match fs::read(&p) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(io(&p)(e)),
+        };
+        let m: SolutionManifest =
+            serde_json::from_slice(&bytes).map_err(|e| StoreError::Corrupt {
+                path: p.display().to_string(),
+                message: format!("unreadable manifest: {e}"),
+            })?;
+        if m.format != MANIFEST_VERSION {
+            return Err(StoreError::Corrupt {
+                path: p.display().to_string(),
+                message: format!(
+                    "manifest format {} (this build reads {MANIFEST_VERSION})",
+                    m.format
+                ),
+            });
+        }
+        Ok(Some(m))
+    }
+
+    /// Writes one function file (atomically) under `meshes/`.
+    ///
+    /// # Errors
+    /// I/O errors.
+    pub fn write_mesh(&self, file: &str, bytes: &[u8]) -> Result<(), StoreError> {
+        let p = self.dir.join("meshes").join(file);
+        write_atomic(&p, bytes).map_err(io(&p))
+    }
+
+    /// Reads one function file.
+    ///
+    /// # Errors
+    /// I/O errors.
+    pub fn read_mesh(&self, file: &str) -> Result<Vec<u8>, StoreError> {
+        let p = self.dir.join("meshes").join(file);
+        fs::read(&p).map_err(io(&p))
+    }
+
+    /// Publishes `manifest` (its function files must be written already), then deletes the
+    /// function files it no longer references.
+    ///
+    /// # Errors
+    /// I/O errors; the previous version stays current when the manifest write fails.
+    pub fn publish(&self, manifest: &SolutionManifest) -> Result<(), StoreError> {
+        let p = self.dir.join(MANIFEST);
+        let bytes = serde_json::to_vec_pretty(manifest).map_err(|e| StoreError::Corrupt {
+            path: p.display().to_string(),
+            message: e.to_string(),
+        })?;
+        write_atomic(&p, &bytes).map_err(io(&p))?;
+        let keep: HashSet<&str> = manifest
+            .groups
+            .iter()
+            .flat_map(|g| [&g.front, &g.back])
+            .flatten()
+            .filter_map(|s| s.file.as_deref())
+            .collect();
+        if let Ok(entries) = fs::read_dir(self.dir.join("meshes")) {
+            for e in entries.flatten() {
+                let name = e.file_name();
+                let name = name.to_string_lossy();
+                if name.ends_with(".mesh") && !keep.contains(name.as_ref()) {
+                    let _ = fs::remove_file(e.path());
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Bytes of the stored solution: function files plus the manifest (hits excluded).
+    pub fn solution_bytes(&self) -> u64 {
+        let mut total = fs::metadata(self.dir.join(MANIFEST)).map_or(0, |m| m.len());
+        if let Ok(entries) = fs::read_dir(self.dir.join("meshes")) {
+            for e in entries.flatten() {
+                total += e.metadata().map_or(0, |m| m.len());
+            }
+        }
+        total
+    }
+}
