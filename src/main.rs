@@ -395,8 +395,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Compare { image, reference } => {
             let read = |p: &PathBuf| -> anyhow::Result<photonstore::pipeline::render::Image> {
                 let b = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
-                Ok(photonstore::pipeline::render::Image::from_exr(&b)
-                    .with_context(|| format!("decoding {}", p.display()))?)
+                photonstore::pipeline::render::Image::from_exr(&b)
+                    .with_context(|| format!("decoding {}", p.display()))
             };
             let (a, r) = (read(&image)?, read(&reference)?);
             let rel = photonstore::pipeline::render::image::relative_rmse(&a, &r)

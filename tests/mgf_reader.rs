@@ -442,7 +442,12 @@ fn scene8_unnamed_materials_are_snapshots() {
         8,
         "eight bare 'm' contexts, all different"
     );
-    assert!(s.materials.iter().all(|m| m.name == "(unnamed)"));
+    // Unnamed snapshots share a name in the file; the scene makes names unique.
+    assert!(
+        s.materials
+            .iter()
+            .all(|m| m.name == "(unnamed)" || m.name.starts_with("(unnamed)#"))
+    );
     let emitters: Vec<_> = s.materials.iter().filter(|m| m.is_emitter()).collect();
     assert_eq!(emitters.len(), 1);
     assert!(!emitters[0].two_sided);

@@ -129,48 +129,94 @@ impl MeshParams {
 
 /// Parameters of the reconstruction phase: kernel width, grid spacing, border correction
 /// and the grouping of coplanar polygons (PAPER-NOTES.md formulas 2 and 6).
+///
+/// The defaults were measured (`cargo test --release --test reconstruct -- --ignored
+/// --nocapture measure_`), at 1e6 photons:
+///
+/// **C1** (RMS of the relative error of E at the grid points, C2 = C1/2; "bright": where E
+/// exceeds half its peak; Cornell, with C2 = C1/3: relative RMSE of the rendered image of
+/// `../shared/scenes/cornell-box/cornell.mgf` against the Mitsuba reference
+/// `../shared/refs/cornell_cam1.exr`, 16 spp, meshing and render noise included):
+///
+/// | C1 | point light 1 m over 4x4 m: all / bright | 0.2 m lamp 0.5 m over 4x4 m: all / bright | spot on 1 m square (flat E): all | Cornell image |
+/// |---|---|---|---|---|
+/// | 14 | 7.10% / 2.67% | 16.1% / 1.43% | 4.84% | 0.0535 |
+/// | 20 | 5.35% / 2.02% | 12.0% / 1.31% | 3.47% | 0.0496 |
+/// | 28 | 4.25% / 1.89% | 9.26% / 1.89% | 2.58% | **0.0486** |
+/// | 40 (paper) | 3.62% / 2.58% | 7.31% / 3.51% | 1.84% | 0.0506 |
+/// | 56 | 4.14% / 4.37% | 6.65% / 5.97% | 1.38% | 0.0557 |
+///
+/// Small C1 is noisy (the dim far parts of the planes), large C1 blurs the peaks (the
+/// lamp's peak is 3% low at C1 = 40, 5% at 56) and the Cornell box's shadows and corners.
+/// C1 = 28 (about 2500 hits per kernel) is the best image and the best sum of the bright
+/// errors; the paper's 40 wins only where E is flat.
+///
+/// **C2** at C1 = 40 (the lamp's bright region; the grid's own error is 3.5%):
+/// bilinear interpolation between grid points adds 2.5% RMS at d = h/2 (C2 = C1/2, the
+/// paper's), 1.6% at h/3, 1.0% at h/5; the Cornell image is 0.0490 at h/2, 0.0486 at h/3
+/// and h/5. Default h/3: the grid costs 2.25x the points of h/2 and about 28 points per hit.
+///
+/// **Border** (C1 = 40, C2 = C1/2; the band within h of the sides of a 1 m square; mean
+/// relative error, then RMS; uniform: synthetic E = 1, 4 seeds; point: a point light 0.5 m
+/// over the square's centre, E at the corners 19% of the peak, 2 seeds):
+///
+/// | correction | uniform corner | uniform edge | point corner | point edge | Cornell image (C1 = 28) |
+/// |---|---|---|---|---|---|
+/// | none | -53% / 56% | -31% / 37% | -34% / 41% | -19% / 27% | 0.0774 |
+/// | paper (per-hit scaling) | -39% / 44% | -22% / 29% | -21% / 30% | -11% / 20% | 0.0635 |
+/// | renormalise | +0.1% / 3.1% | -0.2% / 2.0% | +7.9% / 9.5% | +4.3% / 6.5% | 0.0492 |
+/// | local linear, no cap | -0.5% / 5.7% | -0.1% / 3.2% | +2.2% / 5.5% | +0.3% / 3.7% | 0.0487 |
+/// | local linear, cap 2 (default) | -0.1% / 4.0% | -0.2% / 2.5% | +4.7% / 6.8% | +1.6% / 4.0% | 0.0486 |
+///
+/// (interior: 1.6% RMS for every correction). The cap trades a little of local linear's
+/// slope correction at corners for half its variance there; at C1 = 20 it lowers the corner
+/// RMS from 11% to 7% (uniform) and from 15% to 8% (point).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ReconstructParams {
     /// C1 of formula 6: kernel width `h = C1 sqrt(A / n)` on a surface (or coplanar group)
     /// of area A with n hits on the side reconstructed. The kernel then holds about
     /// `pi C1^2` hits and the interior relative noise is about `sqrt(R(k)) / C1`
-    /// (0.65 / C1 for Epanechnikov). Default: see [`ReconstructParams::default`].
+    /// (0.65 / C1 for Epanechnikov). Default 28, measured (table above; the paper's range is
+    /// 30..50).
     pub c1: f64,
     /// C2 of formula 6: grid spacing `d = C2 sqrt(A / n)`. Applied as `d = h C2 / C1`, so
-    /// that the grid resolves the kernel by the same ratio when h is capped. Default C1/2,
-    /// the paper's upper end (C2 = C1/5..C1/2): d = h/2 keeps bilinear interpolation error
-    /// of the kernel-smoothed E below a tenth of its noise.
+    /// that the grid resolves the kernel by the same ratio when h is capped. Default C1/3
+    /// (within the paper's C1/5..C1/2; measured above).
     pub c2: f64,
-    /// The kernel k (default Epanechnikov, the paper's).
+    /// The kernel k (default Epanechnikov, the paper's; the biweight at C1 = 32 renders the
+    /// Cornell box equally, 0.0486).
     pub kernel: crate::pipeline::reconstruct::kernel::KernelKind,
-    /// How kernels cut by the surface's border are corrected (default local linear).
+    /// How kernels cut by the surface's border are corrected (default local linear,
+    /// measured above).
     pub border: crate::pipeline::reconstruct::border::BorderCorrection,
     /// Local linear border correction: largest variance of a border estimate, as a multiple
     /// of the renormalised estimate's there; the linear weight is shrunk toward
-    /// renormalisation beyond it (infinite: pure local linear; 1: pure renormalisation).
-    /// Default: see [`ReconstructParams::default`].
+    /// renormalisation beyond it (1: pure renormalisation; 1e9: pure local linear). Finite,
+    /// so that the parameters round-trip through JSON. Default 2 (measured above).
     pub border_variance_cap: f64,
     /// Cap on h as a fraction of the surface's size: for polygons the inradius-like width
     /// `2 A / perimeter` (the inradius of any polygon with an incircle: half the side of a
     /// square), for curved surfaces the smaller of the radius and the non-periodic extent.
-    /// Default 0.5: a kernel never spans more than the surface's width, so a small surface
-    /// with few hits keeps at least a 2-kernel-wide variation.
+    /// Default 0.5 (not measured): a kernel never spans more than the surface's width, so a
+    /// small surface with few hits keeps a variation across it instead of one blurred level.
     pub max_h_fraction: f64,
     /// Fewest hits on the side for a grid; below it [`crate::pipeline::reconstruct`]
-    /// returns no grid and a note. Default 100: the mean irradiance of 100 hits is already
-    /// 10% noisy, so any spatial variation would be noise.
+    /// returns no grid and a note (and the mean irradiance). Default 100: the mean of 100
+    /// hits is already 10% noisy, so any spatial variation would be noise.
     pub min_hits: usize,
     /// Most grid points per surface; a finer grid is coarsened (d grows, and h with it so
-    /// that h >= 2 d). Default 262144 (512 x 512, 2.4 MB of accumulators per row band).
+    /// that h >= 2 d). Default 262144 (512 x 512: 6 MB of f64 sums).
     pub max_grid_points: usize,
     /// Fewest grid points per side (default 3: a grid has a centre line).
     pub min_grid_points: usize,
-    /// Quadrature samples per kernel radius for the kernel moments of border grid points
-    /// (default 16: a straight edge's kernel mass is then exact to 0.1%).
+    /// Sub-cells per kernel radius for the kernel moments of border grid points (default
+    /// 16, at most 16 per grid cell; curved charts integrate 8x this many rows per radius).
+    /// Sub-cells carry their exact covered fraction, so a straight edge at any position and
+    /// angle gives the half-disc mass to 0.1%.
     pub quadrature: u32,
     /// Coplanar grouping: largest angle between two polygons' normals, radians (default
-    /// 1e-6).
+    /// 1e-6; on the Graz office 1e-6 to 1e-2 give 12053 to 11979 groups).
     pub group_angle_tol: f64,
     /// Coplanar grouping: largest distance between planes, and the tolerance of shared
     /// edges and overlaps, as a fraction of the scene's bounding-box diagonal (default 1e-6).
@@ -178,11 +224,11 @@ pub struct ReconstructParams {
 }
 
 impl Default for ReconstructParams {
-    /// Defaults (measured: see the fields and `tests/reconstruct.rs`).
+    /// The measured defaults of the table above.
     fn default() -> Self {
         ReconstructParams {
-            c1: 20.0,
-            c2: 10.0,
+            c1: 28.0,
+            c2: 28.0 / 3.0,
             kernel: crate::pipeline::reconstruct::kernel::KernelKind::Epanechnikov,
             border: crate::pipeline::reconstruct::border::BorderCorrection::LocalLinear,
             border_variance_cap: 2.0,
@@ -213,8 +259,9 @@ impl ReconstructParams {
         positive("c1", self.c1)?;
         positive("c2", self.c2)?;
         positive("max_h_fraction", self.max_h_fraction)?;
-        if !(self.border_variance_cap >= 1.0) {
-            return Err("border_variance_cap must be >= 1 (infinity allowed)".into());
+        // Finite, so that the parameters round-trip through JSON (use 1e9 for no cap).
+        if !self.border_variance_cap.is_finite() || self.border_variance_cap < 1.0 {
+            return Err("border_variance_cap must be finite and >= 1 (1e9: no cap)".into());
         }
         if !(self.group_angle_tol.is_finite() && self.group_angle_tol >= 0.0) {
             return Err("group_angle_tol must be finite and >= 0".into());

@@ -230,7 +230,7 @@ pub fn solve(
 
     // Phase 3: mesh and write the function files.
     let t2 = Instant::now();
-    let meshed: Vec<Result<(usize, bool, Option<SideEntry>), StoreError>> = recon
+    let meshed: Vec<MeshedSide> = recon
         .into_par_iter()
         .map(|(g, front, r)| {
             let Some(r) = r else {
@@ -300,10 +300,10 @@ pub fn solve(
         stats.grid_points += e.grid_points;
         stats.mesh_vertices += e.vertices;
         stats.mesh_triangles += e.triangles;
-        if let Some(n) = &e.note {
-            if stats.warnings.len() < 100 {
-                stats.warnings.push(n.clone());
-            }
+        if let Some(n) = &e.note
+            && stats.warnings.len() < 100
+        {
+            stats.warnings.push(n.clone());
         }
     }
     let mut manifest = SolutionManifest {
@@ -320,6 +320,9 @@ pub fn solve(
     stats.solution_bytes = store.solution_bytes();
     Ok(stats)
 }
+
+/// One side after meshing: (group, front, its manifest entry).
+type MeshedSide = Result<(usize, bool, Option<SideEntry>), StoreError>;
 
 /// A reconstructed side before meshing.
 struct Reconstructed {

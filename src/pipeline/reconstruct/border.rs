@@ -26,12 +26,14 @@
 //!
 //! The moments of a grid point whose support is wholly on a flat surface are the full
 //! kernel's (1, 0, mu2 I): no work. Others are integrated numerically over a sub-sampled
-//! mask of the surface: each grid cell crossed by a polygon edge carries an s x s bit mask
-//! of its cell-centred sub-samples (so edges along grid lines fall exactly between
-//! samples), and sums over the mask are divided by the same sums over the whole support,
-//! which cancels the quadrature's own error to first order. Curved charts wrap in u, so
-//! their moments depend on the row alone (they include the chart's area element su(v),
-//! which also corrects the metric's distortion near poles and apexes).
+//! mask of the surface: each grid cell crossed by a polygon edge carries the exactly covered
+//! fraction of each of its s x s sub-cells (so an edge at any position and angle cuts the
+//! right mass, to 0.1% of the half-disc's), wholly covered cells add precomputed per-offset
+//! sums, and all sums are divided by the same quadrature over the whole support, which
+//! cancels the quadrature's own error to first order. Curved charts wrap in u, so their
+//! moments depend on the row alone: exact across u (the kernels are polynomials), a
+//! midpoint rule along v cut exactly at the chart's ends, with the chart's area element
+//! su(v), which also corrects the metric's distortion near poles and apexes.
 //!
 //! Grid points off the surface (and the rare on-surface point whose support holds less
 //! than [`MIN_MASS`] of the kernel) take the value of the nearest valid point (multi-source
@@ -149,7 +151,7 @@ impl Moments {
                 (self.m0 >= MIN_MASS).then_some((DVec2::ZERO, self.m0))
             }
             BorderCorrection::LocalLinear => {
-                if !(self.m0 >= MIN_MASS) {
+                if self.m0.is_nan() || self.m0 < MIN_MASS {
                     return None;
                 }
                 let [a, b, d] = self.m2;
@@ -157,7 +159,7 @@ impl Moments {
                 let tr = a + d;
                 // Guard: invert M2 only when well conditioned (det > 1e-4 tr^2: the smaller
                 // eigenvalue is above 1e-4 of the larger).
-                if !(det > 1e-4 * tr * tr) {
+                if det.is_nan() || det <= 1e-4 * tr * tr {
                     return Some((DVec2::ZERO, self.m0));
                 }
                 let c =
@@ -176,7 +178,7 @@ impl Moments {
     /// positive).
     fn variance(&self, c: DVec2) -> f64 {
         let den = self.m0 - c.dot(self.m1);
-        if !(den > 0.0) {
+        if den.is_nan() || den <= 0.0 {
             return f64::INFINITY;
         }
         let k2c = DVec2::new(
@@ -232,25 +234,38 @@ const IN: u8 = 1;
 const MIXED: u8 = 2;
 
 /// The surface's mask over the grid's cells: each cell wholly on the surface, wholly off it,
-/// or crossed by an edge, the latter with an s x s bit mask of cell-centred sub-samples.
+/// or crossed by an edge; the latter carry the covered fraction of each of their s x s
+/// sub-cells, exact for straight edges up to second order: each sub-cell row is split at the
+/// polygon vertices inside it, and the covered length of each piece is measured exactly at
+/// the piece's mid-height (the inside spans are linear in y between vertices).
 pub(crate) struct CellMask {
     ncu: usize,
     ncv: usize,
-    /// Sub-samples per cell side (<= 8, so a mask fits a u64).
+    /// Sub-cells per cell side.
     pub s: usize,
     state: Vec<u8>,
-    bits: Vec<u64>,
+    /// Per cell: offset of its s*s coverage fractions in `cover` (mixed cells only).
+    offset: Vec<u32>,
+    cover: Vec<f32>,
+}
+
+/// What [`CellMask::cell`] reports.
+pub(crate) enum Cell<'a> {
+    Out,
+    In,
+    Mixed(&'a [f32]),
 }
 
 impl CellMask {
     /// Rasterises the polygon region of `domain` over the cells of `lat`.
     pub fn build(domain: &Domain, lat: &Lattice, s: usize) -> CellMask {
-        let s = s.clamp(1, 8);
+        let s = s.clamp(1, 16);
         let (ncu, ncv) = (lat.nu - 1, lat.nv - 1);
         let mut state = vec![OUT; ncu * ncv];
+        let edges = domain.edges();
         // Cells touched by an edge (with a margin of 1e-9 of a cell) are mixed.
         let (eu, ev) = (1e-9 * lat.du, 1e-9 * lat.dv);
-        for [a, b] in domain.edges() {
+        for [a, b] in &edges {
             let (ylo, yhi) = (a.y.min(b.y), a.y.max(b.y));
             let cj0 = (((ylo - ev - lat.min.y) / lat.dv).floor().max(0.0)) as usize;
             let cj1 = (((yhi + ev - lat.min.y) / lat.dv).floor() as i64).min(ncv as i64 - 1);
@@ -275,56 +290,79 @@ impl CellMask {
                 }
             }
         }
-        // Classify the other cells by their centres, and sample the mixed ones.
-        let rows: Vec<(Vec<u8>, Vec<u64>)> = (0..ncv)
+        // Vertex heights, where the inside spans change slope.
+        let mut ys: Vec<f64> = edges.iter().map(|e| e[0].y).collect();
+        ys.sort_by(f64::total_cmp);
+        ys.dedup();
+        // Classify the other cells by their centres, and measure the mixed ones.
+        let rows: Vec<(Vec<u8>, Vec<f32>)> = (0..ncv)
             .into_par_iter()
             .map(|cj| {
                 let mut st = state[cj * ncu..(cj + 1) * ncu].to_vec();
-                let mut bits = vec![0u64; ncu];
                 let mut spans = Vec::new();
                 domain.spans(lat.min.y + (cj as f64 + 0.5) * lat.dv, &mut spans);
                 for (ci, c) in st.iter_mut().enumerate() {
                     if *c != MIXED {
                         let x = lat.min.x + (ci as f64 + 0.5) * lat.du;
                         *c = if in_spans(&spans, x) { IN } else { OUT };
-                        if *c == IN {
-                            bits[ci] = u64::MAX;
-                        }
                     }
                 }
-                if st.contains(&MIXED) {
-                    for b in 0..s {
-                        let y = lat.min.y + (cj as f64 + (b as f64 + 0.5) / s as f64) * lat.dv;
-                        domain.spans(y, &mut spans);
-                        for ci in 0..ncu {
-                            if st[ci] != MIXED {
-                                continue;
-                            }
+                let mixed: Vec<usize> = (0..ncu).filter(|&ci| st[ci] == MIXED).collect();
+                let mut cover = vec![0f32; mixed.len() * s * s];
+                if mixed.is_empty() {
+                    return (st, cover);
+                }
+                let (sy, sx) = (lat.dv / s as f64, lat.du / s as f64);
+                let mut cuts = Vec::new();
+                for b in 0..s {
+                    let ya = lat.min.y + cj as f64 * lat.dv + b as f64 * sy;
+                    let yb = ya + sy;
+                    // Pieces of the sub-row between vertex heights.
+                    let k0 = ys.partition_point(|&y| y <= ya);
+                    let k1 = ys.partition_point(|&y| y < yb);
+                    cuts.clear();
+                    cuts.push(ya);
+                    cuts.extend_from_slice(&ys[k0..k1]);
+                    cuts.push(yb);
+                    for w in cuts.windows(2) {
+                        let weight = (w[1] - w[0]) / sy;
+                        if weight <= 0.0 {
+                            continue;
+                        }
+                        domain.spans(0.5 * (w[0] + w[1]), &mut spans);
+                        for (m, &ci) in mixed.iter().enumerate() {
                             for a in 0..s {
-                                let x =
-                                    lat.min.x + (ci as f64 + (a as f64 + 0.5) / s as f64) * lat.du;
-                                if in_spans(&spans, x) {
-                                    bits[ci] |= 1u64 << (b * s + a);
-                                }
+                                let xa = lat.min.x + ci as f64 * lat.du + a as f64 * sx;
+                                let len = overlap(&spans, xa, xa + sx);
+                                cover[(m * s + b) * s + a] += (weight * len / sx) as f32;
                             }
                         }
                     }
                 }
-                (st, bits)
+                (st, cover)
             })
             .collect();
         let mut state = Vec::with_capacity(ncu * ncv);
-        let mut bits = Vec::with_capacity(ncu * ncv);
-        for (st, b) in rows {
+        let mut offset = vec![u32::MAX; ncu * ncv];
+        let mut cover = Vec::new();
+        for (cj, (st, c)) in rows.into_iter().enumerate() {
+            let mut m = 0;
+            for (ci, &x) in st.iter().enumerate() {
+                if x == MIXED {
+                    offset[cj * ncu + ci] = (cover.len() + m * s * s) as u32;
+                    m += 1;
+                }
+            }
             state.extend(st);
-            bits.extend(b);
+            cover.extend(c);
         }
         CellMask {
             ncu,
             ncv,
             s,
             state,
-            bits,
+            offset,
+            cover,
         }
     }
 
@@ -340,14 +378,35 @@ impl CellMask {
         })
     }
 
-    /// Sub-sample mask of cell (ci, cj); 0 for cells off the grid.
+    /// Cell (ci, cj); cells off the grid are off the surface.
     #[inline]
-    fn cell_bits(&self, ci: i64, cj: i64) -> u64 {
+    pub fn cell(&self, ci: i64, cj: i64) -> Cell<'_> {
         if ci < 0 || cj < 0 || ci >= self.ncu as i64 || cj >= self.ncv as i64 {
-            return 0;
+            return Cell::Out;
         }
-        self.bits[cj as usize * self.ncu + ci as usize]
+        let k = cj as usize * self.ncu + ci as usize;
+        match self.state[k] {
+            IN => Cell::In,
+            MIXED => {
+                let o = self.offset[k] as usize;
+                Cell::Mixed(&self.cover[o..o + self.s * self.s])
+            }
+            _ => Cell::Out,
+        }
     }
+}
+
+/// Length of `[x0, x1]` covered by the sorted, disjoint intervals `spans`.
+fn overlap(spans: &[(f64, f64)], x0: f64, x1: f64) -> f64 {
+    let mut len = 0.0;
+    let k = spans.partition_point(|s| s.1 <= x0);
+    for sp in &spans[k..] {
+        if sp.0 >= x1 {
+            break;
+        }
+        len += sp.1.min(x1) - sp.0.max(x0);
+    }
+    len.max(0.0)
 }
 
 /// The support's cell-index box of a kernel of width `h` at chart point `x`.
@@ -425,29 +484,33 @@ pub(crate) fn flat_moments(
         let cj = j as i64 + oj;
         for oi in -table.reach_u..table.reach_u {
             let ci = i as i64 + oi;
-            let bits = mask.cell_bits(ci, cj);
-            if bits == 0 {
-                continue;
-            }
             let entry = &table.cells
                 [((oj + table.reach_v) as usize) * table.width + (oi + table.reach_u) as usize];
-            if bits == u64::MAX || (s < 8 && bits.count_ones() as usize == s * s) {
-                m.add_all(entry);
-                continue;
-            }
+            let cover = match mask.cell(ci, cj) {
+                Cell::Out => continue,
+                Cell::In => {
+                    m.add_all(entry);
+                    continue;
+                }
+                Cell::Mixed(c) => c,
+            };
             if entry.m0 <= 0.0 {
                 continue;
             }
             for b in 0..s {
                 let dy = (oj as f64 + (b as f64 + 0.5) / s as f64) * lat.dv / h;
                 for a in 0..s {
-                    if bits >> (b * s + a) & 1 == 0 {
+                    let c = cover[b * s + a] as f64;
+                    if c <= 0.0 {
                         continue;
                     }
                     let dx = (oi as f64 + (a as f64 + 0.5) / s as f64) * lat.du / h;
                     let k = kernel.eval_r2(dx * dx + dy * dy);
                     if k > 0.0 {
-                        m.add(k, DVec2::new(dx, dy));
+                        // A partly covered sub-cell holds c of its hits and c of its area.
+                        let mut one = Moments::default();
+                        one.add(k, DVec2::new(dx, dy));
+                        m.add_all(&one.scaled(c, c));
                     }
                 }
             }
@@ -463,9 +526,25 @@ pub(crate) fn flat_moments(
     m.scaled(a, a)
 }
 
-/// Kernel moments at a point of a curved chart's row v = `v`: the support in local
-/// coordinates (su(v) du, dv) / h, weighted by the area element su(v') / su(v), cut at the
-/// chart's v ends unless the chart wraps in v. `q` samples per kernel radius.
+/// `int_{-m}^{m} a^(2p) (t - a^2)^q da` by the binomial expansion.
+fn poly_int(t: f64, m: f64, p: i32, q: i32) -> f64 {
+    let mut sum = 0.0;
+    let mut binom = 1.0;
+    for i in 0..=q {
+        let e = 2 * i + 2 * p + 1;
+        let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+        sum += sign * binom * t.powi(q - i) * 2.0 * m.powi(e) / e as f64;
+        binom = binom * (q - i) as f64 / (i + 1) as f64;
+    }
+    sum
+}
+
+/// Kernel moments at a point of a curved chart's row v = `v`, in the local coordinates
+/// (a, b) = (su(v) du, dv) / h, over the part of the support on the surface (cut at the
+/// chart's v ends unless it wraps in v), weighted by the area element su(v') / su(v).
+/// The integral across u is exact (the kernels are polynomials in a^2, cut at the chord or
+/// at half the period); along v a midpoint rule of `8 q` nodes runs over the part of
+/// [v - h, v + h] on the chart, so a cut at a chart end is exact too.
 pub(crate) fn row_moments(
     domain: &Domain,
     v: f64,
@@ -474,53 +553,62 @@ pub(crate) fn row_moments(
     q: usize,
 ) -> Moments {
     let su_g = domain.su(v);
-    let q = q.max(2);
     let period_u = domain.period_u.unwrap_or(f64::INFINITY);
-    // Half-range in u (chart units): the kernel's reach, or half the period.
-    let reach = if su_g > 0.0 { h / su_g } else { f64::INFINITY };
-    let truncated = reach >= 0.5 * period_u;
-    let wu = reach.min(0.5 * period_u);
-    let (nsu, nsv) = (2 * q, 2 * q);
-    let (step_u, step_v) = (2.0 * wu / nsu as f64, 2.0 * h / nsv as f64);
-    let (vmin, vmax) = (domain.bounds.min.y, domain.bounds.max.y);
-    let mut flat = 0.0;
-    let mut m = Moments::default();
-    for b in 0..nsv {
-        let dv = -h + (b as f64 + 0.5) * step_v;
-        let mut vv = v + dv;
-        let on = match domain.period_v {
-            Some(p) => {
-                vv = vmin + (vv - vmin).rem_euclid(p);
-                true
-            }
-            None => vv >= vmin && vv <= vmax,
-        };
-        let area_el = if on { domain.su(vv) } else { 0.0 };
-        for a in 0..nsu {
-            let du = -wu + (a as f64 + 0.5) * step_u;
-            let d = DVec2::new(su_g * du, dv) / h;
-            let k = kernel.eval_r2(d.length_squared());
-            if k <= 0.0 {
-                continue;
-            }
-            flat += k * su_g;
-            // A sample stands for the area su(v') du dv: weight k su for the k moments;
-            // for the k^2 moments (variance, a sum of k^2 over hits of density ~ su) too.
-            if area_el > 0.0 {
-                let mut one = Moments::default();
-                one.add(k, d);
-                m.add_all(&one.scaled(area_el, area_el));
-            }
-        }
-    }
-    // Normalise: by the flat quadrature (the numeric value of 1) when the support does not
-    // wrap around the period, else by the absolute area factor step_u step_v / h^2.
-    let norm = if !truncated && flat > 0.0 {
-        1.0 / flat
-    } else {
-        step_u * step_v / (h * h)
+    let (c, power) = match kernel {
+        KernelKind::Epanechnikov => (std::f64::consts::FRAC_2_PI, 1),
+        KernelKind::Biweight => (3.0 / std::f64::consts::PI, 2),
     };
-    m.scaled(norm, norm)
+    let (vmin, vmax) = (domain.bounds.min.y, domain.bounds.max.y);
+    let (lo, hi) = match domain.period_v {
+        Some(_) => (v - h, v + h),
+        None => ((v - h).max(vmin), (v + h).min(vmax)),
+    };
+    let mut m = Moments::default();
+    if hi.is_nan() || lo.is_nan() || hi <= lo {
+        return m;
+    }
+    let n = 8 * q.max(2);
+    let step = (hi - lo) / n as f64;
+    for k in 0..n {
+        let vv = lo + (k as f64 + 0.5) * step;
+        let b = (vv - v) / h;
+        let t = 1.0 - b * b;
+        if t <= 0.0 {
+            continue;
+        }
+        let vs = match domain.period_v {
+            Some(p) => vmin + (vv - vmin).rem_euclid(p),
+            None => vv,
+        };
+        let su = domain.su(vs);
+        let db = step / h;
+        // Across u: a runs over the chord |a| < sqrt(t), or over half the period.
+        let (i0, i2, k0, k2) = if su_g > 1e-300 {
+            let half = (su_g * 0.5 * period_u / h).min(t.sqrt());
+            let w = su / su_g * db;
+            (
+                w * c * poly_int(t, half, 0, power),
+                w * c * poly_int(t, half, 1, power),
+                w * c * c * poly_int(t, half, 0, 2 * power),
+                w * c * c * poly_int(t, half, 1, 2 * power),
+            )
+        } else {
+            // su = 0 at the point (a pole, an apex): the distance is |dv| alone, and the
+            // whole circle at v' (length period * su(v')) is in reach.
+            let kv = c * t.powi(power);
+            let w = period_u * su / h * db;
+            (w * kv, 0.0, w * kv * kv, 0.0)
+        };
+        m.m0 += i0;
+        m.m1.y += b * i0;
+        m.m2[0] += i2;
+        m.m2[2] += b * b * i0;
+        m.k0 += k0;
+        m.k1.y += b * k0;
+        m.k2[0] += k2;
+        m.k2[2] += b * b * k0;
+    }
+    m
 }
 
 /// Fills every point not marked `valid` with the value of the nearest valid point (breadth
@@ -620,6 +708,69 @@ mod tests {
     }
 
     #[test]
+    fn an_edge_at_any_position_and_angle_cuts_half_the_kernel() {
+        // A half-plane y' > 0 through (0.5, 0.5) at several angles (clipped to a large
+        // quadrilateral), and horizontal edges between grid lines: the moments at a point on
+        // the edge are the half-disc's.
+        let k = KernelKind::Epanechnikov;
+        let h = 0.1;
+        let lat = Lattice {
+            min: DVec2::ZERO,
+            du: h / 3.0,
+            dv: h / 3.0,
+            nu: 31,
+            nv: 31,
+        };
+        let b = ChartBounds {
+            min: DVec2::ZERO,
+            max: DVec2::ONE,
+        };
+        let c = 8.0 / (15.0 * std::f64::consts::PI);
+        for angle in [0.0f64, 0.1, 0.3, 0.8, 1.2, 1.5] {
+            for offset in [0.0, 0.0123, 0.0317] {
+                let t = DVec2::new(angle.cos(), angle.sin());
+                let n = DVec2::new(-t.y, t.x);
+                let o = DVec2::new(0.5, 0.5) + n * offset;
+                // A big quadrilateral on the +n side of the line through o.
+                let poly = vec![vec![
+                    o - t * 3.0,
+                    o + t * 3.0,
+                    o + t * 3.0 + n * 3.0,
+                    o - t * 3.0 + n * 3.0,
+                ]];
+                let d = Domain::of_polygons(vec![poly], 1.0, b);
+                let mask = CellMask::build(&d, &lat, 6);
+                let table = MomentTable::new(&lat, h, 6, k);
+                // Moments at grid point (15, 15) = (0.5, 0.5), at distance `offset` from the
+                // edge: compare with the half-disc's at offset 0.
+                let m = flat_moments(&mask, &table, &lat, 15, 15, h, k);
+                if offset == 0.0 {
+                    assert!((m.m0 - 0.5).abs() < 1e-3, "angle {angle}: m0 {}", m.m0);
+                    assert!((m.m1.dot(n) - c).abs() < 2e-3, "angle {angle}: m1 {}", m.m1);
+                    assert!(m.m1.dot(t).abs() < 2e-3);
+                } else {
+                    // The mass beyond a chord at distance a: m0 = 1/2 - int_0^a (8/3pi)(1-y^2)^1.5.
+                    let a = offset / h;
+                    let steps = 2000;
+                    let cut: f64 = (0..steps)
+                        .map(|i| {
+                            let y = (i as f64 + 0.5) * a / steps as f64;
+                            8.0 / (3.0 * std::f64::consts::PI) * (1.0 - y * y).powf(1.5) * a
+                                / steps as f64
+                        })
+                        .sum();
+                    assert!(
+                        (m.m0 - (0.5 - cut)).abs() < 1.5e-3,
+                        "angle {angle} offset {offset}: {} vs {}",
+                        m.m0,
+                        0.5 - cut
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
     fn local_linear_weights_reproduce_linear_functions() {
         // For E(y) = 1 + g . (y - x) / h, the weighted sum int k E (1 - c . delta) / denom
         // over the support on the surface equals E(x) = 1.
@@ -652,9 +803,22 @@ mod tests {
         let d = Domain::of_shape(&cyl);
         let k = KernelKind::Epanechnikov;
         let mid = row_moments(&d, 0.5, 0.1, k, 16);
-        assert!((mid.m0 - 1.0).abs() < 1e-9, "{}", mid.m0);
+        assert!((mid.m0 - 1.0).abs() < 1e-5, "{}", mid.m0);
+        assert!((mid.m2[0] - k.mu2()).abs() < 1e-5 && (mid.m2[2] - k.mu2()).abs() < 1e-5);
+        assert!((mid.k0 - k.roughness()).abs() < 1e-5, "{}", mid.k0);
         let end = row_moments(&d, 0.0, 0.1, k, 16);
-        assert!((end.m0 - 0.5).abs() < 1e-9, "{}", end.m0);
+        assert!((end.m0 - 0.5).abs() < 1e-5, "{}", end.m0);
+        // A cut a third of h from the point: int_{-1/3}^{1} (8 / 3 pi) (1 - b^2)^1.5 db.
+        let n = 200_000;
+        let want: f64 = (0..n)
+            .map(|i| {
+                let b = -1.0 / 3.0 + (i as f64 + 0.5) * (4.0 / 3.0) / n as f64;
+                8.0 / (3.0 * std::f64::consts::PI) * (1.0 - b * b).powf(1.5) * (4.0 / 3.0)
+                    / n as f64
+            })
+            .sum();
+        let third = row_moments(&d, 0.1 / 3.0, 0.1, k, 16);
+        assert!((third.m0 - want).abs() < 1e-5, "{} vs {want}", third.m0);
         // Sphere: at the pole row the mass is the cap's, about 1 for h << R.
         let s = crate::scene::surface::Shape::Sphere {
             center: glam::DVec3::ZERO,

@@ -119,12 +119,25 @@ impl ChartGroup {
             .map(|m| m.to_group(uv))
     }
 
-    /// `true` when group chart point `uv` lies on a member.
+    /// `true` when group chart point `uv` lies on a member. Points on a member's edge (a
+    /// shared interior edge too) count as on the group: the point or one of four probes
+    /// 1e-9 of the chart's diagonal away on the diagonals must be inside a member.
     pub fn contains(&self, scene: &Scene, uv: DVec2) -> bool {
-        self.member_maps(scene).iter().any(|m| {
-            scene.surfaces[m.surface as usize]
-                .shape
-                .contains(m.to_member(uv))
+        let eps = 1e-9 * (self.bounds.max - self.bounds.min).length();
+        let maps = self.member_maps(scene);
+        let probes = [
+            DVec2::ZERO,
+            DVec2::new(eps, eps),
+            DVec2::new(-eps, eps),
+            DVec2::new(eps, -eps),
+            DVec2::new(-eps, -eps),
+        ];
+        probes.iter().any(|o| {
+            maps.iter().any(|m| {
+                scene.surfaces[m.surface as usize]
+                    .shape
+                    .contains(m.to_member(uv + *o))
+            })
         })
     }
 

@@ -7,9 +7,12 @@
 //!
 //! Each hit is *splatted* into the grid points within its support: O(n * support). The
 //! grid's rows are cut into bands of [`BAND_ROWS`] rows; each band (one rayon task) owns
-//! its rows' accumulators and scans the hits that reach it, in v-sorted order. The sums
-//! (f64) therefore run in an order fixed by the data, not by the thread count, and the
-//! result is bit-for-bit the same for any number of threads. Values are stored as f32.
+//! its rows' accumulators and scans the hits that reach it, grouped by grid row (a stable
+//! counting sort, O(n)) and in input order within a row. The sums (f64) therefore run in an
+//! order fixed by the data, not by the thread count, and the result is bit-for-bit the same
+//! for any number of threads (a different input order changes the last bits only). Values
+//! are stored as f32. `splatting_equals_the_brute_force_sum` holds the splat to the obvious
+//! all-pairs sum on a polygon, a sphere, a torus and a cone.
 
 use glam::{DVec2, DVec3};
 use rayon::prelude::*;
@@ -102,7 +105,6 @@ pub(crate) fn reconstruct_domain(
     samples: Vec<Sample>,
     params: &ReconstructParams,
 ) -> Reconstruction {
-    let t0 = std::time::Instant::now();
     let n = samples.len();
     let total: DVec3 = samples.iter().map(|s| s.phi).sum();
     // Guard: every domain has positive area (validated shapes); if not, no mean.
@@ -152,7 +154,6 @@ pub(crate) fn reconstruct_domain(
     let (h, kernel, npts) = (plan.h, params.kernel, lat.nu * lat.nv);
     let inside = inside_flags(domain, &lat);
 
-    let t1 = t0.elapsed();
     // Which points need kernel moments (their support leaves the surface), and those.
     let corrected = matches!(
         params.border,
@@ -163,8 +164,8 @@ pub(crate) fn reconstruct_domain(
     if corrected {
         match domain.region {
             Region::Polygons(_) => {
-                // Sub-samples per cell: q per kernel radius (at most 8, a u64 mask).
-                let s = ((q as f64 * lat.du.max(lat.dv) / h).ceil() as usize).clamp(2, 8);
+                // Sub-cells per cell: q per kernel radius (at most 16).
+                let s = ((q as f64 * lat.du.max(lat.dv) / h).ceil() as usize).clamp(2, 16);
                 let mask = CellMask::build(domain, &lat, s);
                 let table = MomentTable::new(&lat, h, s, kernel);
                 let border: Vec<usize> = (0..npts)
@@ -220,7 +221,6 @@ pub(crate) fn reconstruct_domain(
         }
     }
 
-    let t2 = t0.elapsed();
     // The paper's correction scales each hit by its lattice points' ratio.
     let mut samples = samples;
     if params.border == BorderCorrection::PaperHitScaling {
@@ -233,23 +233,30 @@ pub(crate) fn reconstruct_domain(
         }
     }
 
-    let t3 = t0.elapsed();
     // Splat, band by band: each band owns its rows of both accumulators.
     let buckets = RowBuckets::new(&samples, &lat, domain.period_v.is_some());
     let su_rows: Vec<f64> = (0..lat.nv).map(|j| domain.su(lat.point(0, j).y)).collect();
     let mut acc0 = vec![[0.0f64; 3]; npts];
     let mut acc1 = vec![[0.0f64; 6]; s1_count as usize];
+    // Guard: a zero su (pole, apex) has an infinite reciprocal: the whole row is in reach.
+    let inv_su_rows: Vec<f64> = su_rows
+        .iter()
+        .map(|&su| if su > 0.0 { 1.0 / su } else { f64::INFINITY })
+        .collect();
     let splat = Splat {
         lat: &lat,
         su_rows: &su_rows,
+        inv_su_rows: &inv_su_rows,
         s1_index: &s1_index,
         h,
+        inv_h: 1.0 / h,
+        inv_du: 1.0 / lat.du,
         kernel,
         period_u: domain.period_u,
         period_v: domain.period_v,
     };
     {
-        let mut bands: Vec<(usize, &mut [[f64; 3]], &mut [[f64; 6]])> = Vec::new();
+        let mut bands: Vec<Band<'_>> = Vec::new();
         let mut rest0: &mut [[f64; 3]] = &mut acc0;
         let mut rest1: &mut [[f64; 6]] = &mut acc1;
         let mut j0 = 0;
@@ -271,7 +278,6 @@ pub(crate) fn reconstruct_domain(
             .for_each(|(j0, a0, a1)| splat.band(a0, a1, j0, &buckets));
     }
 
-    let t4 = t0.elapsed();
     // The estimate at every point on the surface.
     let inv_h2 = 1.0 / (h * h);
     let mut values = vec![DVec3::ZERO; npts];
@@ -322,9 +328,6 @@ pub(crate) fn reconstruct_domain(
             plan.nu, plan.nv
         ));
     }
-    if std::env::var("RC_TIMING").is_ok() {
-        eprintln!("TIMING {t1:?} {t2:?} {t3:?} {t4:?} {:?}", t0.elapsed());
-    }
     out.grid = Some(Grid {
         bounds: domain.bounds,
         nu: lat.nu,
@@ -337,6 +340,10 @@ pub(crate) fn reconstruct_domain(
     });
     out
 }
+
+/// One band's rows: first row, the S0 sums of its points, the S1 sums of those that have
+/// them.
+type Band<'a> = (usize, &'a mut [[f64; 3]], &'a mut [[f64; 6]]);
 
 /// No first-moment accumulator for this point.
 const NO_S1: u32 = u32::MAX;
@@ -354,12 +361,13 @@ struct RowBuckets {
 impl RowBuckets {
     fn new(input: &[Sample], lat: &Lattice, wrap_v: bool) -> RowBuckets {
         let rows = if wrap_v { lat.nv - 1 } else { lat.nv };
+        let inv_dv = 1.0 / lat.dv;
         let row_of = |s: &Sample| {
-            let f = ((s.uv.y - lat.min.y) / lat.dv).floor();
+            let f = floor_i((s.uv.y - lat.min.y) * inv_dv);
             if wrap_v {
-                (f as i64).rem_euclid(rows as i64) as usize
+                f.rem_euclid(rows as i64) as usize
             } else {
-                f.clamp(0.0, (rows - 1) as f64) as usize
+                f.clamp(0, rows as i64 - 1) as usize
             }
         };
         let bucket: Vec<u32> = input.par_iter().map(|s| row_of(s) as u32).collect();
@@ -506,9 +514,13 @@ fn ceil_i(t: f64) -> i64 {
 /// What every band's splatting shares.
 struct Splat<'a> {
     lat: &'a Lattice,
+    /// su per row, and its reciprocal (infinite where su = 0).
     su_rows: &'a [f64],
+    inv_su_rows: &'a [f64],
     s1_index: &'a [u32],
     h: f64,
+    inv_h: f64,
+    inv_du: f64,
     kernel: super::kernel::KernelKind,
     period_u: Option<f64>,
     period_v: Option<f64>,
@@ -527,14 +539,15 @@ impl Splat<'_> {
             }
             super::kernel::KernelKind::Biweight => {
                 self.band_with(acc0, acc1, j0, buckets, |r2: f64| {
-                    let t = 1.0 - r2;
+                    let t = (1.0 - r2).max(0.0);
                     3.0 / std::f64::consts::PI * t * t
                 })
             }
         }
     }
 
-    /// [`Splat::band`] with the kernel `k(r2)` for r2 < 1 (the caller tests the support).
+    /// [`Splat::band`] with the kernel `k(r2)`, which must be <= 0 for r2 >= 1 (it is
+    /// clamped at 0).
     fn band_with(
         &self,
         acc0: &mut [[f64; 3]],
@@ -584,7 +597,8 @@ impl Splat<'_> {
                     let row0 = &mut acc0[(j - j0) * nu..(j - j0 + 1) * nu];
                     let idx = &self.s1_index[j * nu..(j + 1) * nu];
                     let dv = v - (lat.min.y + j as f64 * lat.dv);
-                    self.row(row0, acc1, idx, s1_base, self.su_rows[j], dv, s, k);
+                    let su = (self.su_rows[j], self.inv_su_rows[j]);
+                    self.row(row0, acc1, idx, s1_base, su, dv, s, k);
                 }
             }
         }
@@ -599,50 +613,46 @@ impl Splat<'_> {
         acc1: &mut [[f64; 6]],
         idx: &[u32],
         s1_base: u32,
-        su: f64,
+        (su, inv_su): (f64, f64),
         dv: f64,
         s: &Sample,
         k: impl Fn(f64) -> f64 + Copy,
     ) {
         let lat = self.lat;
-        let h = self.h;
-        let rem = h * h - dv * dv;
+        let rem = self.h * self.h - dv * dv;
         if rem <= 0.0 {
             return;
         }
-        let inv_h = 1.0 / h;
+        let inv_h = self.inv_h;
         let b = dv * inv_h;
         let b2 = b * b;
         let sa = su * inv_h;
-        // Half-width of the support in chart u; a zero su (pole, apex) reaches the whole row.
-        let w = if su > 0.0 {
-            rem.sqrt() / su
-        } else {
-            f64::INFINITY
-        };
+        // Half-width of the support in chart u; a zero su (pole, apex) has an infinite
+        // reciprocal and reaches the whole row.
+        let w = rem.sqrt() * inv_su;
         let phi = s.phi;
         let mut add = |i: usize, du: f64| {
             let a = sa * du;
-            let r2 = a * a + b2;
-            if r2 < 1.0 {
-                let p = phi * k(r2);
-                let acc = &mut row0[i];
-                acc[0] += p.x;
-                acc[1] += p.y;
-                acc[2] += p.z;
-                let x = idx[i];
-                if x != NO_S1 {
-                    let m = &mut acc1[(x - s1_base) as usize];
-                    m[0] += p.x * a;
-                    m[1] += p.y * a;
-                    m[2] += p.z * a;
-                    m[3] += p.x * b;
-                    m[4] += p.y * b;
-                    m[5] += p.z * b;
-                }
+            // The column range is the support's chord, so r2 < 1 up to rounding; the clamp
+            // (not a branch) zeroes what rounding lets through.
+            let kv = k(a * a + b2).max(0.0);
+            let p = phi * kv;
+            let acc = &mut row0[i];
+            acc[0] += p.x;
+            acc[1] += p.y;
+            acc[2] += p.z;
+            let x = idx[i];
+            if x != NO_S1 {
+                let m = &mut acc1[(x - s1_base) as usize];
+                m[0] += p.x * a;
+                m[1] += p.y * a;
+                m[2] += p.z * a;
+                m[3] += p.x * b;
+                m[4] += p.y * b;
+                m[5] += p.z * b;
             }
         };
-        let inv_du = 1.0 / lat.du;
+        let inv_du = self.inv_du;
         match self.period_u {
             None => {
                 let lo = if w.is_finite() {
@@ -684,6 +694,125 @@ impl Splat<'_> {
                     }
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geom::rng::Rng;
+    use crate::pipeline::reconstruct::kernel::KernelKind;
+
+    /// Formula 2 the obvious way: every hit against every grid point, distances in the
+    /// chart's metric at the grid point, wrapped to the nearest image.
+    fn brute_force(
+        domain: &Domain,
+        samples: &[Sample],
+        grid: &Grid,
+        h: f64,
+        k: KernelKind,
+    ) -> Vec<DVec3> {
+        let wrap = |d: f64, p: Option<f64>| match p {
+            Some(p) => d - p * (d / p).round(),
+            None => d,
+        };
+        let mut out = Vec::new();
+        for j in 0..grid.nv {
+            for i in 0..grid.nu {
+                let x = grid.point(i, j);
+                let su = domain.su(x.y);
+                let mut e = DVec3::ZERO;
+                for s in samples {
+                    let du = wrap(s.uv.x - x.x, domain.period_u) * su;
+                    let dv = wrap(s.uv.y - x.y, domain.period_v);
+                    e += s.phi * k.eval_r2((du * du + dv * dv) / (h * h));
+                }
+                out.push(e / (h * h));
+            }
+        }
+        out
+    }
+
+    fn random_samples(shape: &Shape, n: usize, seed: u64) -> Vec<Sample> {
+        let b = shape.chart_bounds();
+        let mut rng = Rng::new(seed, 0, 0);
+        (0..n)
+            .map(|_| Sample {
+                uv: b.min + (b.max - b.min) * rng.next_2d_f64(),
+                phi: DVec3::new(rng.next_f64(), rng.next_f64(), 1.0) * 1e-3,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn splatting_equals_the_brute_force_sum() {
+        let shapes = [
+            Shape::Polygon(crate::scene::Polygon {
+                vertices: vec![
+                    glam::DVec3::ZERO,
+                    glam::DVec3::new(1.3, 0.0, 0.0),
+                    glam::DVec3::new(1.0, 0.8, 0.0),
+                    glam::DVec3::new(0.1, 0.6, 0.0),
+                ],
+                holes: vec![],
+                normals: None,
+            }),
+            Shape::Sphere {
+                center: glam::DVec3::ZERO,
+                radius: 0.4,
+                inward: false,
+            },
+            Shape::Torus {
+                center: glam::DVec3::ZERO,
+                normal: glam::DVec3::Z,
+                r_inner: 0.3,
+                r_outer: 0.7,
+                inward: false,
+            },
+            Shape::Cone {
+                base: glam::DVec3::ZERO,
+                base_radius: 0.5,
+                top: glam::DVec3::Z,
+                top_radius: 0.0,
+                inward: false,
+            },
+        ];
+        for kernel in [KernelKind::Epanechnikov, KernelKind::Biweight] {
+            for shape in &shapes {
+                let domain = Domain::of_shape(shape);
+                let samples = random_samples(shape, 3000, 4);
+                let params = ReconstructParams {
+                    c1: 6.0,
+                    c2: 2.0,
+                    kernel,
+                    border: BorderCorrection::None,
+                    ..ReconstructParams::default()
+                };
+                let r = reconstruct_domain(&domain, samples.clone(), &params);
+                let g = r.grid.as_ref().unwrap();
+                let want = brute_force(&domain, &samples, g, r.h, kernel);
+                let scale = want.iter().map(|v| v.max_element()).fold(0.0, f64::max);
+                for (k, w) in want.iter().enumerate() {
+                    if !g.inside[k] {
+                        continue;
+                    }
+                    let got = g.at(k % g.nu, k / g.nu);
+                    assert!(
+                        (got - *w).abs().max_element() <= 1e-6 * scale,
+                        "{} {kernel:?} point {k}: {got} vs {w}",
+                        shape.kind()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn integer_rounding_matches_floor_and_ceil() {
+        for t in [-3.5, -3.0, -0.2, 0.0, 0.7, 2.0, 1e6 + 0.5, -1e6 - 0.5] {
+            assert_eq!(floor_i(t), t.floor() as i64, "{t}");
+            assert_eq!(ceil_i(t), t.ceil() as i64, "{t}");
         }
     }
 }

@@ -32,8 +32,8 @@ impl KernelKind {
     /// Unit volume: the integral of k over the plane (r in units of h) is 1.
     #[inline]
     pub fn eval_r2(self, r2: f64) -> f64 {
-        // `!(r2 < 1)` is also true for NaN: a NaN distance contributes nothing.
-        if !(r2 < 1.0) {
+        // A NaN distance contributes nothing.
+        if r2.is_nan() || r2 >= 1.0 {
             return 0.0;
         }
         let t = 1.0 - r2;

@@ -1,0 +1,210 @@
+//! The whole pipeline on real scenes: the Cornell box against the independent Mitsuba
+//! reference in ../shared/refs/, and refinement giving exactly the solution of one run.
+
+use std::path::{Path, PathBuf};
+
+use glam::DVec3;
+use photonstore::pipeline::render::image::relative_rmse;
+use photonstore::pipeline::render::{Image, PinholeCamera, RenderContext, RenderParams};
+use photonstore::pipeline::trace::Budget;
+use photonstore::scene::accel::SceneAccel;
+use photonstore::scene::{Camera, Scene};
+use photonstore::service::solve::{Solution, SolveParams, solve};
+
+fn shared(rel: &str) -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared")
+        .join(rel);
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("skipping: {} is absent", p.display());
+        None
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "photonstore-pipeline-{name}-{}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn cornell_camera() -> Camera {
+    Camera {
+        eye: DVec3::new(278.0, 273.0, -800.0),
+        look: DVec3::new(278.0, 273.0, 0.0),
+        up: DVec3::Y,
+        fov_deg: 39.30764811610662,
+        width: 256,
+        height: 256,
+    }
+}
+
+fn render(dir: &Path, camera: &Camera, spp: u32) -> Image {
+    let sol = Solution::open(dir).unwrap();
+    let accel = SceneAccel::new(&sol.scene);
+    let params = RenderParams {
+        spp,
+        ..RenderParams::default()
+    };
+    let ctx = RenderContext::new(&sol.scene, &accel, &sol, params);
+    ctx.render(&PinholeCamera::new(camera).unwrap())
+}
+
+fn load(path: &Path) -> Scene {
+    photonstore::scene::load_path(path).unwrap().scene
+}
+
+#[test]
+fn cornell_box_matches_the_independent_reference() {
+    let (Some(scene), Some(refp)) = (
+        shared("scenes/cornell-box/cornell.mgf"),
+        shared("refs/cornell_cam1.exr"),
+    ) else {
+        return;
+    };
+    let scene = load(&scene);
+    let dir = tmp("cornell");
+    let stats = solve(
+        &scene,
+        &SolveParams::default(),
+        &dir,
+        Budget::All { count: 1_000_000 },
+        vec![],
+    )
+    .unwrap();
+    assert_eq!(stats.photons, 1_000_000);
+    let img = render(&dir, &cornell_camera(), 16);
+    let reference = Image::from_exr(&std::fs::read(refp).unwrap()).unwrap();
+    assert!(
+        img.pixels
+            .iter()
+            .flatten()
+            .all(|c| c.is_finite() && *c >= 0.0)
+    );
+    let rel = relative_rmse(&img, &reference).unwrap();
+    let (m, r) = (img.mean(), reference.mean());
+    eprintln!(
+        "cornell_cam1 at 1e6 photons, 16 spp: relative RMSE {rel:.4}; mean {m:.4?} vs reference {r:.4?}"
+    );
+    for c in 0..3 {
+        assert!(
+            (m[c] - r[c]).abs() < 0.02 * r[c],
+            "channel {c}: mean {} vs {}",
+            m[c],
+            r[c]
+        );
+    }
+    // The bound of ../shared/refs/README.md.
+    assert!(rel <= 0.05, "relative RMSE {rel} exceeds 0.05");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn solving_2n_equals_solving_n_then_refining_n_to_the_byte() {
+    let Some(path) = shared("scenes/cornell-box/cornell.mgf") else {
+        return;
+    };
+    let scene = load(&path);
+    let params = SolveParams::default();
+    let once = tmp("once");
+    let twice = tmp("twice");
+    solve(
+        &scene,
+        &params,
+        &once,
+        Budget::All { count: 200_000 },
+        vec![],
+    )
+    .unwrap();
+    solve(
+        &scene,
+        &params,
+        &twice,
+        Budget::All { count: 100_000 },
+        vec![],
+    )
+    .unwrap();
+    let refined = solve(
+        &scene,
+        &params,
+        &twice,
+        Budget::All { count: 100_000 },
+        vec![],
+    )
+    .unwrap();
+    assert_eq!(refined.version, 2);
+    assert_eq!(refined.photons, 200_000);
+    let mut cam = cornell_camera();
+    cam.width = 64;
+    cam.height = 64;
+    let a = render(&once, &cam, 4);
+    let b = render(&twice, &cam, 4);
+    assert_eq!(a.to_exr().unwrap(), b.to_exr().unwrap(), "images differ");
+    std::fs::remove_dir_all(&once).unwrap();
+    std::fs::remove_dir_all(&twice).unwrap();
+}
+
+#[test]
+fn a_solution_folder_refuses_another_scene_and_keeps_its_version() {
+    let Some(path) = shared("scenes/cornell-box/cornell.mgf") else {
+        return;
+    };
+    let cornell = load(&path);
+    let furnace = load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/furnace.json"));
+    let dir = tmp("other");
+    solve(
+        &cornell,
+        &SolveParams::default(),
+        &dir,
+        Budget::All { count: 20_000 },
+        vec![],
+    )
+    .unwrap();
+    let e = solve(
+        &furnace,
+        &SolveParams::default(),
+        &dir,
+        Budget::All { count: 1000 },
+        vec![],
+    )
+    .err()
+    .unwrap();
+    assert!(e.to_string().contains("another scene"), "{e}");
+    let sol = Solution::open(&dir).unwrap();
+    assert_eq!(sol.manifest.version, 1);
+    assert_eq!(sol.manifest.emitted, vec![20_000]);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn furnace_solution_renders_near_the_closed_form() {
+    // Every inner face of the furnace sees radiance L_e / (1 - rd) = 2 (E = 2 pi); density
+    // estimation with border correction on a closed box should get within a few percent.
+    let scene = load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/furnace.json"));
+    let dir = tmp("furnace");
+    solve(
+        &scene,
+        &SolveParams::default(),
+        &dir,
+        Budget::All { count: 300_000 },
+        vec![],
+    )
+    .unwrap();
+    let img = render(&dir, &scene.cameras[0].camera, 4);
+    let mean = img.mean();
+    for c in mean {
+        assert!((c - 2.0).abs() < 0.04, "mean radiance {mean:?}, want 2");
+    }
+    let worst = img
+        .pixels
+        .iter()
+        .map(|p| (p[0] as f64 - 2.0).abs())
+        .fold(0.0, f64::max);
+    eprintln!("furnace: mean {mean:?}, worst pixel off by {worst:.4}");
+    assert!(worst < 0.2, "a pixel is off by {worst}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
