@@ -331,7 +331,7 @@ struct Reconstructed {
 }
 
 /// Reads and decodes the committed hits of every member of `group`, each member's records
-/// sorted bytewise first so that the estimate does not depend on the order batches laid
+/// sorted first (as 128-bit keys) so that the estimate does not depend on the order batches laid
 /// them down in (identical hit sets give bit-identical grids).
 fn read_group_hits(
     scene: &Scene,
@@ -341,13 +341,19 @@ fn read_group_hits(
     let mut out = Vec::with_capacity(group.surfaces.len());
     for &s in &group.surfaces {
         let bytes = store.read(s)?;
-        let mut recs: Vec<[u8; HIT_BYTES]> = bytes
+        // Any fixed total order serves; u128 keys compare in one instruction pair.
+        let mut recs: Vec<u128> = bytes
             .chunks_exact(HIT_BYTES)
-            .map(|c| c.try_into().unwrap_or([0; HIT_BYTES]))
+            .map(|c| u128::from_le_bytes(c.try_into().unwrap_or([0; HIT_BYTES])))
             .collect();
         recs.sort_unstable();
         let bounds = scene.surfaces[s as usize].shape.chart_bounds();
-        out.push((s, recs.iter().map(|r| hit::decode(r, &bounds)).collect()));
+        out.push((
+            s,
+            recs.iter()
+                .map(|r| hit::decode(&r.to_le_bytes(), &bounds))
+                .collect(),
+        ));
     }
     Ok(out)
 }
