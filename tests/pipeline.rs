@@ -208,3 +208,58 @@ fn furnace_solution_renders_near_the_closed_form() {
     assert!(worst < 0.2, "a pixel is off by {worst}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_batch_committed_but_never_published_is_picked_up_by_the_next_run() {
+    // A crash between the hit store's commit and the solution's publication leaves hits the
+    // published version does not reflect; the next run must reconstruct those surfaces.
+    let Some(path) = shared("scenes/cornell-box/cornell.mgf") else {
+        return;
+    };
+    let scene = load(&path);
+    let params = SolveParams::default();
+    let clean = tmp("clean");
+    let crashed = tmp("crashed");
+    solve(
+        &scene,
+        &params,
+        &clean,
+        Budget::All { count: 100_001 },
+        vec![],
+    )
+    .unwrap();
+    solve(
+        &scene,
+        &params,
+        &crashed,
+        Budget::All { count: 50_000 },
+        vec![],
+    )
+    .unwrap();
+    // The "crashed" run: photons traced and committed to the hits, nothing published.
+    photonstore::service::trace_job::trace_batch(
+        &scene,
+        &params.trace,
+        &crashed.join("hits"),
+        Budget::All { count: 50_000 },
+        &mut |_, _| {},
+    )
+    .unwrap();
+    // The last complete version is still servable.
+    assert_eq!(
+        Solution::open(&crashed).unwrap().manifest.emitted,
+        vec![50_000]
+    );
+    // One more photon: it touches one or two surfaces; every other surface still has to be
+    // reconstructed from the unpublished batch's hits.
+    let st = solve(&scene, &params, &crashed, Budget::All { count: 1 }, vec![]).unwrap();
+    assert_eq!(st.photons, 100_001);
+    let mut cam = cornell_camera();
+    cam.width = 48;
+    cam.height = 48;
+    let a = render(&clean, &cam, 4);
+    let b = render(&crashed, &cam, 4);
+    assert_eq!(a.to_exr().unwrap(), b.to_exr().unwrap(), "images differ");
+    std::fs::remove_dir_all(&clean).unwrap();
+    std::fs::remove_dir_all(&crashed).unwrap();
+}

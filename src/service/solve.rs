@@ -169,7 +169,23 @@ pub fn solve(
     // Which sides to recompute.
     let groups = chart_groups_with(scene, &params.reconstruct);
     let version = previous.as_ref().map_or(0, |p| p.version) + 1;
-    let touched: std::collections::HashSet<u32> = report.surfaces_touched.iter().copied().collect();
+    // Surfaces whose hits changed since the previous version: this batch's, and any batch
+    // committed to the hit store but never published (a crash between the two).
+    let surface_hits: Vec<u64> = hits_store
+        .manifest()
+        .surfaces
+        .iter()
+        .map(|e| e.count)
+        .collect();
+    let mut touched: std::collections::HashSet<u32> =
+        report.surfaces_touched.iter().copied().collect();
+    if let Some(p) = &previous {
+        for (s, &n) in surface_hits.iter().enumerate() {
+            if p.surface_hits.get(s) != Some(&n) {
+                touched.insert(s as u32);
+            }
+        }
+    }
     let prev_groups = previous
         .as_ref()
         .filter(|p| p.groups.len() == groups.len())
@@ -280,7 +296,7 @@ pub fn solve(
         version,
         photons: emitted.iter().sum(),
         emitted: emitted.clone(),
-        hits: hits_store.manifest().surfaces.iter().map(|e| e.count).sum(),
+        hits: surface_hits.iter().sum(),
         bytes_per_hit: HIT_BYTES,
         seconds: PhaseSeconds {
             trace: trace_s,
@@ -311,6 +327,7 @@ pub fn solve(
         version,
         emitted,
         groups: entries,
+        surface_hits,
         params: serde_json::to_value(params).unwrap_or_default(),
         stats: serde_json::Value::Null,
     };

@@ -83,6 +83,11 @@ pub struct SolutionManifest {
     pub emitted: Vec<u64>,
     /// Chart groups in a fixed order.
     pub groups: Vec<GroupEntry>,
+    /// Committed hit records per surface when this version was computed: a later run
+    /// recomputes every surface whose count differs (also after a batch that was committed
+    /// to the hit store but never published, e.g. a crash between the two).
+    #[serde(default)]
+    pub surface_hits: Vec<u64>,
     /// Parameters used (opaque JSON; the service checks them).
     pub params: serde_json::Value,
     /// Statistics of the run that published this version (opaque JSON).
