@@ -6,13 +6,22 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use glam::DVec3;
-use photonstore::pipeline::params::TraceParams;
+use photonstore::pipeline::params::{EmissionSampling, TraceParams};
 use photonstore::pipeline::render::{PinholeCamera, RenderContext, RenderParams};
 use photonstore::pipeline::trace::Budget;
 use photonstore::scene::accel::SceneAccel;
 use photonstore::service::solve::{self, SolveParams, SolveStats};
 use photonstore::service::trace_job;
 use std::time::Instant;
+
+/// Parses `random` or `halton`.
+fn parse_emission(s: &str) -> Result<EmissionSampling, String> {
+    match s {
+        "random" => Ok(EmissionSampling::Random),
+        "halton" => Ok(EmissionSampling::Halton),
+        _ => Err(format!("'{s}': expected random or halton")),
+    }
+}
 
 /// Parses `x,y,z`.
 fn parse_vec3(s: &str) -> Result<DVec3, String> {
@@ -117,6 +126,9 @@ enum Command {
         /// Random seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Emission numbers: random or halton.
+        #[arg(long, default_value = "halton", value_parser = parse_emission)]
+        emission: EmissionSampling,
         /// Write the statistics JSON here too.
         #[arg(long)]
         stats: Option<PathBuf>,
@@ -170,6 +182,9 @@ enum Command {
         /// Random seed (photons and pixels).
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Emission numbers when solving on the fly: random or halton.
+        #[arg(long, default_value = "halton", value_parser = parse_emission)]
+        emission: EmissionSampling,
         /// Exposure factor for PNG output (ignored for EXR); "auto" maps the 99th percentile
         /// of luminance to white.
         #[arg(long, default_value = "auto")]
@@ -280,12 +295,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             photons,
             out,
             seed,
+            emission,
             stats,
         } => {
             let loaded = photonstore::scene::load_path(&scene)?;
             let warnings = loaded.warnings.iter().map(ToString::to_string).collect();
             let mut params = SolveParams::default();
             params.trace.seed = seed;
+            params.trace.emission = emission;
             let st = solve::solve(
                 &loaded.scene,
                 &params,
@@ -324,6 +341,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             height,
             spp,
             seed,
+            emission,
             exposure,
             out,
             stats,
@@ -338,6 +356,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     let _ = std::fs::remove_dir_all(&tmp);
                     let mut params = SolveParams::default();
                     params.trace.seed = seed;
+                    params.trace.emission = emission;
                     let st = solve::solve(
                         &loaded.scene,
                         &params,

@@ -45,9 +45,18 @@ fn trace_to_memory(
 
 #[test]
 fn furnace_hits_per_photon_and_absorbed_power_match_closed_forms() {
+    use photonstore::pipeline::params::EmissionSampling;
+    for emission in [EmissionSampling::Halton, EmissionSampling::Random] {
+        furnace_with(TraceParams {
+            emission,
+            ..TraceParams::default()
+        });
+    }
+}
+
+fn furnace_with(params: TraceParams) {
     let scene = load("scenes/furnace.json");
     let accel = SceneAccel::new(&scene);
-    let params = TraceParams::default();
     let mut files = BTreeMap::new();
     let n = 400_000;
     let (stats, add) = trace_to_memory(

@@ -4,6 +4,7 @@
 pub mod bvh;
 pub mod frame;
 pub mod intersect;
+pub mod lds;
 pub mod ray;
 pub mod rng;
 pub mod sampling;

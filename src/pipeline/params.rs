@@ -23,9 +23,28 @@ pub struct TraceParams {
     pub segments: u32,
     /// Photons per work unit (the unit of parallel work and of determinism). Default 4096.
     pub unit_photons: u64,
+    /// How emission draws its six numbers per photon: `random` (the photon's own stream)
+    /// or `halton` (point k of a Halton sequence, shifted per light; the paper's future
+    /// work). Default `halton`: on the Cornell box (256x256, 16 spp, relative RMSE against
+    /// the Mitsuba reference, three seeds, paired by seed) it lowered the error in all six
+    /// pairs: 1e5 photons 0.0601/0.0649/0.0730 -> 0.0596/0.0599/0.0680, 1e6 photons
+    /// 0.0290/0.0302/0.0464 -> 0.0267/0.0275/0.0448.
+    pub emission: EmissionSampling,
     /// Work units traced together before their hits are written (bounds memory: about
     /// `wave_units * unit_photons * hits per photon * 20` bytes). Default 32.
     pub wave_units: usize,
+}
+
+/// The numbers emission draws from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EmissionSampling {
+    /// Pseudo-random, from `Rng::new(seed, light, k)`.
+    Random,
+    /// Halton point k with a Cranley-Patterson shift drawn from `Rng::new(seed, light,
+    /// u64::MAX)`.
+    #[default]
+    Halton,
 }
 
 impl Default for TraceParams {
@@ -36,6 +55,7 @@ impl Default for TraceParams {
             max_pass_through: 64,
             segments: DEFAULT_SEGMENTS,
             unit_photons: 4096,
+            emission: EmissionSampling::Halton,
             wave_units: 32,
         }
     }

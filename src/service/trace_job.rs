@@ -55,6 +55,7 @@ pub fn store_tag(scene: &Scene, params: &TraceParams) -> String {
     let mut h = fnv1a(FNV_OFFSET, json::to_string(scene).as_bytes());
     h = fnv1a(h, &params.seed.to_le_bytes());
     h = fnv1a(h, &params.segments.to_le_bytes());
+    h = fnv1a(h, format!("{:?}", params.emission).as_bytes());
     format!("scene-{h:016x}")
 }
 

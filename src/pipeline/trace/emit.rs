@@ -111,6 +111,20 @@ impl Emitter {
 
     /// Samples a start point and direction from `rng`.
     pub fn sample(&self, scene: &Scene, rng: &mut Rng) -> Option<EmittedPhoton> {
+        let u = [
+            rng.next_f64(),
+            rng.next_f64(),
+            rng.next_f64(),
+            rng.next_f64(),
+            rng.next_f64(),
+            rng.next_f64(),
+        ];
+        self.sample_from(scene, &u)
+    }
+
+    /// Samples a start point and direction from six numbers in [0, 1): triangle choice,
+    /// position (2), side, direction (2). Point and spot lights use the last two only.
+    pub fn sample_from(&self, scene: &Scene, u: &[f64; 6]) -> Option<EmittedPhoton> {
         match &self.kind {
             EmitterKind::Area {
                 surface,
@@ -119,8 +133,8 @@ impl Emitter {
                 cdf,
                 frame,
             } => {
-                let tri = tris.get(pick(cdf, rng.next_f64()))?;
-                let b = rng.next_2d_f64();
+                let tri = tris.get(pick(cdf, u[0]))?;
+                let b = DVec2::new(u[1], u[2]);
                 // Uniform point on a triangle (square-root warp; guard: b.x in [0,1)).
                 let su = b.x.sqrt();
                 let (w1, w2) = (su * (1.0 - b.y), su * b.y);
@@ -128,11 +142,11 @@ impl Emitter {
                 let shape = &scene.surfaces[*surface].shape;
                 let mut n = shape.normal_at_in(frame, shape.uv_of_in(frame, p));
                 let mut ng = (tri[1] - tri[0]).cross(tri[2] - tri[0]).normalize_or_zero();
-                if *two_sided && rng.next_f64() < 0.5 {
+                if *two_sided && u[3] < 0.5 {
                     n = -n;
                     ng = -ng;
                 }
-                let local = square_to_cosine_hemisphere(rng.next_2d_f64());
+                let local = square_to_cosine_hemisphere(DVec2::new(u[4], u[5]));
                 let dir = Frame::from_normal(n).to_world(local).normalize();
                 Some(EmittedPhoton {
                     origin: p,
@@ -142,7 +156,7 @@ impl Emitter {
             }
             EmitterKind::Point { position } => Some(EmittedPhoton {
                 origin: *position,
-                dir: square_to_uniform_sphere(rng.next_2d_f64()),
+                dir: square_to_uniform_sphere(DVec2::new(u[4], u[5])),
                 offset_normal: None,
             }),
             EmitterKind::Spot {
@@ -151,10 +165,10 @@ impl Emitter {
                 cos_cutoff,
                 exponent,
             } => {
-                let u = rng.next_2d_f64();
+                let d = DVec2::new(u[4], u[5]);
                 Some(EmittedPhoton {
                     origin: *position,
-                    dir: frame.to_world(sample_spot(u, *cos_cutoff, *exponent)),
+                    dir: frame.to_world(sample_spot(d, *cos_cutoff, *exponent)),
                     offset_normal: None,
                 })
             }

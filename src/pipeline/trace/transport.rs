@@ -5,10 +5,11 @@ use glam::DVec3;
 
 use super::emit::Emitter;
 use super::hit::{self, HIT_BYTES, Hit};
+use crate::geom::lds::halton;
 use crate::geom::ray::offset_ray_origin;
 use crate::geom::rng::Rng;
 use crate::material::{Bsdf, ScatterEvent};
-use crate::pipeline::params::TraceParams;
+use crate::pipeline::params::{EmissionSampling, TraceParams};
 use crate::scene::Scene;
 use crate::scene::accel::SceneAccel;
 use crate::scene::surface::ChartBounds;
@@ -104,7 +105,16 @@ pub fn trace_photon(
 ) {
     let mut rng = Rng::new(ctx.params.seed, light as u64, k);
     stats.photons += 1;
-    let Some(start) = ctx.emitters[light as usize].sample(ctx.scene, &mut rng) else {
+    let emitter = &ctx.emitters[light as usize];
+    let start = match ctx.params.emission {
+        EmissionSampling::Random => emitter.sample(ctx.scene, &mut rng),
+        EmissionSampling::Halton => {
+            let mut s = Rng::new(ctx.params.seed, light as u64, u64::MAX);
+            let shift = [0; 6].map(|_| s.next_f64());
+            emitter.sample_from(ctx.scene, &halton(k, &shift))
+        }
+    };
+    let Some(start) = start else {
         stats.absorbed += 1;
         return;
     };
