@@ -64,6 +64,29 @@ fn budget_for(
     })
 }
 
+/// Loads a scene file and solves it with the default parameters (seed and emission
+/// overridden) into `out`.
+fn solve_file(
+    scene: &std::path::Path,
+    photons: u64,
+    seed: u64,
+    emission: EmissionSampling,
+    out: &std::path::Path,
+) -> anyhow::Result<SolveStats> {
+    let loaded = photonstore::scene::load_path(scene)?;
+    let warnings = loaded.warnings.iter().map(ToString::to_string).collect();
+    let mut params = SolveParams::default();
+    params.trace.seed = seed;
+    params.trace.emission = emission;
+    Ok(solve::solve(
+        &loaded.scene,
+        &params,
+        out,
+        Budget::All { count: photons },
+        warnings,
+    )?)
+}
+
 fn print_stats(st: &SolveStats, file: Option<&std::path::Path>) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(st)?;
     if let Some(f) = file {
@@ -298,18 +321,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             emission,
             stats,
         } => {
-            let loaded = photonstore::scene::load_path(&scene)?;
-            let warnings = loaded.warnings.iter().map(ToString::to_string).collect();
-            let mut params = SolveParams::default();
-            params.trace.seed = seed;
-            params.trace.emission = emission;
-            let st = solve::solve(
-                &loaded.scene,
-                &params,
-                &out,
-                Budget::All { count: photons },
-                warnings,
-            )?;
+            let st = solve_file(&scene, photons, seed, emission, &out)?;
             print_stats(&st, stats.as_deref())?;
         }
         Command::Refine {
@@ -349,21 +361,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let (dir, mut st, _tmp) = match (solution, scene) {
                 (Some(dir), None) => (dir, None, None),
                 (None, Some(scene)) => {
-                    let loaded = photonstore::scene::load_path(&scene)?;
-                    let warnings = loaded.warnings.iter().map(ToString::to_string).collect();
                     let tmp = std::env::temp_dir()
                         .join(format!("photonstore-render-{}", std::process::id()));
                     let _ = std::fs::remove_dir_all(&tmp);
-                    let mut params = SolveParams::default();
-                    params.trace.seed = seed;
-                    params.trace.emission = emission;
-                    let st = solve::solve(
-                        &loaded.scene,
-                        &params,
-                        &tmp,
-                        Budget::All { count: photons },
-                        warnings,
-                    )?;
+                    let st = solve_file(&scene, photons, seed, emission, &tmp)?;
                     (tmp.clone(), Some(st), Some(TempDir(tmp)))
                 }
                 _ => anyhow::bail!("give either a SCENE or --solution DIR"),
