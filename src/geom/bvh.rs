@@ -75,6 +75,9 @@ pub struct TriangleBvh {
     tags: Vec<u32>,
     /// Whether each caller triangle can be hit (finite and non-degenerate).
     traceable: Vec<bool>,
+    /// Unit geometric normal of each caller triangle (zero for untraceable ones), computed
+    /// once: recomputing it per hit cost 5% of photon tracing.
+    normals: Vec<Vec3>,
 }
 
 /// Unnormalised geometric normal `(v1 - v0) x (v2 - v0)` in f64 (the differences and
@@ -193,7 +196,12 @@ impl TriangleBvh {
             u32::try_from(tris.len()).is_ok(),
             "TriangleBvh::new: more than u32::MAX triangles"
         );
-        let traceable: Vec<bool> = tris.iter().map(|t| unit_normal(t).is_some()).collect();
+        let normals: Vec<Option<Vec3>> = tris.iter().map(unit_normal).collect();
+        let traceable: Vec<bool> = normals.iter().map(Option::is_some).collect();
+        let normals: Vec<Vec3> = normals
+            .into_iter()
+            .map(|n| n.unwrap_or(Vec3::ZERO))
+            .collect();
         let live: Vec<u32> = (0..tris.len() as u32)
             .filter(|&i| traceable[i as usize])
             .collect();
@@ -244,6 +252,7 @@ impl TriangleBvh {
             tris: tris.to_vec(),
             tags: tags.to_vec(),
             traceable,
+            normals,
         }
     }
 
@@ -282,7 +291,7 @@ impl TriangleBvh {
 
     fn make_hit(&self, i: u32, h: TriangleHit, d: Vec3) -> TriHit {
         // Traceable triangles have a unit normal; ZERO cannot occur.
-        let ng = unit_normal(&self.tris[i as usize]).unwrap_or(Vec3::ZERO);
+        let ng = self.normals[i as usize];
         TriHit {
             triangle: i,
             tag: self.tags[i as usize],

@@ -9,7 +9,43 @@ const PRIMES: [u64; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
 pub const MAX_DIMENSIONS: usize = PRIMES.len();
 
 /// Radical inverse of `index` in `base` (van der Corput), in [0, 1).
-pub fn radical_inverse(base: u64, mut index: u64) -> f64 {
+pub fn radical_inverse(base: u64, index: u64) -> f64 {
+    // The constant bases let the compiler turn `%` and `/` into multiplications (the
+    // divisions dominated emission); the arithmetic, and so every bit, is the same.
+    match base {
+        2 => radical_inverse_in::<2>(index),
+        3 => radical_inverse_in::<3>(index),
+        5 => radical_inverse_in::<5>(index),
+        7 => radical_inverse_in::<7>(index),
+        11 => radical_inverse_in::<11>(index),
+        13 => radical_inverse_in::<13>(index),
+        17 => radical_inverse_in::<17>(index),
+        19 => radical_inverse_in::<19>(index),
+        _ => radical_inverse_dyn(base, index),
+    }
+}
+
+/// [`radical_inverse`] with the base known at compile time.
+#[inline]
+fn radical_inverse_in<const B: u64>(mut index: u64) -> f64 {
+    let inv = 1.0 / B as f64;
+    let mut f = inv;
+    let mut r = 0.0;
+    while index > 0 {
+        r += (index % B) as f64 * f;
+        index /= B;
+        f *= inv;
+    }
+    // Guard: rounding can give exactly 1 for huge indices; keep the half-open interval.
+    r.min(1.0 - f64::EPSILON / 2.0)
+}
+
+/// [`radical_inverse`] for any base >= 2 (guard: base 0 or 1 would never terminate or
+/// divide by zero; they give 0).
+fn radical_inverse_dyn(base: u64, mut index: u64) -> f64 {
+    if base < 2 {
+        return 0.0;
+    }
     let inv = 1.0 / base as f64;
     let mut f = inv;
     let mut r = 0.0;
@@ -18,7 +54,6 @@ pub fn radical_inverse(base: u64, mut index: u64) -> f64 {
         index /= base;
         f *= inv;
     }
-    // Guard: rounding can give exactly 1 for huge indices; keep the half-open interval.
     r.min(1.0 - f64::EPSILON / 2.0)
 }
 
@@ -45,6 +80,18 @@ mod tests {
         assert_eq!(radical_inverse(2, 3), 0.75);
         assert!((radical_inverse(3, 1) - 1.0 / 3.0).abs() < 1e-15);
         assert!(radical_inverse(2, u64::MAX) < 1.0);
+        // The constant-base paths agree bit for bit with the general one.
+        for &b in &PRIMES {
+            for k in [0u64, 1, 7, 12345, 1 << 40, u64::MAX] {
+                assert_eq!(
+                    radical_inverse(b, k),
+                    radical_inverse_dyn(b, k),
+                    "base {b}, {k}"
+                );
+            }
+        }
+        assert_eq!(radical_inverse(4, 1), 0.25);
+        assert_eq!(radical_inverse(1, 5), 0.0);
     }
 
     #[test]

@@ -63,6 +63,9 @@ pub struct TraceContext<'a> {
     pub bounds: Vec<ChartBounds>,
     /// Per light: its emission sampler.
     pub emitters: Vec<Emitter>,
+    /// Per light: the Cranley-Patterson shift of its Halton sequence, drawn once from the
+    /// stream (seed, light, u64::MAX), which no photon index reaches.
+    pub halton_shift: Vec<[f64; 6]>,
     /// Parameters.
     pub params: TraceParams,
 }
@@ -87,6 +90,12 @@ impl<'a> TraceContext<'a> {
             emitters: (0..scene.lights.len())
                 .map(|i| Emitter::new(scene, accel, i))
                 .collect(),
+            halton_shift: (0..scene.lights.len() as u64)
+                .map(|i| {
+                    let mut s = Rng::new(params.seed, i, u64::MAX);
+                    [0; 6].map(|_| s.next_f64())
+                })
+                .collect(),
             params,
         }
     }
@@ -109,9 +118,7 @@ pub fn trace_photon(
     let start = match ctx.params.emission {
         EmissionSampling::Random => emitter.sample(ctx.scene, &mut rng),
         EmissionSampling::Halton => {
-            let mut s = Rng::new(ctx.params.seed, light as u64, u64::MAX);
-            let shift = [0; 6].map(|_| s.next_f64());
-            emitter.sample_from(ctx.scene, &halton(k, &shift))
+            emitter.sample_from(ctx.scene, &halton(k, &ctx.halton_shift[light as usize]))
         }
     };
     let Some(start) = start else {
