@@ -630,7 +630,9 @@ fn uniformly_lit_square_is_flat_up_to_its_edges_and_corners() {
     let (hits, ppp) = trace(&scene, 1_000_000, 2);
     let s = &scene.surfaces[0].shape;
     for (params, rms, what) in [
-        (&p, [0.06, 0.045, 0.03], "spot, defaults"),
+        // The bound: within 3% everywhere at 1e6 photons, edges and corners included
+        // (measured 0.55% / 0.50% / 0.08% with Halton emission).
+        (&p, [0.03; 3], "spot, defaults"),
         (&wide, [0.03; 3], "spot, C1 = 40"),
     ] {
         let r = reconstruct_irradiance(s, &hits[&0], true, &ppp, params);

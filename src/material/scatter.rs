@@ -192,7 +192,7 @@ impl Bsdf {
         let td = unit_colour(material.td);
         let rs = unit_colour(material.rs);
         let ts = unit_colour(material.ts);
-        let reflection = Ward::isotropic(material.alpha_r)
+        let reflection = Ward::of_material(material)
             .map_or(SpecularReflection::Mirror, SpecularReflection::Ward);
         let solid = !material.two_sided
             && material.ior.is_finite()
@@ -629,6 +629,32 @@ mod tests {
             prop_assert!(b.albedo_bound() <= 1.0 + 1e-9);
             prop_assert!(b.weight_bound() <= 6.0);
         }
+    }
+
+    #[test]
+    fn anisotropic_lobe_spreads_along_its_rough_tangent() {
+        let m = Material {
+            rs: DVec3::splat(0.9),
+            alpha_r: 0.3,
+            alpha_r_v: Some(0.05),
+            ..Material::default()
+        };
+        let b = Bsdf::new(&m);
+        let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
+        let mut rng = crate::geom::rng::Rng::new(5, 0, 0);
+        for _ in 0..20_000 {
+            let u = rng.next_f64();
+            if let ScatterEvent::Scattered { wi_local, .. } =
+                b.sample_photon(DVec3::Z, true, u, rng.next_2d_f64())
+            {
+                sx += wi_local.x * wi_local.x;
+                sy += wi_local.y * wi_local.y;
+                n += 1.0;
+            }
+        }
+        // Reflected about the normal, wi's tangent components are about 2 h: RMS 2 alpha.
+        let (rx, ry) = ((sx / n).sqrt(), (sy / n).sqrt());
+        assert!(n > 10_000.0 && rx / ry > 4.0 && rx / ry < 8.0, "{rx} {ry}");
     }
 
     #[test]

@@ -89,6 +89,13 @@ impl Ward {
         (ok(alpha_x) && ok(alpha_y)).then_some(Ward { alpha_x, alpha_y })
     }
 
+    /// The reflected lobe of `m` (anisotropic where the native JSON asks, with local `+x`
+    /// along the surface's u tangent), or `None` for a mirror (`alpha_r < ALPHA_MIN`).
+    pub fn of_material(m: &crate::scene::Material) -> Option<Ward> {
+        let (au, av) = m.alpha_r_uv();
+        Ward::anisotropic(au, av)
+    }
+
     /// Roughness along the local `+x` tangent.
     pub fn alpha_x(&self) -> f64 {
         self.alpha_x

@@ -420,6 +420,26 @@ mod tests {
     }
 
     #[test]
+    fn anisotropic_ward_reads_and_round_trips() {
+        let text = br#"{"format":"photonstore-scene","version":1,
+            "materials":[{"name":"brushed","rd":[0.1,0.1,0.1],"rs":[0.6,0.6,0.6],"alpha_r":0.05,"alpha_r_v":0.3}],
+            "surfaces":[{"name":"plate","material":"brushed","shape":{"type":"polygon","vertices":[[0,0,0],[1,0,0],[1,1,0],[0,1,0]]}}]}"#;
+        let loaded = read_bytes("a.json", text).unwrap();
+        assert_eq!(loaded.scene.materials[0].alpha_r_uv(), (0.05, 0.3));
+        let again = read_bytes("b.json", to_string(&loaded.scene).as_bytes()).unwrap();
+        assert_eq!(again.scene.materials[0], loaded.scene.materials[0]);
+        // Isotropic materials do not grow the field.
+        let iso = br#"{"format":"photonstore-scene","version":1,
+            "materials":[{"name":"g","rs":[0.5,0.5,0.5],"alpha_r":0.1}]}"#;
+        let out = to_string(&read_bytes("c.json", iso).unwrap().scene);
+        assert!(!out.contains("alpha_r_v"), "{out}");
+        let bad = br#"{"format":"photonstore-scene","version":1,
+            "materials":[{"name":"g","rs":[0.5,0.5,0.5],"alpha_r":0.1,"alpha_r_v":0}]}"#;
+        let e = read_bytes("d.json", bad).unwrap_err().to_string();
+        assert!(e.contains("alpha_r_v") && e.contains("'g'"), "{e}");
+    }
+
+    #[test]
     fn degenerate_surfaces_and_energy_are_warnings() {
         let loaded = read_bytes(
             "w.json",

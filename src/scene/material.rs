@@ -30,9 +30,16 @@ pub struct Material {
     /// Specular (Ward) reflectance rho_s per channel.
     #[serde(default)]
     pub rs: Rgb,
-    /// Ward roughness of the reflected lobe: RMS facet slope, 0 = ideal mirror.
+    /// Ward roughness of the reflected lobe: RMS facet slope, 0 = ideal mirror. For an
+    /// anisotropic lobe (see [`Material::alpha_r_v`]) the roughness along the surface's u
+    /// tangent.
     #[serde(default)]
     pub alpha_r: f64,
+    /// Native JSON only: roughness along the surface's v tangent for an anisotropic Ward lobe
+    /// (brushed metal); absent = isotropic (`alpha_r` both ways). Must be positive exactly
+    /// when `alpha_r` is. The tangents are the surface chart's (`Shape::tangent_frame`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alpha_r_v: Option<f64>,
     /// Specular transmittance tau_s per channel.
     #[serde(default)]
     pub ts: Rgb,
@@ -124,6 +131,14 @@ pub enum MaterialError {
     /// The index of refraction is not positive.
     #[error("material '{name}': ior = {value} must be > 1e-6")]
     Ior { name: String, value: f64 },
+    #[error(
+        "material '{name}': alpha_r = {alpha_r} and alpha_r_v = {alpha_r_v} must both be 0 (a mirror) or both be positive (an anisotropic lobe)"
+    )]
+    Anisotropy {
+        name: String,
+        alpha_r: f64,
+        alpha_r_v: f64,
+    },
 }
 
 impl Default for Material {
@@ -135,6 +150,7 @@ impl Default for Material {
             td: Rgb::ZERO,
             rs: Rgb::ZERO,
             alpha_r: 0.0,
+            alpha_r_v: None,
             ts: Rgb::ZERO,
             alpha_t: 0.0,
             ior: 1.0,
@@ -208,6 +224,7 @@ impl Material {
         }
         for (field, v) in [
             ("alpha_r", self.alpha_r),
+            ("alpha_r_v", self.alpha_r_v.unwrap_or(self.alpha_r)),
             ("alpha_t", self.alpha_t),
             ("ior", self.ior),
             ("ior_imag", self.ior_imag),
@@ -219,7 +236,11 @@ impl Material {
                 });
             }
         }
-        for (field, v) in [("alpha_r", self.alpha_r), ("alpha_t", self.alpha_t)] {
+        for (field, v) in [
+            ("alpha_r", self.alpha_r),
+            ("alpha_r_v", self.alpha_r_v.unwrap_or(self.alpha_r)),
+            ("alpha_t", self.alpha_t),
+        ] {
             if v < 0.0 {
                 return Err(MaterialError::Negative {
                     name: name(),
@@ -228,6 +249,15 @@ impl Material {
                     min: 0.0,
                 });
             }
+        }
+        if let Some(v) = self.alpha_r_v
+            && ((v > 0.0) != (self.alpha_r > 0.0))
+        {
+            return Err(MaterialError::Anisotropy {
+                name: name(),
+                alpha_r: self.alpha_r,
+                alpha_r_v: v,
+            });
         }
         if self.ior <= 1e-6 {
             return Err(MaterialError::Ior {
@@ -261,6 +291,11 @@ impl Material {
     /// directional irradiance D(u,v,theta,psi).
     pub fn has_glossy(&self) -> bool {
         self.rs.max_element() > 0.0 && self.alpha_r > 0.0
+    }
+    /// The Ward roughnesses along the surface's (u, v) tangents: `(alpha_r, alpha_r)` for
+    /// an isotropic lobe.
+    pub fn alpha_r_uv(&self) -> (f64, f64) {
+        (self.alpha_r, self.alpha_r_v.unwrap_or(self.alpha_r))
     }
     /// `true` when the material reflects as an ideal mirror (rs > 0, alpha = 0).
     pub fn has_mirror(&self) -> bool {
@@ -329,6 +364,27 @@ mod tests {
         };
         assert_eq!(lamp.class(), MaterialClass::Emitter);
         assert!(lamp.has_diffuse());
+    }
+
+    #[test]
+    fn anisotropic_roughness_is_validated() {
+        let mut m = grey(0.2, 0.5, 0.1);
+        m.alpha_r_v = Some(0.3);
+        m.validate().unwrap();
+        assert_eq!(m.alpha_r_uv(), (0.1, 0.3));
+        assert_eq!(grey(0.2, 0.5, 0.1).alpha_r_uv(), (0.1, 0.1));
+        for (au, av, what) in [
+            (0.1, 0.0, "both be 0"),
+            (0.0, 0.2, "both be 0"),
+            (0.1, -0.1, "alpha_r_v"),
+        ] {
+            m.alpha_r = au;
+            m.alpha_r_v = Some(av);
+            let e = m.validate().unwrap_err().to_string();
+            assert!(e.contains(what), "{e}");
+        }
+        m.alpha_r_v = Some(f64::NAN);
+        assert!(m.validate().unwrap_err().to_string().contains("alpha_r_v"));
     }
 
     #[test]

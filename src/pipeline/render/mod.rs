@@ -249,11 +249,17 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         depth: u32,
         rng: &mut Rng,
     ) -> DVec3 {
-        let Some(ward) = crate::material::Ward::isotropic(m.alpha_r) else {
+        let Some(ward) = crate::material::Ward::of_material(m) else {
             return DVec3::ZERO;
         };
-        let n = if h.front { h.normal } else { -h.normal };
-        let frame = crate::geom::frame::Frame::from_normal(n);
+        // The surface's own tangents, so an anisotropic lobe lies along (u, v) as in photon
+        // tracing; z flipped on the back (the lobe depends on squared tangent components only).
+        let s = h.surface as usize;
+        let [t, b, n] = self.scene.surfaces[s]
+            .shape
+            .tangent_frame_in(self.accel.frame(s), h.uv);
+        let n = if h.front { n } else { -n };
+        let frame = crate::geom::frame::Frame { s: t, t: b, n };
         let wo_l = frame.to_local(wo);
         let Some((wi_l, _pdf)) = ward.sample(wo_l, rng.next_2d_f64()) else {
             return DVec3::ZERO;

@@ -237,6 +237,8 @@ impl MaterialCtx {
             td: self.td.tint.rgb(self.td.value),
             rs: self.rs.tint.rgb(self.rs.value),
             alpha_r: self.alpha_r,
+            // MGF has no anisotropic lobe.
+            alpha_r_v: None,
             ts: self.ts.tint.rgb(self.ts.value),
             alpha_t: self.alpha_t,
             ior: self.ior,
