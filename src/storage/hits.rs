@@ -24,7 +24,7 @@ use super::atomic::write_atomic;
 /// Magic bytes at the start of every hit file.
 pub const MAGIC: &[u8; 8] = b"PSHITS01";
 /// Version of the hit file and manifest format.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 /// Header size, bytes.
 pub const HEADER_BYTES: usize = 72;
 /// Most files kept open while a batch appends (the rest are synced and closed).

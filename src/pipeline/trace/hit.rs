@@ -8,16 +8,16 @@
 //! |---|---|---|---|
 //! | 0..2 | u | u16 over the chart's u range | extent / 65535 |
 //! | 2..4 | v | u16 over the chart's v range | extent / 65535 |
-//! | 4..6 | theta | u16 over [0, pi], polar angle of the incoming direction from the front normal | 0.0028 degrees |
-//! | 6..8 | phi | u16 over [0, 2 pi) | 0.0055 degrees |
+//! | 4..8 | direction | u32: bit 31 the side (1 = back), bits 0..16 and 16..31 the hemi-octahedral coordinates a, b of the incoming direction (16 and 15 bits) | better than 0.005 degrees |
 //! | 8..10 | light | u16 index | exact |
 //! | 10..16 | rho | RGB with a shared exponent: 6-bit exponent, 3 x 14-bit mantissas | 6e-5 of the largest channel, any magnitude from 2^-60 to 8 |
 //!
-//! The side a photon arrived from is the hemisphere of its direction: theta < pi/2 is the
-//! front. The encoder keeps theta strictly inside the side's hemisphere so the side bit
-//! survives quantisation.
-
-use std::f64::consts::{FRAC_PI_2, PI, TAU};
+//! The direction's hemisphere is folded onto the square by the hemi-octahedral map
+//! (Cigolle et al. 2014, "A Survey of Efficient Representations for Independent Unit
+//! Vectors", section 3.3): `p = (x, y) / (|x| + |y| + |z|)` lies in the diamond
+//! `|p_x| + |p_y| <= 1`, and `(a, b) = (p_x + p_y, p_x - p_y)` in `[-1, 1]^2`. No
+//! trigonometry (acos and atan2 were 8% of photon tracing), and the side is an explicit bit,
+//! so a grazing photon can never change sides in quantisation.
 
 use glam::{DVec2, DVec3};
 
@@ -71,6 +71,48 @@ fn dequantise(q: u16, lo: f64, hi: f64) -> f64 {
     lo + (hi - lo) * (q as f64 / 65535.0)
 }
 
+/// `2^e` for `e` in the normal range (|e| <= 1022), built from its bits.
+fn pow2(e: i32) -> f64 {
+    f64::from_bits(((1023 + e) as u64) << 52)
+}
+
+/// Bits of the hemi-octahedral `b` coordinate (`a` has 16).
+const DIR_B_BITS: u32 = 15;
+const DIR_A_MAX: f64 = 65535.0;
+const DIR_B_MAX: f64 = ((1u32 << DIR_B_BITS) - 1) as f64;
+/// The side bit of the direction word.
+const DIR_BACK: u32 = 1 << 31;
+
+/// Encodes a unit direction (local frame) as the side bit plus its hemi-octahedral
+/// coordinates. The front is `z >= 0` (so `-0.0` is the front, as [`Hit::front`] decodes).
+fn encode_dir(d: DVec3) -> u32 {
+    let back = !(d.z >= 0.0);
+    let l1 = d.x.abs() + d.y.abs() + d.z.abs();
+    // Guard: a zero or non-finite direction has no hemisphere point; the normal stands in.
+    let (px, py) = if l1 > 0.0 && l1.is_finite() {
+        (d.x / l1, d.y / l1)
+    } else {
+        (0.0, 0.0)
+    };
+    let q = |t: f64, max: f64| (((t.clamp(-1.0, 1.0) + 1.0) * 0.5 * max).round()) as u32;
+    let a = q(px + py, DIR_A_MAX);
+    let b = q(px - py, DIR_B_MAX);
+    a | (b << 16) | if back { DIR_BACK } else { 0 }
+}
+
+/// Decodes [`encode_dir`]: a unit vector whose `z` has the stored side's sign, strictly
+/// (a direction in the tangent plane decodes with `|z| = 1e-9` toward its side).
+fn decode_dir(w: u32) -> DVec3 {
+    let a = (w & 0xffff) as f64 / DIR_A_MAX * 2.0 - 1.0;
+    let b = ((w >> 16) & ((1 << DIR_B_BITS) - 1)) as f64 / DIR_B_MAX * 2.0 - 1.0;
+    let (px, py) = (0.5 * (a + b), 0.5 * (a - b));
+    // |px| + |py| = max(|a|, |b|) <= 1, so z >= 0; the floor keeps the side visible.
+    let z = (1.0 - px.abs() - py.abs()).max(1e-9);
+    let side = if w & DIR_BACK != 0 { -1.0 } else { 1.0 };
+    // The length is at least 1/sqrt(3): the division is safe.
+    DVec3::new(px, py, side * z).normalize()
+}
+
 /// Encodes an RGB attenuation with a shared exponent (6 bytes).
 pub fn encode_rho(rho: DVec3) -> [u8; 6] {
     let rho = rho.max(DVec3::ZERO);
@@ -80,9 +122,17 @@ pub fn encode_rho(rho: DVec3) -> [u8; 6] {
     if m.is_nan() || m <= 2f64.powi(-RHO_BIAS) || !m.is_finite() {
         return [0; 6];
     }
-    // m / 2^e in (0.5, 1]: e = ceil(log2 m), clamped to the representable range.
-    let e = (m.log2().ceil() as i32).clamp(-RHO_BIAS, 63 - RHO_BIAS);
-    let scale = 2f64.powi(-e) * RHO_MAX_MANTISSA;
+    // m / 2^e in (0.5, 1]: e = ceil(log2 m), read off the bits (m is normal and positive
+    // here), clamped to the representable range.
+    let bits = m.to_bits();
+    let exp = ((bits >> 52) & 0x7ff) as i32 - 1023;
+    let e = if bits & ((1u64 << 52) - 1) == 0 {
+        exp
+    } else {
+        exp + 1
+    };
+    let e = e.clamp(-RHO_BIAS, 63 - RHO_BIAS);
+    let scale = pow2(-e) * RHO_MAX_MANTISSA;
     let q = |c: f64| ((c * scale).round().min(RHO_MAX_MANTISSA)) as u64;
     let bits: u64 = ((e + RHO_BIAS) as u64)
         | (q(rho.x) << 6)
@@ -97,7 +147,7 @@ pub fn decode_rho(b: [u8; 6]) -> DVec3 {
     let bits = u64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], 0, 0]);
     let e = (bits & 63) as i32 - RHO_BIAS;
     let mask = (1u64 << RHO_BITS) - 1;
-    let scale = 2f64.powi(e) / RHO_MAX_MANTISSA;
+    let scale = pow2(e) / RHO_MAX_MANTISSA;
     DVec3::new(
         ((bits >> 6) & mask) as f64,
         ((bits >> (6 + RHO_BITS)) & mask) as f64,
@@ -113,28 +163,10 @@ pub fn encode(hit: &Hit, bounds: &ChartBounds) -> [u8; HIT_BYTES] {
     let mut out = [0u8; HIT_BYTES];
     let u = quantise(hit.uv.x, bounds.min.x, bounds.max.x);
     let v = quantise(hit.uv.y, bounds.min.y, bounds.max.y);
-    // Guard: clamp before acos; keep theta inside the side's open hemisphere so that the
-    // quantised value decodes to the same side (one step is 0.0028 degrees).
-    let cos_theta = hit.dir.z.clamp(-1.0, 1.0);
-    let step = PI / 65535.0;
-    let mut theta = cos_theta.acos();
-    if hit.dir.z >= 0.0 {
-        theta = theta.min(FRAC_PI_2 - step);
-    } else {
-        theta = theta.max(FRAC_PI_2 + step);
-    }
-    let mut phi = hit.dir.y.atan2(hit.dir.x);
-    if phi < 0.0 {
-        phi += TAU;
-    }
-    let t = quantise(theta, 0.0, PI);
-    // phi wraps: 2 pi is 0.
-    let p = ((phi / TAU * 65536.0).round() as u32 % 65536) as u16;
     let light = hit.light.min(u16::MAX as u32) as u16;
     out[0..2].copy_from_slice(&u.to_le_bytes());
     out[2..4].copy_from_slice(&v.to_le_bytes());
-    out[4..6].copy_from_slice(&t.to_le_bytes());
-    out[6..8].copy_from_slice(&p.to_le_bytes());
+    out[4..8].copy_from_slice(&encode_dir(hit.dir).to_le_bytes());
     out[8..10].copy_from_slice(&light.to_le_bytes());
     out[10..16].copy_from_slice(&encode_rho(hit.rho));
     out
@@ -145,13 +177,10 @@ pub fn decode(b: &[u8; HIT_BYTES], bounds: &ChartBounds) -> Hit {
     let r16 = |i: usize| u16::from_le_bytes([b[i], b[i + 1]]);
     let u = dequantise(r16(0), bounds.min.x, bounds.max.x);
     let v = dequantise(r16(2), bounds.min.y, bounds.max.y);
-    let theta = dequantise(r16(4), 0.0, PI);
-    let phi = r16(6) as f64 / 65536.0 * TAU;
-    let (st, ct) = theta.sin_cos();
-    let (sp, cp) = phi.sin_cos();
+    let dir = decode_dir(u32::from_le_bytes([b[4], b[5], b[6], b[7]]));
     Hit {
         uv: DVec2::new(u, v),
-        dir: DVec3::new(st * cp, st * sp, ct),
+        dir,
         light: r16(8) as u32,
         rho: decode_rho([b[10], b[11], b[12], b[13], b[14], b[15]]),
     }
@@ -228,11 +257,40 @@ mod tests {
             assert!((back.uv.x - hit.uv.x).abs() <= 5.0 / 65535.0);
             assert!((back.uv.y - hit.uv.y).abs() <= 0.5 / 65535.0);
             let angle = back.dir.dot(hit.dir).clamp(-1.0, 1.0).acos().to_degrees();
-            assert!(angle < 0.01, "{angle} degrees");
+            assert!(angle < 0.005, "{angle} degrees");
             assert_eq!(back.front(), hit.front());
             assert_eq!(back.light, hit.light);
             let m = hit.rho.max_element();
             assert!((back.rho - hit.rho).abs().max_element() <= 1e-4 * m);
+        }
+    }
+
+    #[test]
+    fn directions_at_the_poles_axes_and_invalid_input() {
+        for d in [
+            DVec3::Z,
+            -DVec3::Z,
+            DVec3::X,
+            -DVec3::Y,
+            DVec3::new(1.0, 1.0, 0.0).normalize(),
+        ] {
+            let back = decode_dir(encode_dir(d));
+            assert!(
+                back.is_normalized() && back.dot(d) > 1.0 - 1e-9,
+                "{d} -> {back}"
+            );
+            assert_eq!(back.z > 0.0, d.z >= 0.0);
+        }
+        for bad in [
+            DVec3::ZERO,
+            DVec3::splat(f64::NAN),
+            DVec3::splat(f64::INFINITY),
+        ] {
+            assert!(decode_dir(encode_dir(bad)).is_finite());
+        }
+        // Every word decodes to a unit vector.
+        for w in [0, u32::MAX, 0x7fff_ffff, 0x8000_0000, 0x1234_5678] {
+            assert!(decode_dir(w).is_normalized(), "{w:#x}");
         }
     }
 
