@@ -86,7 +86,7 @@ const DIR_BACK: u32 = 1 << 31;
 /// Encodes a unit direction (local frame) as the side bit plus its hemi-octahedral
 /// coordinates. The front is `z >= 0` (so `-0.0` is the front, as [`Hit::front`] decodes).
 fn encode_dir(d: DVec3) -> u32 {
-    let back = !(d.z >= 0.0);
+    let back = d.z < 0.0 || d.z.is_nan();
     let l1 = d.x.abs() + d.y.abs() + d.z.abs();
     // Guard: a zero or non-finite direction has no hemisphere point; the normal stands in.
     let (px, py) = if l1 > 0.0 && l1.is_finite() {
