@@ -9,35 +9,59 @@ const PRIMES: [u64; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
 pub const MAX_DIMENSIONS: usize = PRIMES.len();
 
 /// Radical inverse of `index` in `base` (van der Corput), in [0, 1).
+///
+/// The first [`MAX_DIMENSIONS`] primes go through digit tables: `index` is split into
+/// chunks of `m` base-`b` digits (`b^m <= 1024`), each chunk's radical inverse read from a
+/// table and scaled by `b^-(m k)`. The digit loop's integer divisions were 7% of photon
+/// tracing. The result equals the digit loop's to within a few ULPs (the sum is formed in
+/// another order); it is a pure function of `(base, index)` as before.
 pub fn radical_inverse(base: u64, index: u64) -> f64 {
-    // The constant bases let the compiler turn `%` and `/` into multiplications (the
-    // divisions dominated emission); the arithmetic, and so every bit, is the same.
-    match base {
-        2 => radical_inverse_in::<2>(index),
-        3 => radical_inverse_in::<3>(index),
-        5 => radical_inverse_in::<5>(index),
-        7 => radical_inverse_in::<7>(index),
-        11 => radical_inverse_in::<11>(index),
-        13 => radical_inverse_in::<13>(index),
-        17 => radical_inverse_in::<17>(index),
-        19 => radical_inverse_in::<19>(index),
-        _ => radical_inverse_dyn(base, index),
+    match PRIMES.iter().position(|&p| p == base) {
+        Some(d) => tables()[d].radical_inverse(index),
+        None => radical_inverse_dyn(base, index),
     }
 }
 
-/// [`radical_inverse`] with the base known at compile time.
-#[inline]
-fn radical_inverse_in<const B: u64>(mut index: u64) -> f64 {
-    let inv = 1.0 / B as f64;
-    let mut f = inv;
-    let mut r = 0.0;
-    while index > 0 {
-        r += (index % B) as f64 * f;
-        index /= B;
-        f *= inv;
+/// Per prime: the radical inverses of every chunk of `digits` digits.
+struct DigitTable {
+    /// `base^digits`.
+    size: u64,
+    /// `base^-digits`.
+    inv_size: f64,
+    /// `values[r]` = radical inverse of the `digits`-digit number r.
+    values: Vec<f64>,
+}
+
+impl DigitTable {
+    fn new(base: u64) -> DigitTable {
+        let mut size = base;
+        while size * base <= 1024 {
+            size *= base;
+        }
+        DigitTable {
+            size,
+            inv_size: 1.0 / size as f64,
+            values: (0..size).map(|r| radical_inverse_dyn(base, r)).collect(),
+        }
     }
-    // Guard: rounding can give exactly 1 for huge indices; keep the half-open interval.
-    r.min(1.0 - f64::EPSILON / 2.0)
+
+    #[inline]
+    fn radical_inverse(&self, mut index: u64) -> f64 {
+        let mut r = 0.0;
+        let mut f = 1.0;
+        while index > 0 {
+            r += self.values[(index % self.size) as usize] * f;
+            index /= self.size;
+            f *= self.inv_size;
+        }
+        // Guard: rounding can give exactly 1 for huge indices; keep the half-open interval.
+        r.min(1.0 - f64::EPSILON / 2.0)
+    }
+}
+
+fn tables() -> &'static [DigitTable; MAX_DIMENSIONS] {
+    static TABLES: std::sync::OnceLock<[DigitTable; MAX_DIMENSIONS]> = std::sync::OnceLock::new();
+    TABLES.get_or_init(|| PRIMES.map(DigitTable::new))
 }
 
 /// [`radical_inverse`] for any base >= 2 (guard: base 0 or 1 would never terminate or
@@ -80,14 +104,15 @@ mod tests {
         assert_eq!(radical_inverse(2, 3), 0.75);
         assert!((radical_inverse(3, 1) - 1.0 / 3.0).abs() < 1e-15);
         assert!(radical_inverse(2, u64::MAX) < 1.0);
-        // The constant-base paths agree bit for bit with the general one.
+        // The table paths agree with the digit loop to a few ULPs.
         for &b in &PRIMES {
-            for k in [0u64, 1, 7, 12345, 1 << 40, u64::MAX] {
-                assert_eq!(
-                    radical_inverse(b, k),
-                    radical_inverse_dyn(b, k),
-                    "base {b}, {k}"
+            for k in [0u64, 1, 7, 1023, 1024, 12345, 1 << 40, u64::MAX] {
+                let (t, d) = (radical_inverse(b, k), radical_inverse_dyn(b, k));
+                assert!(
+                    (t - d).abs() <= 4.0 * f64::EPSILON,
+                    "base {b}, {k}: {t} vs {d}"
                 );
+                assert!((0.0..1.0).contains(&t));
             }
         }
         assert_eq!(radical_inverse(4, 1), 0.25);
