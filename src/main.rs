@@ -96,6 +96,157 @@ fn print_stats(st: &SolveStats, file: Option<&std::path::Path>) -> anyhow::Resul
     Ok(())
 }
 
+/// What `photonstore bench` was asked for.
+struct BenchArgs {
+    scene: Option<PathBuf>,
+    photons: u64,
+    reps: usize,
+    ceiling_rays: u64,
+    out: Option<PathBuf>,
+    scale: bool,
+    real: bool,
+    real_reps: usize,
+    scenes_dir: PathBuf,
+    spp16: bool,
+    images: Option<PathBuf>,
+}
+
+/// Runs the benchmark suite (see `photonstore::service::bench`), printing progress on
+/// standard error and the table on standard output.
+fn bench(a: BenchArgs) -> anyhow::Result<()> {
+    use photonstore::service::bench::{self as b, family};
+    let started = Instant::now();
+    let machine = b::Machine::now();
+    let main_path = match a.scene {
+        Some(p) => p,
+        None => {
+            let shared = a.scenes_dir.join("cornell-box/cornell.mgf");
+            if shared.exists() {
+                shared
+            } else {
+                PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenes/cornell-measured.mgf")
+            }
+        }
+    };
+    if let Some(d) = &a.images {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    let cfg = b::SuiteConfig {
+        photons: a.photons,
+        repetitions: a.reps,
+        params: SolveParams::default(),
+        ceiling_rays: a.ceiling_rays,
+        spp16: a.spp16,
+        work: std::env::temp_dir(),
+        images: a.images.clone(),
+    };
+    let load = |p: &std::path::Path| -> anyhow::Result<(photonstore::scene::Scene, photonstore::scene::Camera)> {
+        let scene = photonstore::scene::load_path(p)
+            .with_context(|| format!("loading {}", p.display()))?
+            .scene;
+        let cam = family::camera_for(p, &scene, 512, 512)
+            .with_context(|| format!("{}: no camera for an empty scene", p.display()))?;
+        Ok((scene, cam))
+    };
+    println!(
+        "photonstore bench: {} threads, {} cores, load average {} at the start",
+        machine.threads,
+        machine.cores,
+        machine
+            .load_average_1m
+            .map_or("unknown".to_string(), |l| format!("{l:.2}"))
+    );
+    let (scene, camera) = load(&main_path)?;
+    let name = main_path.display().to_string();
+    eprintln!("bench: {name}, {} photons x {}", a.photons, a.reps);
+    let main = b::bench_scene(&name, &scene, &camera, &cfg)?;
+    print!("{}", b::table(&main));
+    let mut scaling = Vec::new();
+    if a.scale {
+        let photon_family: Vec<_> = [100_000u64, 1_000_000, 10_000_000]
+            .iter()
+            .map(|&n| (n as f64, scene.clone(), n))
+            .collect();
+        let mut sub = Vec::new();
+        let mut rep = Vec::new();
+        for (n, k) in [(1usize, 1usize), (2, 4), (4, 16)] {
+            let s = family::subdivided(&scene, n)?;
+            sub.push((s.surfaces.len() as f64, s, a.photons));
+            let r = family::replicated(&scene, k)?;
+            rep.push((r.surfaces.len() as f64, r, a.photons));
+        }
+        for (what, fam) in [
+            ("total time in photons (1e5, 1e6, 1e7)", photon_family),
+            (
+                "total time in surfaces, every non-emitting quad cut 1x1, 2x2, 4x4 (coplanar pieces regroup into one chart)",
+                sub,
+            ),
+            (
+                "total time in surfaces, the scene replicated 1, 4, 16 times",
+                rep,
+            ),
+        ] {
+            eprintln!("bench: scaling, {what}");
+            let s = b::scale_series(what, &fam, &camera, &cfg)?;
+            print!("{}", b::scale_table(&s));
+            scaling.push(s);
+        }
+    }
+    let mut real_scenes = Vec::new();
+    let mut skipped = Vec::new();
+    if a.real {
+        for (rel, photons) in [
+            ("rpk-office3/office.mgf", 2_500_000u64),
+            ("rpk-office1-graz/graz.mgf", 10_000_000),
+        ] {
+            let p = a.scenes_dir.join(rel);
+            if !p.exists() {
+                eprintln!("bench: skipping {}: absent", p.display());
+                skipped.push(b::Skipped {
+                    scene: p.display().to_string(),
+                    reason: "absent".into(),
+                });
+                continue;
+            }
+            let (s, cam) = load(&p)?;
+            eprintln!(
+                "bench: {}, {photons} photons x {}",
+                p.display(),
+                a.real_reps
+            );
+            let r = b::bench_scene(
+                &p.display().to_string(),
+                &s,
+                &cam,
+                &b::SuiteConfig {
+                    photons,
+                    repetitions: a.real_reps,
+                    ..cfg.clone()
+                },
+            )?;
+            print!("{}", b::table(&r));
+            real_scenes.push(r);
+        }
+    }
+    let report = b::BenchReport {
+        threads: machine.threads,
+        machine,
+        main,
+        scaling,
+        real_scenes,
+        skipped,
+        bench_wall_s: started.elapsed().as_secs_f64(),
+    };
+    let text = serde_json::to_string_pretty(&report)?;
+    match &a.out {
+        Some(f) => {
+            std::fs::write(f, text + "\n").with_context(|| format!("writing {}", f.display()))?
+        }
+        None => println!("{text}"),
+    }
+    Ok(())
+}
+
 /// photonstore: view-independent global illumination, stored and rendered on demand.
 #[derive(Parser)]
 #[command(version, about)]
@@ -226,16 +377,50 @@ enum Command {
         /// The reference.
         reference: PathBuf,
     },
-    /// Benchmark photon tracing on a scene against the ray-cast ceiling; prints JSON.
+    /// Measure every phase against its ceiling in one run: ray-cast ceiling, tracing,
+    /// reconstruction, meshing, rendering, storage and memory; with --scale the scaling
+    /// exponents, with --real the shared office scenes at scale. Prints a table; the JSON
+    /// goes to --out (or to standard output after the table).
     Bench {
-        /// Path to a .mgf or .json scene.
-        scene: PathBuf,
-        /// Photons per batch.
+        /// Scene (.mgf or .json); default the Cornell box (../shared/scenes/cornell-box/
+        /// cornell.mgf, else the project's scenes/cornell-measured.mgf).
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        /// The scene, given as a positional argument (as `--scene`).
+        #[arg(conflicts_with = "scene")]
+        scene_arg: Option<PathBuf>,
+        /// Photons per repetition of the main suite (and of the surface-scaling series).
         #[arg(long, default_value_t = 1_000_000)]
         photons: u64,
         /// Repetitions (medians are reported).
-        #[arg(long, default_value_t = 3)]
-        repetitions: usize,
+        #[arg(long, visible_alias = "repetitions", default_value_t = 3)]
+        reps: usize,
+        /// Random rays per ceiling repetition.
+        #[arg(long, default_value_t = 2_000_000)]
+        ceiling_rays: u64,
+        /// Write the JSON report here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Also measure the scaling exponents: total time in photons (1e5, 1e6, 1e7) and in
+        /// surfaces (the scene subdivided 2x2 and 4x4, and replicated 4 and 16 times).
+        #[arg(long)]
+        scale: bool,
+        /// Also run the shared real scenes at scale: the LBL office (rpk-office3) at 2.5e6
+        /// photons and the Graz office (rpk-office1-graz) at 1e7 (skipped when absent).
+        #[arg(long)]
+        real: bool,
+        /// Repetitions of each real-scene suite.
+        #[arg(long, default_value_t = 1)]
+        real_reps: usize,
+        /// Folder of the shared scenes.
+        #[arg(long, default_value = "../shared/scenes")]
+        scenes_dir: PathBuf,
+        /// Skip the 16 spp render.
+        #[arg(long)]
+        no_16spp: bool,
+        /// Write a PNG of each suite's render into this folder.
+        #[arg(long)]
+        images: Option<PathBuf>,
     },
     /// Start the HTTP service (not built yet: the service issue adds it).
     Serve {
@@ -301,18 +486,30 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Bench {
             scene,
+            scene_arg,
             photons,
-            repetitions,
-        } => {
-            let loaded = photonstore::scene::load_path(&scene)?;
-            let report = photonstore::service::bench::bench_trace(
-                &loaded.scene,
-                photons,
-                repetitions,
-                &TraceParams::default(),
-            )?;
-            println!("{}", serde_json::to_string_pretty(&report)?);
-        }
+            reps,
+            ceiling_rays,
+            out,
+            scale,
+            real,
+            real_reps,
+            scenes_dir,
+            no_16spp,
+            images,
+        } => bench(BenchArgs {
+            scene: scene.or(scene_arg),
+            photons,
+            reps,
+            ceiling_rays,
+            out,
+            scale,
+            real,
+            real_reps,
+            scenes_dir,
+            spp16: !no_16spp,
+            images,
+        })?,
         Command::Solve {
             scene,
             photons,

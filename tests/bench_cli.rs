@@ -1,0 +1,76 @@
+//! `photonstore bench` at a tiny size: the JSON report has every key the benchmark issue
+//! names, each finite and positive (no timing is asserted: figures vary with the machine).
+
+use std::path::Path;
+use std::process::Command;
+
+#[test]
+fn bench_reports_every_required_key() {
+    let out =
+        std::env::temp_dir().join(format!("photonstore-bench-cli-{}.json", std::process::id()));
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/cornell-measured.mgf");
+    let run = Command::new(env!("CARGO_BIN_EXE_photonstore"))
+        .args([
+            "bench",
+            "--photons",
+            "20000",
+            "--reps",
+            "1",
+            "--ceiling-rays",
+            "20000",
+        ])
+        .arg("--scene")
+        .arg(&scene)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run photonstore bench");
+    assert!(
+        run.status.success(),
+        "bench failed: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let table = String::from_utf8_lossy(&run.stdout);
+    assert!(table.contains("ceiling"), "no table: {table}");
+    let text = std::fs::read_to_string(&out).expect("the JSON report");
+    let _ = std::fs::remove_file(&out);
+    let v: serde_json::Value = serde_json::from_str(&text).expect("valid JSON");
+    for key in [
+        "threads",
+        "ceiling_rays_per_s",
+        "trace_photons_per_s",
+        "trace_rays_per_s",
+        "reconstruct_s_per_mhit",
+        "mesh_s_per_mhit",
+        "render_ms_512_1spp",
+        "render_ms_512_16spp",
+        "bytes_per_hit",
+        "solution_bytes",
+        "peak_rss_bytes",
+        "pipeline_s",
+    ] {
+        let x = v[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key} missing or not a number in {text}"));
+        assert!(x.is_finite() && x > 0.0, "{key} = {x}");
+    }
+    // The directional-irradiance keys exist; null while D grids are not built (the Cornell
+    // box has no glossy part anyway).
+    for key in ["reconstruct_d_s_per_mhit", "mesh_d_s_per_mhit"] {
+        assert!(
+            v.get(key).is_some_and(|x| x.is_null()),
+            "{key}: {:?}",
+            v.get(key)
+        );
+    }
+    assert_eq!(v["bytes_per_hit"].as_f64(), Some(16.0));
+    assert!(v["machine"]["cores"].as_u64().is_some_and(|c| c >= 1));
+    for phase in ["trace", "reconstruct_mesh", "render"] {
+        assert!(
+            v["peak_rss_per_phase"][phase]
+                .as_u64()
+                .is_some_and(|b| b > 0),
+            "{phase}"
+        );
+    }
+}
