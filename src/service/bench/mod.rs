@@ -164,6 +164,8 @@ pub struct PipelineRun {
     pub render_1spp_s: f64,
     /// 512 x 512 at 16 spp, s (`None` when not asked for).
     pub render_16spp_s: Option<f64>,
+    /// Bytes of one stored hit record.
+    pub record_bytes: usize,
     /// Bytes of the hit files.
     pub hit_bytes: u64,
     /// Bytes of the stored solution (function files and manifest).
@@ -249,6 +251,7 @@ pub fn run_pipeline(
     run.build_s = report.build_s;
     run.trace_s = report.trace_s;
     run.hit_bytes = report.store_bytes;
+    run.record_bytes = report.bytes_per_hit;
     // Phases 2 and 3.
     reset_peak_rss();
     let st = solve(scene, params, &dir.0, Budget::All { count: 0 }, Vec::new())?;
@@ -383,8 +386,10 @@ pub struct SceneReport {
     pub render_ms_512_1spp: f64,
     /// 512 x 512 at 16 spp, ms (`null` when skipped).
     pub render_ms_512_16spp: Option<f64>,
-    /// Bytes per stored hit.
+    /// Bytes per stored hit record.
     pub bytes_per_hit: f64,
+    /// Bytes of the hit files per hit, file headers included.
+    pub hit_file_bytes_per_hit: f64,
     /// Bytes of the hit files.
     pub hit_bytes: u64,
     /// Bytes of the stored solution (function files and manifest; hits excluded).
@@ -512,7 +517,8 @@ pub fn bench_scene(
         render_ms_512_16spp: cfg
             .spp16
             .then(|| 1e3 * med(&|r| r.render_16spp_s.unwrap_or(0.0))),
-        bytes_per_hit: last.hit_bytes as f64 / last.hits.max(1) as f64,
+        bytes_per_hit: last.record_bytes as f64,
+        hit_file_bytes_per_hit: last.hit_bytes as f64 / last.hits.max(1) as f64,
         hit_bytes: last.hit_bytes,
         solution_bytes: last.solution_bytes,
         grid_points: last.grid_points,
@@ -741,8 +747,9 @@ pub fn table(r: &SceneReport) -> String {
         (
             "storage".into(),
             format!(
-                "{:.1} bytes/hit, hits {:.1} MB, solution {:.2} MB ({} mesh vertices)",
+                "{:.0} bytes/hit ({:.2} with file headers), hits {:.1} MB, solution {:.2} MB ({} mesh vertices)",
                 r.bytes_per_hit,
+                r.hit_file_bytes_per_hit,
                 mb(r.hit_bytes),
                 mb(r.solution_bytes),
                 r.mesh_vertices
