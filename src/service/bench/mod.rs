@@ -811,7 +811,7 @@ mod tests {
     fn loglog_slope_recovers_a_power_law() {
         let pts: Vec<(f64, f64)> = [1e5, 1e6, 1e7]
             .iter()
-            .map(|&x| (x, 3.0 * x.powf(0.9)))
+            .map(|&x: &f64| (x, 3.0 * x.powf(0.9)))
             .collect();
         assert!((loglog_slope(&pts).unwrap() - 0.9).abs() < 1e-9);
         assert_eq!(loglog_slope(&[(1.0, 2.0)]), None);
