@@ -7,6 +7,7 @@
 pub mod geom;
 pub mod material;
 pub mod pipeline;
+pub mod reference;
 pub mod scene;
 pub mod service;
 pub mod storage;

@@ -237,6 +237,88 @@ enum Command {
         #[arg(long, default_value_t = 3)]
         repetitions: usize,
     },
+    /// Render a reference image with the unbiased path tracer (next-event estimation, MIS),
+    /// independent of any stored solution; prints its statistics as JSON.
+    Reference {
+        /// Path to a .mgf or .json scene.
+        scene: PathBuf,
+        /// Eye position x,y,z (metres).
+        #[arg(long, value_parser = parse_vec3)]
+        eye: DVec3,
+        /// Point looked at x,y,z.
+        #[arg(long, value_parser = parse_vec3)]
+        look: DVec3,
+        /// Up direction x,y,z.
+        #[arg(long, value_parser = parse_vec3, default_value = "0,1,0")]
+        up: DVec3,
+        /// Vertical field of view, degrees.
+        #[arg(long, default_value_t = 40.0)]
+        fov: f64,
+        /// Image width, pixels.
+        #[arg(long, default_value_t = 256)]
+        width: u32,
+        /// Image height, pixels.
+        #[arg(long, default_value_t = 256)]
+        height: u32,
+        /// Samples per pixel.
+        #[arg(long, default_value_t = 64)]
+        spp: u32,
+        /// Random seed (different seeds give independent images).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output image: .exr (linear radiance) or .png (sRGB, auto exposure).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Convergence study: error against run time of stored solutions at increasing photon
+    /// budgets, beside the reference path tracer's own curve; writes JSON (and a PNG plot).
+    Converge {
+        /// Path to a .mgf or .json scene.
+        scene: PathBuf,
+        /// Eye position x,y,z (metres).
+        #[arg(long, value_parser = parse_vec3)]
+        eye: DVec3,
+        /// Point looked at x,y,z.
+        #[arg(long, value_parser = parse_vec3)]
+        look: DVec3,
+        /// Up direction x,y,z.
+        #[arg(long, value_parser = parse_vec3, default_value = "0,1,0")]
+        up: DVec3,
+        /// Vertical field of view, degrees.
+        #[arg(long, default_value_t = 40.0)]
+        fov: f64,
+        /// Image width, pixels.
+        #[arg(long, default_value_t = 256)]
+        width: u32,
+        /// Image height, pixels.
+        #[arg(long, default_value_t = 256)]
+        height: u32,
+        /// Reference EXR of this camera; without it one is rendered with the reference
+        /// path tracer at --reference-spp.
+        #[arg(long)]
+        reference: Option<PathBuf>,
+        /// Photon budgets, comma-separated (1e4 notation allowed).
+        #[arg(long, default_value = "1e4,3e4,1e5,3e5,1e6,3e6")]
+        photons: String,
+        /// Samples per pixel of the renders from stored solutions.
+        #[arg(long, default_value_t = 16)]
+        spp: u32,
+        /// Samples per pixel of the reference tracer's curve, comma-separated.
+        #[arg(long, default_value = "1,4,16,64,256")]
+        curve_spp: String,
+        /// Samples per pixel of a reference rendered here (without --reference).
+        #[arg(long, default_value_t = 1024)]
+        reference_spp: u32,
+        /// Random seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output JSON report.
+        #[arg(long)]
+        out: PathBuf,
+        /// Output PNG plot (log-log error against seconds).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
     /// Start the HTTP service (not built yet: the service issue adds it).
     Serve {
         /// Address to listen on.
@@ -429,6 +511,130 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     "reference_mean": r.mean(),
                 })
             );
+        }
+        Command::Reference {
+            scene,
+            eye,
+            look,
+            up,
+            fov,
+            width,
+            height,
+            spp,
+            seed,
+            out,
+        } => {
+            let loaded = photonstore::scene::load_path(&scene)?;
+            let camera = photonstore::scene::Camera {
+                eye,
+                look,
+                up,
+                fov_deg: fov,
+                width,
+                height,
+            };
+            let params = photonstore::reference::ReferenceParams {
+                spp,
+                seed,
+                ..Default::default()
+            };
+            let (img, mut st) =
+                photonstore::reference::render_reference(&loaded.scene, &camera, params)
+                    .map_err(anyhow::Error::msg)?;
+            for w in &st.warnings {
+                eprintln!("warning: {w}");
+            }
+            st.warnings
+                .extend(loaded.warnings.iter().map(ToString::to_string));
+            let bytes = match out.extension().and_then(|e| e.to_str()) {
+                Some("exr") => img.to_exr()?,
+                Some("png") => img.to_png(img.auto_exposure())?,
+                _ => anyhow::bail!("{}: the output must end in .exr or .png", out.display()),
+            };
+            std::fs::write(&out, bytes).with_context(|| format!("writing {}", out.display()))?;
+            println!("{}", serde_json::to_string_pretty(&st)?);
+        }
+        Command::Converge {
+            scene,
+            eye,
+            look,
+            up,
+            fov,
+            width,
+            height,
+            reference,
+            photons,
+            spp,
+            curve_spp,
+            reference_spp,
+            seed,
+            out,
+            plot,
+        } => {
+            let loaded = photonstore::scene::load_path(&scene)?;
+            let parse_list = |s: &str| -> anyhow::Result<Vec<u64>> {
+                s.split(',')
+                    .map(|t| {
+                        let v: f64 = t
+                            .trim()
+                            .parse()
+                            .with_context(|| format!("'{t}': not a number"))?;
+                        anyhow::ensure!(
+                            v.is_finite() && v >= 0.0 && v <= 1e12,
+                            "'{t}': out of range"
+                        );
+                        Ok(v.round() as u64)
+                    })
+                    .collect()
+            };
+            let reference = match reference {
+                Some(p) => {
+                    let b =
+                        std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?;
+                    let img = photonstore::pipeline::render::Image::from_exr(&b)
+                        .with_context(|| format!("decoding {}", p.display()))?;
+                    Some((p, img))
+                }
+                None => None,
+            };
+            let work =
+                std::env::temp_dir().join(format!("photonstore-converge-{}", std::process::id()));
+            let _tmp = TempDir(work.clone());
+            let study = photonstore::service::converge::Study {
+                photons: parse_list(&photons)?,
+                camera: photonstore::scene::Camera {
+                    eye,
+                    look,
+                    up,
+                    fov_deg: fov,
+                    width,
+                    height,
+                },
+                render_spp: spp,
+                curve_spp: parse_list(&curve_spp)?
+                    .into_iter()
+                    .map(|v| v.clamp(1, u32::MAX as u64) as u32)
+                    .collect(),
+                reference_spp,
+                reference,
+                seed,
+                work,
+            };
+            let report = photonstore::service::converge::run(
+                &loaded.scene,
+                &scene.display().to_string(),
+                study,
+                &mut |m| eprintln!("{m}"),
+            )
+            .map_err(anyhow::Error::msg)?;
+            let text = serde_json::to_string_pretty(&report)?;
+            std::fs::write(&out, &text).with_context(|| format!("writing {}", out.display()))?;
+            if let Some(p) = plot {
+                let png =
+                    photonstore::service::converge::plot(&report).map_err(anyhow::Error::msg)?;
+                std::fs::write(&p, png).with_context(|| format!("writing {}", p.display()))?;
+            }
+            println!("{text}");
         }
         Command::Serve { addr, data } => {
             eprintln!(

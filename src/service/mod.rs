@@ -2,5 +2,7 @@
 //! service arrive with the service issue.)
 
 pub mod bench;
+pub mod converge;
+pub mod error_estimate;
 pub mod solve;
 pub mod trace_job;

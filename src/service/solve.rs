@@ -40,6 +40,9 @@ pub struct SolveParams {
     pub reconstruct: ReconstructParams,
     /// Meshing.
     pub mesh: MeshParams,
+    /// Skip the split-half error estimate ([`super::error_estimate`]; it costs about a
+    /// quarter of the reconstruct phase). Default false: every version carries one.
+    pub no_error_estimate: bool,
 }
 
 /// One thing the solution leaves out because the scene does not need it.
@@ -103,6 +106,14 @@ pub struct SolveStats {
     pub left_out: Vec<LeftOut>,
     /// Warnings (reader, reconstruction notes).
     pub warnings: Vec<String>,
+    /// Split-half error estimate of E for this version (variance only, no kernel bias);
+    /// `None` when turned off.
+    #[serde(default)]
+    pub error_estimate: Option<super::error_estimate::ErrorEstimate>,
+    /// One row per published version up to this one (photons, cumulative seconds,
+    /// estimated error), oldest first.
+    #[serde(default)]
+    pub convergence: Vec<super::error_estimate::ConvergenceRow>,
 }
 
 /// Why a solve failed.
@@ -243,6 +254,10 @@ pub fn solve(
         return Err(e.into());
     }
     let reconstruct_s = t1.elapsed().as_secs_f64();
+    let (recon_thread_s, estimate_thread_s) = recon
+        .iter()
+        .filter_map(|(_, _, r)| r.as_ref().map(|r| r.seconds))
+        .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
 
     // Phase 3: mesh and write the function files.
     let t2 = Instant::now();
@@ -322,6 +337,58 @@ pub fn solve(
             stats.warnings.push(n.clone());
         }
     }
+    if !params.no_error_estimate {
+        let sides: Vec<(Vec<u32>, bool, f64, Option<f64>)> = entries
+            .iter()
+            .zip(&groups)
+            .flat_map(|(e, g)| {
+                [(true, &e.front), (false, &e.back)]
+                    .into_iter()
+                    .filter_map(move |(front, side)| {
+                        side.as_ref()
+                            .filter(|s| s.file.is_some())
+                            .map(|s| (e.surfaces.clone(), front, g.area, s.rel_std_error))
+                    })
+            })
+            .collect();
+        stats.error_estimate = Some(super::error_estimate::combine(
+            &sides,
+            estimate_thread_s,
+            recon_thread_s,
+        ));
+    }
+    let mut history: Vec<SolveStats> = previous
+        .as_ref()
+        .and_then(|p| serde_json::from_value::<SolveStats>(p.stats.clone()).ok())
+        .map(|p| {
+            // Previous rows, re-expressed as stats so that the cumulative sum is rebuilt.
+            p.convergence
+                .iter()
+                .scan(0.0, |prev, r| {
+                    let s = SolveStats {
+                        version: r.version,
+                        photons: r.photons,
+                        seconds: PhaseSeconds {
+                            trace: r.cumulative_seconds - *prev,
+                            ..PhaseSeconds::default()
+                        },
+                        error_estimate: r.rel_std_error.map(|x| {
+                            super::error_estimate::ErrorEstimate {
+                                rel_std_error: x,
+                                sides: 1,
+                                ..Default::default()
+                            }
+                        }),
+                        ..SolveStats::default()
+                    };
+                    *prev = r.cumulative_seconds;
+                    Some(s)
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    history.push(stats.clone());
+    stats.convergence = super::error_estimate::convergence_rows(&history);
     let mut manifest = SolutionManifest {
         format: crate::storage::solution::MANIFEST_VERSION,
         version,
@@ -345,6 +412,8 @@ type MeshedSide = Result<(usize, bool, Option<SideEntry>), StoreError>;
 struct Reconstructed {
     grid: Option<crate::pipeline::grid::Grid>,
     entry: SideEntry,
+    /// Thread-seconds of the full reconstruction and of the error estimate.
+    seconds: (f64, f64),
 }
 
 /// Reads and decodes the committed hits of every member of `group`, each member's records
@@ -406,8 +475,19 @@ fn reconstruct_side(
             }
         })
         .collect();
+    let t = Instant::now();
     let r = reconstruct_group(scene, group, hits, front, &ppp, &params.reconstruct);
+    let full_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let rel_std_error = (!params.no_error_estimate && r.grid.is_some())
+        .then(|| {
+            super::error_estimate::side_error(scene, group, hits, front, &ppp, &params.reconstruct)
+        })
+        .flatten()
+        .map(|e| e.rel_std_error);
+    let estimate_s = t.elapsed().as_secs_f64();
     Some(Reconstructed {
+        seconds: (full_s + estimate_s, estimate_s),
         entry: SideEntry {
             file: None,
             mean: r.mean_irradiance.to_array(),
@@ -422,6 +502,7 @@ fn reconstruct_side(
             rms_error: 0.0,
             light: single.then_some(first),
             emitted_at: emitted.to_vec(),
+            rel_std_error,
         },
         grid: r.grid,
     })

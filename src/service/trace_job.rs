@@ -81,6 +81,11 @@ pub fn open_store(scene: &Scene, params: &TraceParams, dir: &Path) -> Result<Hit
     )
 }
 
+/// Most photons one trace batch may add: 2^32 (hours of tracing on a small machine, and
+/// tens of GiB of hits). Larger requests are refused with a message; the photon counters
+/// themselves are u64 (per light and in total) and are tested past u32.
+pub const MAX_BATCH_PHOTONS: u64 = 1 << 32;
+
 /// Traces `budget` more photons into the store in `dir` and commits them as one batch. An
 /// error leaves the store at its previous committed state.
 ///
@@ -110,6 +115,23 @@ pub fn trace_batch(
         )));
     }
     let mut store = open_store(scene, params, dir)?;
+    let requested = match budget {
+        Budget::All { count } | Budget::Light { count, .. } => count,
+    };
+    if requested > MAX_BATCH_PHOTONS {
+        return Err(TraceJobError::Invalid(format!(
+            "a batch of {requested} photons exceeds the limit of {MAX_BATCH_PHOTONS} photons per batch (hours of tracing); add them in several refinements"
+        )));
+    }
+    let done = store
+        .emitted()
+        .iter()
+        .fold(0u64, |a, &b| a.saturating_add(b));
+    if done.checked_add(requested).is_none() {
+        return Err(TraceJobError::Invalid(format!(
+            "{requested} more photons would overflow the 64-bit photon counter ({done} emitted)"
+        )));
+    }
     let t0 = Instant::now();
     let accel = SceneAccel::build(scene, params.segments);
     let build_s = t0.elapsed().as_secs_f64();

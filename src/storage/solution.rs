@@ -59,6 +59,10 @@ pub struct SideEntry {
     pub light: Option<u32>,
     /// Photons emitted per light when the file was computed.
     pub emitted_at: Vec<u64>,
+    /// Split-half relative standard error of E on this side
+    /// ([`crate::service::error_estimate`]); `None` when not estimated.
+    #[serde(default)]
+    pub rel_std_error: Option<f64>,
 }
 
 /// One chart group: its member surfaces and, per side, the stored grid (if any).

@@ -1,0 +1,471 @@
+//! The convergence study (`photonstore converge`): error against run time of stored
+//! solutions at increasing photon budgets, beside the reference path tracer's own error at
+//! increasing samples per pixel, for one camera.
+//!
+//! Each budget is solved **from scratch** in a fresh folder (so its phase seconds are what a
+//! user pays for that budget), rendered from the stored solution, and compared with the
+//! reference image. Metrics (all channels, linear radiance):
+//!
+//! * `rel_rmse = sqrt(mean((x - r)^2)) / mean(r)` (the metric of `../shared/refs/`);
+//! * `rel_mse = mean((x - r)^2 / (r^2 + 0.01))`;
+//! * both again without the worst 0.1 % of pixels (ranked by the pixel's own term), which
+//!   removes fireflies and a light's edge pixels from the figure.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::pipeline::render::{Image, PinholeCamera, RenderContext, RenderParams};
+use crate::pipeline::trace::Budget;
+use crate::reference::{ReferenceParams, render_reference};
+use crate::scene::accel::SceneAccel;
+use crate::scene::{Camera, Scene};
+
+use super::bench::peak_rss_bytes;
+use super::solve::{self, PhaseSeconds, SolveParams};
+
+/// Image error metrics against a reference.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// sqrt(mean((x - r)^2)) / mean(r).
+    pub rel_rmse: f64,
+    /// mean((x - r)^2 / (r^2 + 0.01)).
+    pub rel_mse: f64,
+    /// `rel_rmse` without the worst 0.1 % of pixels.
+    pub rel_rmse_trimmed: f64,
+    /// `rel_mse` without the worst 0.1 % of pixels.
+    pub rel_mse_trimmed: f64,
+}
+
+/// Compares `x` with reference `r`. `None` when sizes differ or `r` is black.
+pub fn metrics(x: &Image, r: &Image) -> Option<Metrics> {
+    if x.width != r.width || x.height != r.height || r.pixels.is_empty() {
+        return None;
+    }
+    let n = r.pixels.len();
+    let mut se = Vec::with_capacity(n);
+    let mut rel = Vec::with_capacity(n);
+    let mut sum_r = Vec::with_capacity(n);
+    for (p, q) in x.pixels.iter().zip(&r.pixels) {
+        let (mut a, mut b, mut s) = (0.0, 0.0, 0.0);
+        for c in 0..3 {
+            let (xv, rv) = (p[c] as f64, q[c] as f64);
+            let d = xv - rv;
+            a += d * d;
+            // Guard: r^2 + 0.01 >= 0.01 > 0.
+            b += d * d / (rv * rv + 0.01);
+            s += rv;
+        }
+        se.push(a);
+        rel.push(b);
+        sum_r.push(s);
+    }
+    let mean_r = sum_r.iter().sum::<f64>() / (3 * n) as f64;
+    // Guard: a black reference has no relative error.
+    if !(mean_r > 0.0) {
+        return None;
+    }
+    let drop = (n as f64 * 0.001).ceil() as usize;
+    let trimmed = |v: &[f64], with_mean: bool| -> f64 {
+        let mut idx: Vec<usize> = (0..n).collect();
+        idx.sort_by(|&i, &j| v[j].total_cmp(&v[i]));
+        let keep = &idx[drop.min(n - 1)..];
+        let m = keep.len() as f64;
+        let s: f64 = keep.iter().map(|&i| v[i]).sum();
+        if with_mean {
+            let mr = keep.iter().map(|&i| sum_r[i]).sum::<f64>() / (3.0 * m);
+            if mr > 0.0 {
+                (s / (3.0 * m)).sqrt() / mr
+            } else {
+                0.0
+            }
+        } else {
+            s / (3.0 * m)
+        }
+    };
+    Some(Metrics {
+        rel_rmse: (se.iter().sum::<f64>() / (3 * n) as f64).sqrt() / mean_r,
+        rel_mse: rel.iter().sum::<f64>() / (3 * n) as f64,
+        rel_rmse_trimmed: trimmed(&se, true),
+        rel_mse_trimmed: trimmed(&rel, false),
+    })
+}
+
+/// One photon budget of the study.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Point {
+    /// Photons emitted.
+    pub photons: u64,
+    /// Wall seconds per phase (trace, reconstruct, mesh, render).
+    pub seconds: PhaseSeconds,
+    /// Sum of the four phases.
+    pub total_seconds: f64,
+    /// Peak resident memory of the process after this budget, bytes (monotone: the peak
+    /// of the whole run so far).
+    pub peak_rss_bytes: u64,
+    /// Stored hits.
+    pub hits: u64,
+    /// Bytes of the stored solution.
+    pub solution_bytes: u64,
+    /// The metrics against the reference.
+    #[serde(flatten)]
+    pub metrics: Metrics,
+    /// The split-half estimate of the solution's relative standard error of E (no
+    /// reference needed; variance only).
+    pub estimated_rel_std_error: Option<f64>,
+}
+
+/// One point of the reference renderer's own curve.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ReferencePoint {
+    /// Samples per pixel.
+    pub spp: u32,
+    /// Wall seconds of the render (BVH build included).
+    pub seconds: f64,
+    /// The metrics against the reference.
+    #[serde(flatten)]
+    pub metrics: Metrics,
+}
+
+/// Where the reference image came from.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ReferenceSource {
+    /// The file given with `--reference`, if any.
+    pub file: Option<String>,
+    /// When rendered here: samples per pixel, seed and seconds.
+    pub rendered_spp: Option<u32>,
+    /// Seed of the rendered reference.
+    pub rendered_seed: Option<u64>,
+    /// Seconds to render it.
+    pub rendered_seconds: Option<f64>,
+    /// Seed of the reference-curve renders (independent of the rendered reference).
+    pub curve_seed: u64,
+}
+
+/// The report (`report.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Report {
+    /// Scene file.
+    pub scene: String,
+    /// The camera.
+    pub camera: Camera,
+    /// Samples per pixel of the renders from stored solutions.
+    pub render_spp: u32,
+    /// Where the reference came from.
+    pub reference: ReferenceSource,
+    /// One point per photon budget.
+    pub points: Vec<Point>,
+    /// The reference path tracer's error against run time.
+    pub reference_curve: Vec<ReferencePoint>,
+    /// Worker threads.
+    pub threads: usize,
+    /// Messages (how the reference was made, where the error stops falling).
+    pub notes: Vec<String>,
+}
+
+/// Inputs of the study.
+#[derive(Debug, Clone)]
+pub struct Study {
+    /// Photon budgets.
+    pub photons: Vec<u64>,
+    /// The camera.
+    pub camera: Camera,
+    /// Samples per pixel of the renders from stored solutions.
+    pub render_spp: u32,
+    /// Samples per pixel of the reference curve.
+    pub curve_spp: Vec<u32>,
+    /// Samples per pixel of a reference made here (without `reference`).
+    pub reference_spp: u32,
+    /// The reference image, if given.
+    pub reference: Option<(PathBuf, Image)>,
+    /// Seed of the solutions and renders.
+    pub seed: u64,
+    /// Work folder (solutions are made and deleted under it).
+    pub work: PathBuf,
+}
+
+/// Runs the study on `scene` (named `scene_name` in the report). `progress` receives one
+/// line per step.
+///
+/// # Errors
+/// Camera, solve, storage or size-mismatch errors, as text.
+pub fn run(
+    scene: &Scene,
+    scene_name: &str,
+    study: Study,
+    progress: &mut dyn FnMut(&str),
+) -> Result<Report, String> {
+    let cam = PinholeCamera::new(&study.camera)?;
+    let mut notes = Vec::new();
+    let reference_seed = study.seed.wrapping_add(1_000_003);
+    let curve_seed = study.seed.wrapping_add(2_000_003);
+    let (reference, source) = match study.reference {
+        Some((path, img)) => {
+            if img.width != study.camera.width || img.height != study.camera.height {
+                return Err(format!(
+                    "{}: {}x{} pixels, but the camera is {}x{}",
+                    path.display(),
+                    img.width,
+                    img.height,
+                    study.camera.width,
+                    study.camera.height
+                ));
+            }
+            (
+                img,
+                ReferenceSource {
+                    file: Some(path.display().to_string()),
+                    rendered_spp: None,
+                    rendered_seed: None,
+                    rendered_seconds: None,
+                    curve_seed,
+                },
+            )
+        }
+        None => {
+            let msg = format!(
+                "no --reference given: rendering one with the reference path tracer at {} spp (seed {reference_seed}); the reference curve uses the independent seed {curve_seed}",
+                study.reference_spp
+            );
+            progress(&msg);
+            notes.push(msg);
+            let t = Instant::now();
+            let (img, st) = render_reference(
+                scene,
+                &study.camera,
+                ReferenceParams {
+                    spp: study.reference_spp,
+                    seed: reference_seed,
+                    ..Default::default()
+                },
+            )?;
+            notes.extend(st.warnings);
+            (
+                img,
+                ReferenceSource {
+                    file: None,
+                    rendered_spp: Some(study.reference_spp),
+                    rendered_seed: Some(reference_seed),
+                    rendered_seconds: Some(t.elapsed().as_secs_f64()),
+                    curve_seed,
+                },
+            )
+        }
+    };
+    std::fs::create_dir_all(&study.work).map_err(|e| format!("{}: {e}", study.work.display()))?;
+    let mut points = Vec::new();
+    let mut params = SolveParams::default();
+    params.trace.seed = study.seed;
+    for (k, &photons) in study.photons.iter().enumerate() {
+        let dir = study.work.join(format!("budget-{k}-{photons}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        let st = solve::solve(
+            scene,
+            &params,
+            &dir,
+            Budget::All { count: photons },
+            Vec::new(),
+        )
+        .map_err(|e| e.to_string())?;
+        let sol = solve::Solution::open(&dir).map_err(|e| e.to_string())?;
+        let t = Instant::now();
+        let accel = SceneAccel::new(&sol.scene);
+        let ctx = RenderContext::new(
+            &sol.scene,
+            &accel,
+            &sol,
+            RenderParams {
+                spp: study.render_spp,
+                seed: study.seed,
+                ..RenderParams::default()
+            },
+        );
+        let img = ctx.render(&cam);
+        let render_s = t.elapsed().as_secs_f64();
+        let m = metrics(&img, &reference).ok_or("the reference is black")?;
+        let mut seconds = st.seconds.clone();
+        seconds.render = render_s;
+        let total = seconds.trace + seconds.reconstruct + seconds.mesh + seconds.render;
+        progress(&format!(
+            "{photons} photons: {total:.2} s, rel RMSE {:.4} (trimmed {:.4}), relMSE {:.5}",
+            m.rel_rmse, m.rel_rmse_trimmed, m.rel_mse
+        ));
+        points.push(Point {
+            photons,
+            seconds,
+            total_seconds: total,
+            peak_rss_bytes: peak_rss_bytes(),
+            hits: st.hits,
+            solution_bytes: st.solution_bytes,
+            metrics: m,
+            estimated_rel_std_error: st
+                .error_estimate
+                .as_ref()
+                .filter(|e| e.sides > 0)
+                .map(|e| e.rel_std_error),
+        });
+        drop(sol);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let mut curve = Vec::new();
+    for &spp in &study.curve_spp {
+        let t = Instant::now();
+        let (img, _) = render_reference(
+            scene,
+            &study.camera,
+            ReferenceParams {
+                spp,
+                seed: curve_seed,
+                ..Default::default()
+            },
+        )?;
+        let seconds = t.elapsed().as_secs_f64();
+        let m = metrics(&img, &reference).ok_or("the reference is black")?;
+        progress(&format!(
+            "reference tracer {spp} spp: {seconds:.2} s, rel RMSE {:.4}",
+            m.rel_rmse
+        ));
+        curve.push(ReferencePoint {
+            spp,
+            seconds,
+            metrics: m,
+        });
+    }
+    if let Some(n) = floor_note(&points) {
+        notes.push(n);
+    }
+    Ok(Report {
+        scene: scene_name.to_string(),
+        camera: study.camera,
+        render_spp: study.render_spp,
+        reference: source,
+        points,
+        reference_curve: curve,
+        threads: rayon::current_num_threads(),
+        notes,
+    })
+}
+
+/// Where the error stops falling: the first budget after which a 3x (or larger) photon
+/// increase lowers rel RMSE by less than 10 %, with the local slopes.
+pub fn floor_note(points: &[Point]) -> Option<String> {
+    let mut slopes = Vec::new();
+    for w in points.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        // Guard: logs of positive values only.
+        if a.photons > 0 && b.photons > a.photons && a.metrics.rel_rmse > 0.0 {
+            let s = (b.metrics.rel_rmse / a.metrics.rel_rmse).ln()
+                / (b.photons as f64 / a.photons as f64).ln();
+            slopes.push((
+                a.photons,
+                b.photons,
+                s,
+                b.metrics.rel_rmse / a.metrics.rel_rmse,
+            ));
+        }
+    }
+    if slopes.is_empty() {
+        return None;
+    }
+    let text: Vec<String> = slopes
+        .iter()
+        .map(|(a, b, s, _)| format!("{a}->{b}: slope {s:.2}"))
+        .collect();
+    let floor = slopes.iter().find(|(_, _, _, r)| *r > 0.9);
+    Some(match floor {
+        Some((a, _, _, _)) => format!(
+            "log-log slopes of rel RMSE against photons: {}; the error stops falling (less than 10% per step) from about {a} photons: the kernel-bias floor",
+            text.join(", ")
+        ),
+        None => format!(
+            "log-log slopes of rel RMSE against photons: {}; no floor reached within the budgets",
+            text.join(", ")
+        ),
+    })
+}
+
+/// The plot of a report: rel RMSE against total seconds, log-log, both curves (and the
+/// trimmed photonstore curve dashed).
+///
+/// # Errors
+/// PNG encoding.
+pub fn plot(report: &Report) -> Result<Vec<u8>, String> {
+    use crate::reference::plot::{Series, log_log_png};
+    let label = |n: u64| format!("{:.0e}", n as f64).replace("e", "e");
+    let series = vec![
+        Series {
+            label: format!("photonstore, {} spp render", report.render_spp),
+            colour: [200, 40, 40],
+            points: report
+                .points
+                .iter()
+                .map(|p| (p.total_seconds, p.metrics.rel_rmse))
+                .collect(),
+            point_labels: report.points.iter().map(|p| label(p.photons)).collect(),
+            dashed: false,
+        },
+        Series {
+            label: "photonstore, worst 0.1% px removed".into(),
+            colour: [240, 150, 60],
+            points: report
+                .points
+                .iter()
+                .map(|p| (p.total_seconds, p.metrics.rel_rmse_trimmed))
+                .collect(),
+            point_labels: Vec::new(),
+            dashed: true,
+        },
+        Series {
+            label: "reference path tracer (spp)".into(),
+            colour: [40, 80, 200],
+            points: report
+                .reference_curve
+                .iter()
+                .map(|p| (p.seconds, p.metrics.rel_rmse))
+                .collect(),
+            point_labels: report
+                .reference_curve
+                .iter()
+                .map(|p| format!("{}", p.spp))
+                .collect(),
+            dashed: false,
+        },
+    ];
+    let name = Path::new(&report.scene)
+        .file_name()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
+    log_log_png(
+        &format!("error against run time: {name}"),
+        "wall seconds (trace+reconstruct+mesh+render)",
+        "relative RMSE vs reference",
+        &series,
+        900,
+        600,
+    )
+    .map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metrics_of_known_images() {
+        let mut r = Image::new(10, 100);
+        for p in &mut r.pixels {
+            *p = [1.0, 1.0, 1.0];
+        }
+        let mut x = r.clone();
+        assert_eq!(metrics(&x, &r).unwrap().rel_rmse, 0.0);
+        // One pixel of 1000 off by 10: rmse sqrt(100/1000), gone once trimmed.
+        x.pixels[3] = [11.0, 11.0, 11.0];
+        let m = metrics(&x, &r).unwrap();
+        assert!((m.rel_rmse - 0.1f64.sqrt()).abs() < 1e-12);
+        assert!((m.rel_mse - 100.0 / 1.01 / 1000.0).abs() < 1e-9);
+        assert_eq!(m.rel_rmse_trimmed, 0.0);
+        assert_eq!(m.rel_mse_trimmed, 0.0);
+        assert!(metrics(&x, &Image::new(10, 100)).is_none());
+    }
+}
