@@ -63,7 +63,11 @@ fn reference_tracer_matches_the_mitsuba_cornell_box() {
     );
     let ea = relative_rmse(&a, &r).unwrap();
     let eb = relative_rmse(&b, &r).unwrap();
-    eprintln!("rel RMSE 16 spp {ea:.4}, 64 spp {eb:.4}, means {:?} vs {:?}", b.mean(), r.mean());
+    eprintln!(
+        "rel RMSE 16 spp {ea:.4}, 64 spp {eb:.4}, means {:?} vs {:?}",
+        b.mean(),
+        r.mean()
+    );
     // Noise: error^2 ~ c / spp + floor^2 (floor = the reference's 0.0056 plus any bias).
     // Four times the samples must roughly halve the error (ratio 2 for pure noise).
     assert!(

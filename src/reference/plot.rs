@@ -81,8 +81,15 @@ fn glyph(c: char) -> [u8; 7] {
 
 /// Draws `text` with its top-left corner at (x, y), `scale` pixels per font pixel.
 pub fn draw_text(img: &mut RgbImage, x: i64, y: i64, text: &str, scale: i64, colour: [u8; 3]) {
+    let mut prev = ' ';
     for (k, c) in text.chars().enumerate() {
-        let g = glyph(c);
+        // The small e only in numbers (1e4); elsewhere letters are capitals.
+        let g = if c == 'e' && !prev.is_ascii_digit() {
+            glyph('E')
+        } else {
+            glyph(c)
+        };
+        prev = c;
         for (row, bits) in g.iter().enumerate() {
             for col in 0..5 {
                 if bits & (0x10 >> col) != 0 {
@@ -257,7 +264,7 @@ pub fn log_log_png(
         black,
     );
     // The y label, written horizontally above the axis (no rotated text).
-    draw_text(&mut img, 8, top - 22, y_label, 2, black);
+    draw_text(&mut img, 8, top - 18, y_label, 2, black);
     // Series.
     for s in series {
         let valid: Vec<(usize, (f64, f64))> = s

@@ -347,8 +347,8 @@ pub fn run(
     })
 }
 
-/// Where the error stops falling: the first budget after which a 3x (or larger) photon
-/// increase lowers rel RMSE by less than 10 %, with the local slopes.
+/// Where the error stops falling: the earliest budget from which every further photon
+/// increase (3x steps) lowers rel RMSE by less than 10 %, with the local slopes.
 pub fn floor_note(points: &[Point]) -> Option<String> {
     let mut slopes = Vec::new();
     for w in points.windows(2) {
@@ -372,7 +372,12 @@ pub fn floor_note(points: &[Point]) -> Option<String> {
         .iter()
         .map(|(a, b, s, _)| format!("{a}->{b}: slope {s:.2}"))
         .collect();
-    let floor = slopes.iter().find(|(_, _, _, r)| *r > 0.9);
+    // The floor starts at the earliest budget from which every later step gains < 10 %.
+    let start = slopes
+        .iter()
+        .rposition(|(_, _, _, r)| *r <= 0.9)
+        .map_or(0, |i| i + 1);
+    let floor = slopes.get(start);
     Some(match floor {
         Some((a, _, _, _)) => format!(
             "log-log slopes of rel RMSE against photons: {}; the error stops falling (less than 10% per step) from about {a} photons: the kernel-bias floor",
