@@ -579,10 +579,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                             .trim()
                             .parse()
                             .with_context(|| format!("'{t}': not a number"))?;
-                        anyhow::ensure!(
-                            v.is_finite() && v >= 0.0 && v <= 1e12,
-                            "'{t}': out of range"
-                        );
+                        anyhow::ensure!((0.0..=1e12).contains(&v), "'{t}': out of range");
                         Ok(v.round() as u64)
                     })
                     .collect()

@@ -32,6 +32,11 @@
 //! Radiance is not scaled by eta^2 at refractions (the project's convention, as the
 //! stored-solution renderer: it cancels for closed dielectric objects seen from outside).
 
+#![expect(
+    clippy::neg_cmp_op_on_partial_ord,
+    reason = "NaN-safe guards: `!(x > 0.0)` is also true for NaN, `x <= 0.0` is not"
+)]
+
 pub mod plot;
 
 use std::f64::consts::FRAC_1_PI;

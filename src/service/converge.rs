@@ -11,6 +11,11 @@
 //! * both again without the worst 0.1 % of pixels (ranked by the pixel's own term), which
 //!   removes fireflies and a light's edge pixels from the figure.
 
+#![expect(
+    clippy::neg_cmp_op_on_partial_ord,
+    reason = "NaN-safe guards: `!(x > 0.0)` is also true for NaN, `x <= 0.0` is not"
+)]
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 

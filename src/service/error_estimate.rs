@@ -31,6 +31,11 @@
 //!   surface); with Halton emission the true noise is lower than the Monte Carlo variance
 //!   this measures (then it is conservative). Glossy directional grids (D) are not covered.
 
+#![expect(
+    clippy::neg_cmp_op_on_partial_ord,
+    reason = "NaN-safe guards: `!(x > 0.0)` is also true for NaN, `x <= 0.0` is not"
+)]
+
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
