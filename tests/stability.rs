@@ -134,8 +134,9 @@ fn albedo_0999_closed_box_reference_tracer_is_exact_and_terminates() {
     assert!(longest > 2000, "paths are long: {longest}");
 }
 
-/// The photon tracer in the same box: the default bounce cap (512) stops a large share of
-/// the photons and says so; with a cap of 20,000 the mean irradiance inside equals
+/// The photon tracer in the same box: a bounce cap of 512 (the former default) stops a
+/// large share of the photons and says so; with the default cap (16,384: found here, the
+/// old default lost 60% of the photons' paths) the mean irradiance inside equals
 /// pi Le / (1 - rho) within 2 %.
 #[test]
 fn albedo_0999_closed_box_photon_pipeline_reports_the_cap_and_converges() {
@@ -143,18 +144,20 @@ fn albedo_0999_closed_box_photon_pipeline_reports_the_cap_and_converges() {
     let t = tmp("albedo-trace");
     let r = photonstore::service::trace_job::trace_batch(
         &s,
-        &TraceParams::default(),
+        &TraceParams {
+            max_bounces: 512,
+            ..TraceParams::default()
+        },
         &t.0,
         Budget::All { count: 300 },
         &mut |_, _| {},
     )
     .unwrap();
-    // 0.999^512 = 60 % of photons reach the default cap: reported, not silent.
+    // 0.999^512 = 60 % of photons reach a cap of 512: reported, not silent.
     let share = r.stats.capped as f64 / r.stats.photons as f64;
     assert!(share > 0.45 && share < 0.75, "capped share {share}");
     let t = tmp("albedo-solve");
-    let mut p = SolveParams::default();
-    p.trace.max_bounces = 20_000;
+    let p = SolveParams::default();
     let st = solve::solve(&s, &p, &t.0, Budget::All { count: 1500 }, Vec::new()).unwrap();
     let sol = solve::Solution::open(&t.0).unwrap();
     let want = std::f64::consts::PI * 1000.0;
@@ -285,9 +288,10 @@ fn tiny_and_huge_surfaces_and_zero_and_one_hit() {
 /// choice of next-event estimation mixes a uniform share into the power share, so the weak
 /// light is still sampled).
 ///
-/// Found, not fixed: the photon budget is shared by power (`trace::power_shares`), so the
-/// 1e-6 W light gets 0 of any practical budget and its floor is black in the stored
-/// solution (this test checks the photon pipeline for finiteness only).
+/// Found and fixed: the photon budget was shared by power alone, so the 1e-6 W light got 0
+/// photons of any practical budget and its floor was black in the stored solution. Now
+/// `trace::EVEN_SHARE` of every budget is split evenly among the lights, and the per-light
+/// scale Phi_i / m_i keeps both floors right.
 #[test]
 fn lights_of_1e_minus_6_and_1e6_watts() {
     let i_small = 1e-6 / (4.0 * std::f64::consts::PI);
@@ -321,11 +325,21 @@ fn lights_of_1e_minus_6_and_1e6_watts() {
         8,
         20.0,
     );
-    let (st, img) = solve_render(&s, 20_000, &c, "two-lights");
+    let (st, img) = solve_render(&s, 400_000, &c, "two-lights");
     sane(&img, 1e6);
-    assert_eq!(
-        st.emitted[0], 0,
-        "the weak light gets no photons (documented above)"
+    assert!(st.emitted[0] >= 10_000, "weak light: {:?}", st.emitted);
+    let v = img.pixels[4 * 8 + 4][0] as f64;
+    assert!((v / (rho_pi * i_big) - 1.0).abs() < 0.1, "big: {v}");
+    let c = cam(DVec3::new(0.0, 0.5, -0.001), DVec3::ZERO, 8, 20.0);
+    // The weak light's floor (the same solution, solved again for this camera): visible and
+    // at its level (its 10,000 photons give a few thousand hits, so the kernel is wide: 15%).
+    let (_, img) = solve_render(&s, 400_000, &c, "two-lights-weak");
+    sane(&img, 1e6);
+    let v = img.pixels[4 * 8 + 4][0] as f64;
+    assert!(
+        (v / (rho_pi * i_small) - 1.0).abs() < 0.15,
+        "small: {v} vs {}",
+        rho_pi * i_small
     );
 }
 

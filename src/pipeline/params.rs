@@ -13,7 +13,8 @@ pub struct TraceParams {
     /// Hard cap on surface interactions of one photon. Russian roulette ends paths on its
     /// own (expected length 1/(1 - albedo)); the cap guards albedo-near-1 scenes, and photons
     /// that reach it are counted in [`crate::pipeline::trace::TraceStats::capped`].
-    /// Default 512: a closed box of albedo 0.99 reaches it with probability 0.99^512 = 0.6%.
+    /// Default 16384: a closed box of albedo 0.999 reaches it with probability
+    /// 0.999^16384 = 8e-8 (the former 512 stopped 60% of such photons).
     pub max_bounces: u32,
     /// Cap on pass-throughs (backs of one-sided surfaces) of one photon, against loops in
     /// coincident geometry. Default 64.
@@ -51,7 +52,7 @@ impl Default for TraceParams {
     fn default() -> Self {
         TraceParams {
             seed: 1,
-            max_bounces: 512,
+            max_bounces: 16_384,
             max_pass_through: 64,
             segments: DEFAULT_SEGMENTS,
             unit_photons: 4096,

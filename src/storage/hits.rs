@@ -27,8 +27,10 @@ pub const MAGIC: &[u8; 8] = b"PSHITS01";
 pub const FORMAT_VERSION: u32 = 2;
 /// Header size, bytes.
 pub const HEADER_BYTES: usize = 72;
-/// Most files kept open while a batch appends (the rest are synced and closed).
+/// Most files kept open while a batch appends (the rest are closed, and synced at commit).
 const MAX_OPEN: usize = 256;
+/// More files closed early than this are synced with one `syncfs(2)` at commit (Linux).
+const SYNCFS_FILES: usize = 64;
 const MANIFEST: &str = "manifest.json";
 
 /// FNV-1a 64-bit offset basis (the checksum of no bytes).
@@ -100,8 +102,10 @@ pub struct HitStore {
     /// Uncommitted appends: surface -> (records, checksum) including the committed part.
     pending: HashMap<u32, SurfaceEntry>,
     open: HashMap<u32, File>,
-    /// Surfaces appended to whose files were closed early and already synced.
-    synced: Vec<u32>,
+    /// Surfaces appended to whose files were closed early, not yet synced: they are synced
+    /// once at commit. Syncing on every eviction made a 13,781-surface scene spend half its
+    /// trace time in fsync.
+    closed_early: Vec<u32>,
 }
 
 impl HitStore {
@@ -178,7 +182,7 @@ impl HitStore {
             manifest,
             pending: HashMap::new(),
             open: HashMap::new(),
-            synced: Vec::new(),
+            closed_early: Vec::new(),
         };
         store.recover()?;
         if !mpath.exists() {
@@ -318,10 +322,40 @@ impl HitStore {
         Ok(())
     }
 
+    /// Closes every open file without syncing it (eviction: [`HitStore::commit`] syncs).
     fn close_open(&mut self) -> Result<(), StoreError> {
-        for (s, f) in self.open.drain() {
+        for (s, _f) in self.open.drain() {
+            self.closed_early.push(s);
+        }
+        Ok(())
+    }
+
+    /// Makes every appended record durable: the open files are synced, and the files closed
+    /// early are synced once each; beyond [`SYNCFS_FILES`] of those, one `syncfs(2)` of the
+    /// store's file system does it in one call on Linux.
+    fn sync_appended(&mut self) -> Result<(), StoreError> {
+        for f in self.open.values() {
             f.sync_all().map_err(io_err(&self.dir))?;
-            self.synced.push(s);
+        }
+        self.open.clear();
+        self.closed_early.sort_unstable();
+        self.closed_early.dedup();
+        #[cfg(target_os = "linux")]
+        if self.closed_early.len() > SYNCFS_FILES {
+            let d = File::open(&self.dir).map_err(io_err(&self.dir))?;
+            use std::os::fd::AsRawFd;
+            // SAFETY: syncfs takes an open descriptor, which `d` holds for the call.
+            if unsafe { libc::syncfs(d.as_raw_fd()) } != 0 {
+                return Err(io_err(&self.dir)(std::io::Error::last_os_error()));
+            }
+            return Ok(());
+        }
+        for &s in &self.closed_early {
+            let path = self.path(s);
+            // fsync flushes the file's data whatever mode it was opened in.
+            File::open(&path)
+                .and_then(|f| f.sync_all())
+                .map_err(io_err(&path))?;
         }
         Ok(())
     }
@@ -332,7 +366,7 @@ impl HitStore {
     /// # Errors
     /// I/O errors; the store then still holds the previous committed state.
     pub fn commit(&mut self, emitted: &[u64]) -> Result<(), StoreError> {
-        self.close_open()?;
+        self.sync_appended()?;
         let mut next = self.manifest.clone();
         for (s, e) in &self.pending {
             next.surfaces[*s as usize] = *e;
@@ -348,7 +382,7 @@ impl HitStore {
         }
         let touched: Vec<u32> = self.pending.keys().copied().collect();
         self.pending.clear();
-        self.synced.clear();
+        self.closed_early.clear();
         for s in touched {
             let path = self.path(s);
             let f = OpenOptions::new()
@@ -367,7 +401,7 @@ impl HitStore {
     pub fn abort(&mut self) -> Result<(), StoreError> {
         self.open.clear();
         self.pending.clear();
-        self.synced.clear();
+        self.closed_early.clear();
         self.recover()
     }
 
@@ -446,6 +480,37 @@ mod tests {
         assert!(e.to_string().contains("belong"), "{e}");
         let e = HitStore::open(&dir, "t", meta, 3, 4).err().unwrap();
         assert!(e.to_string().contains("manifest"), "{e}");
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn more_surfaces_than_open_files_commit_and_read_back() {
+        // 700 surfaces appended twice each in one batch: files are evicted unsynced (more
+        // than SYNCFS_FILES of them, so commit takes the syncfs path on Linux) and reopened.
+        let dir = tmp("evict");
+        let n = 700u32;
+        let meta = vec![[0.0, 0.0, 1.0, 1.0]; n as usize];
+        {
+            let mut s = HitStore::open(&dir, "t", meta.clone(), 1, 4).unwrap();
+            for round in 0..2u8 {
+                for i in 0..n {
+                    s.append(i, &[round, (i % 251) as u8, 1, 2]).unwrap();
+                }
+            }
+            s.commit(&[n as u64]).unwrap();
+            // An uncommitted tail across evictions vanishes too.
+            for i in 0..n {
+                s.append(i, &[9; 4]).unwrap();
+            }
+        }
+        let s = HitStore::open(&dir, "t", meta, 1, 4).unwrap();
+        for i in 0..n {
+            assert_eq!(
+                s.read(i).unwrap(),
+                vec![0, (i % 251) as u8, 1, 2, 1, (i % 251) as u8, 1, 2],
+                "surface {i}"
+            );
+        }
         fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -38,16 +38,34 @@ pub enum Budget {
     },
 }
 
-/// Share of each light in the photon budget: its mean power over the RGB channels divided
-/// by the total (lights without power get none).
+/// Part of every budget shared evenly among the lights with power, whatever their power:
+/// with shares by power alone, a 1e-6 W light beside a 1e6 W one gets no photon of any
+/// practical budget and its surfaces stay black. Per-light scaling (Phi_i / m_i) keeps the
+/// solution exact for any split; the even part only costs a little variance where powers
+/// differ.
+pub const EVEN_SHARE: f64 = 0.05;
+
+/// Share of each light in the photon budget: `(1 - EVEN_SHARE)` by its mean power over the
+/// RGB channels, plus `EVEN_SHARE` split evenly among the lights with power (lights without
+/// power get none).
 pub fn power_shares(scene: &Scene) -> Vec<f64> {
     let p: Vec<f64> = (0..scene.lights.len())
         .map(|i| scene.light_power(i).element_sum().max(0.0) / 3.0)
         .collect();
     let total: f64 = p.iter().sum();
-    // Guard: a scene without power emits nothing (every share 0).
-    if total > 0.0 {
-        p.iter().map(|x| x / total).collect()
+    let powered = p.iter().filter(|&&x| x > 0.0).count();
+    // Guard: a scene without power emits nothing (every share 0), so `powered >= 1` below.
+    if total > 0.0 && total.is_finite() {
+        let even = EVEN_SHARE / powered as f64;
+        p.iter()
+            .map(|&x| {
+                if x > 0.0 {
+                    (1.0 - EVEN_SHARE) * x / total + even
+                } else {
+                    0.0
+                }
+            })
+            .collect()
     } else {
         vec![0.0; p.len()]
     }
