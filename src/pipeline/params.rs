@@ -241,7 +241,31 @@ pub struct ReconstructParams {
     /// Coplanar grouping: largest distance between planes, and the tolerance of shared
     /// edges and overlaps, as a fraction of the scene's bounding-box diagonal (default 1e-6).
     pub group_distance_tol: f64,
+    /// Build directional irradiance D (formulas 3, 4) for glossy sides. Default true;
+    /// `false` renders every glossy part by tracing lobe samples into the stored solution
+    /// (the switch the diffuse-only identity test flips).
+    pub directional: bool,
+    /// C3 of formula 7: directional kernel width `h' = C3 sqrt(2 pi / n)` (chord length on
+    /// the unit hemisphere). See [`GLOSSY_MEASUREMENTS`] for the default.
+    pub c3: f64,
+    /// C4 of formula 7: hemisphere grid spacing `d = C4 sqrt(2 pi / n)`, radians. See
+    /// [`GLOSSY_MEASUREMENTS`] for the default.
+    pub c4: f64,
+    /// Spatial spacing of the D lattice as a fraction of E's kernel width h. Default 0.5
+    /// (the paper's C2 = C1/2): D = L_i / E varies slowly over the surface (paper §2.2).
+    pub d_spatial_ratio: f64,
+    /// Most points (spatial x hemisphere) of one side's D before meshing; the spatial
+    /// lattice is coarsened beyond it. Default 2^22 (50 MB of f32 RGB while it is built).
+    pub max_directional_points: usize,
+    /// Glossy sides whose Ward roughness is below this get no D: the renderer traces
+    /// reflected lobe samples into the stored solution there (paper §3.4: the grid cannot
+    /// carry the lobe). See [`GLOSSY_MEASUREMENTS`] for the default.
+    pub glossy_trace_alpha: f64,
 }
+
+/// How the glossy defaults were chosen (C3, C4, `glossy_trace_alpha`); see
+/// `tests/glossy.rs` and the figures in `ReconstructParams`'s defaults.
+pub const GLOSSY_MEASUREMENTS: &str = "see tests/glossy.rs measure_glossy_defaults";
 
 impl Default for ReconstructParams {
     /// The measured defaults of the table above.
@@ -259,6 +283,12 @@ impl Default for ReconstructParams {
             quadrature: 16,
             group_angle_tol: 1e-6,
             group_distance_tol: 1e-6,
+            directional: true,
+            c3: 50.0,
+            c4: 25.0,
+            d_spatial_ratio: 0.5,
+            max_directional_points: 1 << 22,
+            glossy_trace_alpha: 0.08,
         }
     }
 }
@@ -294,6 +324,15 @@ impl ReconstructParams {
         }
         if self.max_grid_points < self.min_grid_points * self.min_grid_points {
             return Err("max_grid_points must be at least min_grid_points^2".into());
+        }
+        positive("c3", self.c3)?;
+        positive("c4", self.c4)?;
+        positive("d_spatial_ratio", self.d_spatial_ratio)?;
+        if !(self.glossy_trace_alpha.is_finite() && self.glossy_trace_alpha >= 0.0) {
+            return Err("glossy_trace_alpha must be finite and >= 0".into());
+        }
+        if self.max_directional_points < 4 {
+            return Err("max_directional_points must be at least 4".into());
         }
         if self.quadrature < 2 {
             return Err("quadrature must be at least 2".into());

@@ -3,7 +3,11 @@
 //!
 //! What is left out, and reported in [`SolveStats::left_out`]:
 //! - no hit records on surfaces without a diffuse or glossy part (mirrors, glass, black);
-//! - no E grid where rd and td are zero;
+//! - no E grid where rd and td are zero (unless the side is glossy and keeps D, which is
+//!   relative to E);
+//! - no directional irradiance D on surfaces without a glossy part, nor on glossy surfaces
+//!   rougher-than-nothing but below `glossy_trace_alpha` (rendered by tracing lobe samples);
+//! - no D slice for a hemisphere cell no energy arrives from;
 //! - after a refinement, a side whose hits all come from one light and that received no new
 //!   hits is not recomputed: its function file stores the light-independent density
 //!   S = sum rho k / h^2 and E = Phi_i / m_i * S at lookup, exact for any m_i.
@@ -17,15 +21,22 @@ use serde::{Deserialize, Serialize};
 
 use crate::pipeline::mesh::{IrradianceMesh, simplify};
 use crate::pipeline::params::{MeshParams, ReconstructParams, TraceParams};
+use crate::pipeline::reconstruct::directional::{
+    Directional, decode_slices, encode_slices, reconstruct_directional,
+};
 use crate::pipeline::reconstruct::groups::MemberMap;
 use crate::pipeline::reconstruct::groups::chart_groups_with;
 use crate::pipeline::reconstruct::{ChartGroup, reconstruct_group};
 use crate::pipeline::render::IrradianceField;
+use crate::pipeline::render::glossy::{DirectionalRef, DirectionalSide};
 use crate::pipeline::trace::Budget;
 use crate::pipeline::trace::hit::{self, HIT_BYTES, Hit};
+use crate::scene::Material;
 use crate::scene::{Scene, json};
 use crate::storage::hits::StoreError;
-use crate::storage::solution::{GroupEntry, SideEntry, SolutionManifest, SolutionStore};
+use crate::storage::solution::{
+    DirectionalEntry, GroupEntry, SideEntry, SolutionManifest, SolutionStore,
+};
 
 use super::bench::peak_rss_bytes;
 use super::trace_job::{TraceJobError, TraceReport, open_store, trace_batch};
@@ -64,6 +75,33 @@ pub struct PhaseSeconds {
     pub mesh: f64,
     /// Rendering (filled in by the render command).
     pub render: f64,
+    /// Reconstruction of directional irradiance D (wall seconds, after E's).
+    #[serde(default)]
+    pub directional_reconstruct: f64,
+    /// Meshing of D's slices and writing their files (wall seconds).
+    #[serde(default)]
+    pub directional_mesh: f64,
+}
+
+/// Stored bytes of one side of one chart group: E and D.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SideBytes {
+    /// Chart group index.
+    pub group: u64,
+    /// Names of the member surfaces.
+    pub surfaces: Vec<String>,
+    /// Front (true) or back side.
+    pub front: bool,
+    /// Bytes of the E function file.
+    pub e_bytes: u64,
+    /// Bytes of the D slice file (0 without D).
+    pub d_bytes: u64,
+    /// D slices stored.
+    pub d_slices: u64,
+    /// Hemisphere grid, rings x sectors (0 x 0 without D).
+    pub hemisphere: [u32; 2],
+    /// How the glossy part renders: `directional`, `traced`, or `none` (no glossy part).
+    pub glossy: String,
 }
 
 /// What a solve or refine did, and the solution it published.
@@ -101,6 +139,15 @@ pub struct SolveStats {
     pub single_light: bool,
     /// What the scene does not need, with counts.
     pub left_out: Vec<LeftOut>,
+    /// D slices stored in all (0 for a scene without glossy sides).
+    #[serde(default)]
+    pub directional_grids: u64,
+    /// The roughness under which glossy sides trace lobe samples instead of storing D.
+    #[serde(default)]
+    pub glossy_trace_alpha: f64,
+    /// Bytes of E and D per stored side.
+    #[serde(default)]
+    pub sides: Vec<SideBytes>,
     /// Warnings (reader, reconstruction notes).
     pub warnings: Vec<String>,
 }
@@ -219,7 +266,7 @@ pub fn solve(
             groups[g]
                 .surfaces
                 .iter()
-                .any(|&s| scene.material_of(s as usize).has_diffuse())
+                .any(|&s| needs_e(scene.material_of(s as usize), &params.reconstruct))
         })
         .collect();
     let read_err = std::sync::Mutex::new(None);
@@ -244,6 +291,98 @@ pub fn solve(
     }
     let reconstruct_s = t1.elapsed().as_secs_f64();
 
+    // Phase 2b: directional irradiance of the glossy sides among them, from E's h.
+    let t1b = Instant::now();
+    let d_jobs: Vec<(usize, bool, f64, Vec<DVec3>)> = recon
+        .iter()
+        .filter_map(|(g, front, r)| {
+            let r = r.as_ref()?;
+            let wants = groups[*g]
+                .surfaces
+                .iter()
+                .any(|&s| wants_directional(scene.material_of(s as usize), &params.reconstruct));
+            (wants && r.entry.h > 0.0).then(|| (*g, *front, r.entry.h, r.ppp.clone()))
+        })
+        .collect();
+    let read_err = std::sync::Mutex::new(None);
+    let directional: Vec<(usize, bool, Option<Directional>)> = d_jobs
+        .par_iter()
+        .map(
+            |(g, front, h, ppp)| match read_group_hits(scene, &groups[*g], &hits_store) {
+                Ok(hits) => (
+                    *g,
+                    *front,
+                    reconstruct_directional(
+                        scene,
+                        &groups[*g],
+                        &hits,
+                        *front,
+                        ppp,
+                        *h,
+                        &params.reconstruct,
+                    ),
+                ),
+                Err(e) => {
+                    *read_err.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+                    (*g, *front, None)
+                }
+            },
+        )
+        .collect();
+    if let Some(e) = read_err.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        return Err(e.into());
+    }
+    let directional_reconstruct_s = t1b.elapsed().as_secs_f64();
+
+    // Phase 3b: mesh every slice, one file per side.
+    let t2b = Instant::now();
+    let d_entries: Vec<Result<(usize, bool, DirectionalEntry), StoreError>> = directional
+        .into_par_iter()
+        .filter_map(|(g, front, d)| d.map(|d| (g, front, d)))
+        .map(|(g, front, d)| {
+            let meshed: Vec<(u32, Vec<u8>, crate::pipeline::mesh::MeshStats)> = d
+                .slices
+                .par_iter()
+                .map(|(c, grid)| {
+                    let (mesh, ms) = simplify(grid, &params.mesh);
+                    (*c, mesh.to_bytes(), ms)
+                })
+                .collect();
+            let mut e = DirectionalEntry {
+                file: format!(
+                    "g{g:06}-{}-d-v{version}.mesh",
+                    if front { "f" } else { "b" }
+                ),
+                n_theta: d.hemisphere.n_theta as u32,
+                n_phi: d.hemisphere.n_phi as u32,
+                h_dir: d.h_dir,
+                d_dir: d.d_dir,
+                slices: meshed.len() as u64,
+                empty_slices: d.empty as u64,
+                grid_points: 0,
+                vertices: 0,
+                triangles: 0,
+                bytes: 0,
+            };
+            for (_, _, ms) in &meshed {
+                e.grid_points += ms.grid_points as u64;
+                e.vertices += ms.vertices as u64;
+                e.triangles += ms.triangles as u64;
+            }
+            let files: Vec<(u32, Vec<u8>)> = meshed.into_iter().map(|(c, b, _)| (c, b)).collect();
+            let bytes = encode_slices(&d.hemisphere, &files);
+            e.bytes = bytes.len() as u64;
+            store.write_mesh(&e.file, &bytes)?;
+            Ok((g, front, e))
+        })
+        .collect();
+    let mut d_by_side = std::collections::HashMap::new();
+    for r in d_entries {
+        let (g, front, e) = r?;
+        d_by_side.insert((g, front), e);
+    }
+    let directional_mesh_s = t2b.elapsed().as_secs_f64();
+
     // Phase 3: mesh and write the function files.
     let t2 = Instant::now();
     let meshed: Vec<MeshedSide> = recon
@@ -253,10 +392,13 @@ pub fn solve(
                 return Ok((g, front, None));
             };
             let mut entry = r.entry;
+            entry.directional = d_by_side.get(&(g, front)).cloned();
             if let Some(grid) = r.grid {
                 let (mesh, ms) = simplify(&grid, &params.mesh);
                 let file = format!("g{g:06}-{}-v{version}.mesh", if front { "f" } else { "b" });
-                store.write_mesh(&file, &mesh.to_bytes())?;
+                let bytes = mesh.to_bytes();
+                entry.bytes = bytes.len() as u64;
+                store.write_mesh(&file, &bytes)?;
                 entry.file = Some(file);
                 entry.grid_points = ms.grid_points as u64;
                 entry.vertices = ms.vertices as u64;
@@ -303,15 +445,56 @@ pub fn solve(
             reconstruct: reconstruct_s,
             mesh: mesh_s,
             render: 0.0,
+            directional_reconstruct: directional_reconstruct_s,
+            directional_mesh: directional_mesh_s,
         },
         groups: groups.len() as u64,
         sides_recomputed: recomputed,
         hit_bytes: hits_store.bytes(),
         single_light: report.single_light,
-        left_out: left_out(scene, &groups, &entries, &jobs, prev_groups.is_some()),
+        left_out: left_out(
+            scene,
+            &groups,
+            &entries,
+            &jobs,
+            prev_groups.is_some(),
+            &params.reconstruct,
+        ),
+        glossy_trace_alpha: params.reconstruct.glossy_trace_alpha,
         warnings,
         ..SolveStats::default()
     };
+    for (gi, g) in entries.iter().enumerate() {
+        for (front, e) in [(true, &g.front), (false, &g.back)] {
+            let Some(e) = e else { continue };
+            let glossy = groups[gi]
+                .surfaces
+                .iter()
+                .map(|&s| scene.material_of(s as usize))
+                .find(|m| m.has_glossy());
+            let d = e.directional.as_ref();
+            stats.directional_grids += d.map_or(0, |d| d.slices);
+            stats.sides.push(SideBytes {
+                group: gi as u64,
+                surfaces: g
+                    .surfaces
+                    .iter()
+                    .map(|&s| scene.surfaces[s as usize].name.clone())
+                    .collect(),
+                front,
+                e_bytes: e.bytes,
+                d_bytes: d.map_or(0, |d| d.bytes),
+                d_slices: d.map_or(0, |d| d.slices),
+                hemisphere: d.map_or([0, 0], |d| [d.n_theta, d.n_phi]),
+                glossy: match (glossy, d) {
+                    (None, _) => "none",
+                    (Some(_), Some(_)) => "directional",
+                    (Some(_), None) => "traced",
+                }
+                .into(),
+            });
+        }
+    }
     for e in entries.iter().flat_map(|g| [&g.front, &g.back]).flatten() {
         stats.grid_points += e.grid_points;
         stats.mesh_vertices += e.vertices;
@@ -345,6 +528,23 @@ type MeshedSide = Result<(usize, bool, Option<SideEntry>), StoreError>;
 struct Reconstructed {
     grid: Option<crate::pipeline::grid::Grid>,
     entry: SideEntry,
+    /// The power per photon the side was reconstructed with (D reuses it).
+    ppp: Vec<DVec3>,
+}
+
+/// `true` when a side of this material stores directional irradiance D: a glossy part
+/// (rs > 0, alpha > 0) at least as rough as `glossy_trace_alpha`, with D switched on.
+pub fn wants_directional(m: &Material, params: &ReconstructParams) -> bool {
+    params.directional
+        && m.has_glossy()
+        && m.alpha_r >= crate::material::ALPHA_MIN
+        && m.alpha_r >= params.glossy_trace_alpha
+}
+
+/// `true` when a side of this material needs E: a diffuse part, or D (which is relative
+/// to E, formula 3).
+pub fn needs_e(m: &Material, params: &ReconstructParams) -> bool {
+    m.has_diffuse() || wants_directional(m, params)
 }
 
 /// Reads and decodes the committed hits of every member of `group`, each member's records
@@ -422,8 +622,11 @@ fn reconstruct_side(
             rms_error: 0.0,
             light: single.then_some(first),
             emitted_at: emitted.to_vec(),
+            bytes: 0,
+            directional: None,
         },
         grid: r.grid,
+        ppp,
     })
 }
 
@@ -433,6 +636,7 @@ fn left_out(
     entries: &[GroupEntry],
     jobs: &[(usize, bool)],
     refinement: bool,
+    params: &ReconstructParams,
 ) -> Vec<LeftOut> {
     let no_hits = scene
         .materials
@@ -452,7 +656,7 @@ fn left_out(
         .filter(|g| {
             g.surfaces
                 .iter()
-                .all(|&s| !scene.material_of(s as usize).has_diffuse())
+                .all(|&s| !needs_e(scene.material_of(s as usize), params))
         })
         .count() as u64;
     let mut out = vec![
@@ -475,6 +679,33 @@ fn left_out(
                 .filter(|(i, _)| !scene.material_of(*i).has_glossy())
                 .count() as u64,
             reason: "surfaces without a glossy part need no D(u,v,theta,psi)".into(),
+        },
+        LeftOut {
+            what: "directional irradiance grids on glossy surfaces below glossy_trace_alpha (or with D switched off)".into(),
+            count: scene
+                .surfaces
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| {
+                    let m = scene.material_of(*i);
+                    m.has_glossy() && !wants_directional(m, params)
+                })
+                .count() as u64,
+            reason: format!(
+                "the hemisphere grid cannot carry a lobe narrower than alpha = {}: those surfaces trace reflected lobe samples into the stored solution",
+                params.glossy_trace_alpha
+            ),
+        },
+        LeftOut {
+            what: "hemisphere slices of D with no energy".into(),
+            count: entries
+                .iter()
+                .flat_map(|g| [&g.front, &g.back])
+                .flatten()
+                .filter_map(|e| e.directional.as_ref())
+                .map(|d| d.empty_slices)
+                .sum(),
+            reason: "no hit's directional kernel reaches those directions: D = 0 there".into(),
         },
     ];
     if refinement {
@@ -506,6 +737,7 @@ pub struct Solution {
 
 struct LoadedSide {
     mesh: Option<IrradianceMesh>,
+    directional: Option<DirectionalSide>,
     mean: DVec3,
     /// Multiplies stored values into irradiance: Phi_i / m_i for a single-light side, 1
     /// otherwise.
@@ -562,8 +794,26 @@ impl Solution {
                     Some(i) => power[i as usize] / manifest.emitted[i as usize].max(1) as f64,
                     None => DVec3::ONE,
                 };
+                let directional = match &side.directional {
+                    Some(d) => {
+                        let bytes = store.read_mesh(&d.file)?;
+                        let (hemi, slices) = decode_slices(&bytes)
+                            .map_err(|e| SolveError::Invalid(format!("{}: {e}", d.file)))?;
+                        let mut meshes: Vec<Option<IrradianceMesh>> = Vec::new();
+                        meshes.resize_with(hemi.cells(), || None);
+                        for (c, b) in slices {
+                            meshes[c as usize] =
+                                Some(IrradianceMesh::from_bytes(b).map_err(|e| {
+                                    SolveError::Invalid(format!("{} slice {c}: {e}", d.file))
+                                })?);
+                        }
+                        Some(DirectionalSide::new(hemi, meshes))
+                    }
+                    None => None,
+                };
                 pair[k] = Some(LoadedSide {
                     mesh,
+                    directional,
                     mean: DVec3::from_array(side.mean),
                     scale,
                 });
@@ -592,5 +842,14 @@ impl IrradianceField for Solution {
             None => side.mean,
         };
         (v * side.scale).max(DVec3::ZERO)
+    }
+
+    fn directional(&self, surface: u32, front: bool) -> Option<DirectionalRef<'_>> {
+        let (g, map) = self.surface_map[surface as usize].as_ref()?;
+        let side = self.sides[*g][if front { 0 } else { 1 }].as_ref()?;
+        Some(DirectionalRef {
+            side: side.directional.as_ref()?,
+            map: *map,
+        })
     }
 }

@@ -59,6 +59,43 @@ pub struct SideEntry {
     pub light: Option<u32>,
     /// Photons emitted per light when the file was computed.
     pub emitted_at: Vec<u64>,
+    /// Bytes of the E function file (0 without one). Absent in older manifests.
+    #[serde(default)]
+    pub bytes: u64,
+    /// The side's directional irradiance D (glossy sides only). Absent in older manifests
+    /// and on sides without a glossy part.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub directional: Option<DirectionalEntry>,
+}
+
+/// The directional irradiance D = L_i / E of one glossy side (formulas 3, 4, 7): one file
+/// holding a meshed 2D function per non-empty hemisphere cell
+/// ([`crate::pipeline::reconstruct::directional::encode_slices`]). D is a ratio, so it
+/// does not depend on the photon counts: a side kept after a refinement keeps its D.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DirectionalEntry {
+    /// The slice file under `meshes/`.
+    pub file: String,
+    /// Rings of the hemisphere grid.
+    pub n_theta: u32,
+    /// Sectors of the hemisphere grid.
+    pub n_phi: u32,
+    /// Directional kernel width h' (chord on the unit hemisphere).
+    pub h_dir: f64,
+    /// Hemisphere spacing aimed at, radians.
+    pub d_dir: f64,
+    /// Slices stored.
+    pub slices: u64,
+    /// Slices left out: no energy arrives from their direction.
+    pub empty_slices: u64,
+    /// Dense grid points of all stored slices.
+    pub grid_points: u64,
+    /// Mesh vertices of all stored slices.
+    pub vertices: u64,
+    /// Mesh triangles of all stored slices.
+    pub triangles: u64,
+    /// Bytes of the slice file.
+    pub bytes: u64,
 }
 
 /// One chart group: its member surfaces and, per side, the stored grid (if any).
@@ -213,7 +250,13 @@ impl SolutionStore {
             .iter()
             .flat_map(|g| [&g.front, &g.back])
             .flatten()
-            .filter_map(|s| s.file.as_deref())
+            .flat_map(|s| {
+                [
+                    s.file.as_deref(),
+                    s.directional.as_ref().map(|d| d.file.as_str()),
+                ]
+            })
+            .flatten()
             .collect();
         if let Ok(entries) = fs::read_dir(self.dir.join("meshes")) {
             for e in entries.flatten() {

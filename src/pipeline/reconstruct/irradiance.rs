@@ -400,7 +400,7 @@ impl RowBuckets {
 
 /// Whether each grid point lies on the surface; points within 1e-9 of the rectangle's
 /// diagonal of a border count as on it (the polygon's own corners and edges are samples).
-fn inside_flags(domain: &Domain, lat: &Lattice) -> Vec<bool> {
+pub(super) fn inside_flags(domain: &Domain, lat: &Lattice) -> Vec<bool> {
     if matches!(domain.region, Region::Rect) {
         return vec![true; lat.nu * lat.nv];
     }

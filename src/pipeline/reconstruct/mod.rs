@@ -8,6 +8,7 @@
 //! | `domain.rs` | the chart domain: rectangle, periods, metric, the region on the surface |
 //! | `border.rs` | border correction (the paper's, renormalisation, local linear) and extrapolation off the surface |
 //! | `irradiance.rs` | the splatting estimator and [`reconstruct_irradiance`] |
+//! | `directional.rs` | the hemisphere grid and the directional irradiance D = L_i / E of glossy sides (formulas 3, 4, 7) |
 //! | `groups.rs` | grouping adjacent coplanar polygons into one chart ([`chart_groups`], [`reconstruct_group`]) |
 //!
 //! Parameters are in [`crate::pipeline::params::ReconstructParams`]; their defaults were
@@ -15,6 +16,7 @@
 
 pub mod bandwidth;
 pub mod border;
+pub mod directional;
 mod domain;
 pub mod groups;
 pub mod irradiance;

@@ -6,6 +6,7 @@
 //! depend on the thread count.
 
 pub mod camera;
+pub mod glossy;
 pub mod image;
 
 use glam::{DVec2, DVec3};
@@ -27,6 +28,12 @@ pub use image::Image;
 pub trait IrradianceField: Sync {
     /// Irradiance on side `front` of `surface` at chart point `uv` (world point `p`).
     fn irradiance(&self, surface: u32, front: bool, uv: DVec2, p: DVec3) -> DVec3;
+
+    /// The stored directional irradiance D (formula 3) of side `front` of `surface`, if the
+    /// solution holds one; `None` (the default) makes the renderer trace the glossy lobe.
+    fn directional(&self, _surface: u32, _front: bool) -> Option<glossy::DirectionalRef<'_>> {
+        None
+    }
 }
 
 /// Rendering parameters.
@@ -51,6 +58,12 @@ pub struct RenderParams {
     /// Radiance the largest sample must exceed to trigger resampling, W/sr/m^2. Default 1
     /// (only emitters and their reflections are that bright in MGF scenes).
     pub adaptive_min_radiance: f64,
+    /// Lobe samples traced at the first hit of a glossy side without directional
+    /// irradiance (one at deeper hits). Default 8.
+    pub glossy_trace_samples: u32,
+    /// Fewest hemisphere samples inside a glossy lobe when shading from D: the grid is
+    /// densified by interpolation below it (PAPER-NOTES.md item 8). Default 100.
+    pub min_lobe_samples: u32,
 }
 
 impl Default for RenderParams {
@@ -63,6 +76,8 @@ impl Default for RenderParams {
             adaptive_factor: 16,
             adaptive_contrast: 8.0,
             adaptive_min_radiance: 1.0,
+            glossy_trace_samples: 8,
+            min_lobe_samples: 100,
         }
     }
 }
@@ -206,14 +221,32 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         }
         let n = if h.front { h.normal } else { -h.normal };
         let wo = -d;
-        // Specular reflection: an ideal mirror, or the glossy lobe sampled (one sample per
-        // visit: the pixel's samples average it) until directional irradiance lands.
+        // Specular reflection: an ideal mirror; the glossy lobe from the stored directional
+        // irradiance (formula 5), or traced into the stored solution where there is none.
         if m.rs.max_element() > 0.0 {
             if m.alpha_r < ALPHA_MIN {
                 let r = (2.0 * wo.dot(n) * n - wo).normalize();
                 l += m.rs * self.radiance(offset(h, r), r, depth + 1, rng);
+            } else if let (Some(dref), Some(ward)) = (
+                self.field.directional(h.surface, h.front),
+                crate::material::Ward::isotropic(m.alpha_r),
+            ) {
+                let [t, b, nf] = self.scene.surfaces[s]
+                    .shape
+                    .tangent_frame_in(self.accel.frame(s), h.uv);
+                let wo_l = DVec3::new(wo.dot(t), wo.dot(b), wo.dot(nf).abs());
+                let e = self.field.irradiance(h.surface, h.front, h.uv, h.point);
+                l += glossy::from_directional(
+                    &dref,
+                    h.uv,
+                    wo_l,
+                    e,
+                    &ward,
+                    m.rs,
+                    self.params.min_lobe_samples,
+                );
             } else {
-                l += self.glossy_sample(h, m, wo, depth, rng);
+                l += glossy::traced(self, h, m, wo, depth, rng);
             }
         }
         // Specular transmission.
@@ -237,30 +270,6 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             }
         }
         l
-    }
-
-    /// One sample of the glossy lobe: a reflected ray drawn from the Ward lobe, weighted by
-    /// rs times the lobe's sample weight (its directional albedo is at most 1).
-    fn glossy_sample(
-        &self,
-        h: &SurfaceHit,
-        m: &crate::scene::Material,
-        wo: DVec3,
-        depth: u32,
-        rng: &mut Rng,
-    ) -> DVec3 {
-        let Some(ward) = crate::material::Ward::isotropic(m.alpha_r) else {
-            return DVec3::ZERO;
-        };
-        let n = if h.front { h.normal } else { -h.normal };
-        let frame = crate::geom::frame::Frame::from_normal(n);
-        let wo_l = frame.to_local(wo);
-        let Some((wi_l, _pdf)) = ward.sample(wo_l, rng.next_2d_f64()) else {
-            return DVec3::ZERO;
-        };
-        let weight = crate::material::Ward::sample_weight(wi_l, wo_l);
-        let wi = frame.to_world(wi_l).normalize();
-        m.rs * weight * self.radiance(offset(h, wi), wi, depth + 1, rng)
     }
 }
 

@@ -1,0 +1,361 @@
+//! Glossy shading (paper §2.4 and §3.4; PAPER-NOTES.md formulas 5 and 8) with the
+//! energy-conserving Ward lobe of [`crate::material::ward`].
+//!
+//! Where the side has stored directional irradiance, the glossy part is formula 5,
+//! `L_o(w_o) = rho_s sum_i L_i(w_i) f(w_i, w_o) omega_i` with `L_i = D_i(u,v) E(u,v)`
+//! (formula 3 solved for L_i; E the stored, border-corrected irradiance) over the
+//! hemisphere cells. No cosine appears: L_i is irradiance per steradian.
+//!
+//! # Low roughness (§3.4, PAPER-NOTES.md item 8)
+//!
+//! The lobe of f in w_i for a fixed w_o covers about `pi (2 alpha)^2` sr (where
+//! `tan theta_h <= alpha`, the mirror direction's deviation being twice the half vector's).
+//! When fewer than `min_lobe_samples` grid cells fall in that solid angle, every cell within
+//! `6 alpha` (f below e^-9 of its peak beyond) plus one cell diagonal of the mirror
+//! direction is split into `s x s` sub-cells with
+//! `s = ceil(sqrt(min_lobe_samples / cells in the lobe))` (at most 32), each with its exact
+//! solid angle, and L_i at a sub-cell centre is the bilinear interpolation in
+//! (theta, phi) of the four surrounding grid directions' L_i. The lobe then always holds
+//! at least `min_lobe_samples` samples (the paper's heuristic `d_needed = 100 alpha^2` asks
+//! for the same thing: a sample spacing that shrinks with the lobe).
+//!
+//! Sides without D (roughness under [`crate::pipeline::params::ReconstructParams::glossy_trace_alpha`],
+//! too few hits, or D switched off) are shaded by tracing `glossy_trace_samples`
+//! stratified Ward-lobe samples into the stored solution at the first hit (one deeper), each
+//! weighted by its closed-form sample weight (bounded by 2 rho_s).
+
+use std::f64::consts::PI;
+
+use glam::{DVec2, DVec3};
+
+use super::{IrradianceField, RenderContext, multi_jitter, offset};
+use crate::geom::frame::Frame;
+use crate::geom::rng::Rng;
+use crate::material::Ward;
+use crate::pipeline::mesh::IrradianceMesh;
+use crate::pipeline::reconstruct::directional::{
+    HemisphereGrid, dir, ring_solid_angle, to_group_dir,
+};
+use crate::pipeline::reconstruct::groups::MemberMap;
+use crate::scene::Material;
+use crate::scene::accel::SurfaceHit;
+
+/// Most sub-cells per axis the densification uses.
+pub const MAX_SUBDIVISION: usize = 32;
+
+/// The stored directional irradiance of one side, loaded for rendering.
+pub struct DirectionalSide {
+    /// The hemisphere grid.
+    pub hemisphere: HemisphereGrid,
+    /// Per cell, its D slice (sr^-1 per channel); `None` for an empty slice (D = 0).
+    pub slices: Vec<Option<IrradianceMesh>>,
+    dirs: Vec<DVec3>,
+    omegas: Vec<f64>,
+}
+
+impl DirectionalSide {
+    /// A side from its grid and slices (`slices.len()` must equal the grid's cell count;
+    /// missing cells are padded with `None`).
+    pub fn new(hemisphere: HemisphereGrid, mut slices: Vec<Option<IrradianceMesh>>) -> Self {
+        slices.resize_with(hemisphere.cells(), || None);
+        let dirs = (0..hemisphere.cells())
+            .map(|c| hemisphere.direction(c))
+            .collect();
+        let omegas = (0..hemisphere.cells())
+            .map(|c| hemisphere.solid_angle(c))
+            .collect();
+        DirectionalSide {
+            hemisphere,
+            slices,
+            dirs,
+            omegas,
+        }
+    }
+
+    /// Bytes held in memory by the slices.
+    pub fn memory_bytes(&self) -> usize {
+        self.slices.iter().flatten().map(|m| m.memory_bytes()).sum()
+    }
+
+    /// D of `cell` at group chart point `uv` (0 for an empty slice; never negative).
+    fn d(&self, cell: usize, uv: DVec2) -> DVec3 {
+        match &self.slices[cell] {
+            Some(m) => {
+                let v = m.lookup(uv);
+                if v.is_finite() {
+                    v.max(DVec3::ZERO)
+                } else {
+                    DVec3::ZERO
+                }
+            }
+            None => DVec3::ZERO,
+        }
+    }
+}
+
+/// A side's directional irradiance as one member surface sees it.
+pub struct DirectionalRef<'a> {
+    /// The side.
+    pub side: &'a DirectionalSide,
+    /// The member's chart (and tangent axes) in the group's.
+    pub map: MemberMap,
+}
+
+/// The glossy outgoing radiance (W/sr/m^2 per channel, `rho_s` included) at
+/// member chart point `uv` toward `wo_local` (the member's tangent frame, z >= 0 on the
+/// shaded side), from D and the stored irradiance `e` there (module comment).
+/// Never NaN or negative.
+pub fn from_directional(
+    dref: &DirectionalRef<'_>,
+    uv: DVec2,
+    wo_local: DVec3,
+    e: DVec3,
+    ward: &Ward,
+    rs: DVec3,
+    min_lobe_samples: u32,
+) -> DVec3 {
+    let side = dref.side;
+    let hemi = side.hemisphere;
+    let g_uv = dref.map.to_group(uv);
+    let wo = to_group_dir(&dref.map, wo_local).normalize_or_zero();
+    if !(wo.z > 0.0) || !e.is_finite() || e.max_element() <= 0.0 {
+        return DVec3::ZERO;
+    }
+    let alpha = ward.alpha_x().max(ward.alpha_y());
+    let cells = hemi.cells();
+    // Grid cells in the lobe (solid angle pi (2 alpha)^2, at most the hemisphere).
+    let lobe = (PI * 4.0 * alpha * alpha).min(2.0 * PI);
+    let in_lobe = lobe / (2.0 * PI / cells as f64);
+    let need = min_lobe_samples.max(1) as f64;
+    let mut sum = DVec3::ZERO;
+    if in_lobe >= need {
+        // Formula 5 over the grid cells.
+        for c in 0..cells {
+            if side.slices[c].is_none() {
+                continue;
+            }
+            let f = ward.eval(side.dirs[c], wo);
+            if f > 0.0 {
+                sum += side.d(c, g_uv) * (f * side.omegas[c]);
+            }
+        }
+    } else {
+        // Densified (module comment).
+        let s = ((need / in_lobe.max(1e-9)).sqrt().ceil() as usize).clamp(1, MAX_SUBDIVISION);
+        let (dt, dp) = (hemi.d_theta(), hemi.d_phi());
+        let r = DVec3::new(-wo.x, -wo.y, wo.z);
+        let tr = r.z.clamp(-1.0, 1.0).acos();
+        let pr = r.y.atan2(r.x).rem_euclid(std::f64::consts::TAU);
+        let reach = 6.0 * alpha + (dt * dt + dp * dp).sqrt();
+        let i0 = ((tr - reach) / dt).floor().max(0.0) as usize;
+        let i1 = (((tr + reach) / dt).ceil().max(0.0) as usize).min(hemi.n_theta - 1);
+        let mut cache: Vec<Option<DVec3>> = vec![None; cells];
+        let mut d_at = |c: usize| -> DVec3 {
+            if let Some(v) = cache[c] {
+                return v;
+            }
+            let v = side.d(c, g_uv);
+            cache[c] = Some(v);
+            v
+        };
+        for i in i0..=i1 {
+            let t0 = i as f64 * dt;
+            // Sectors within reach of the mirror azimuth (all near the pole).
+            // Along a ring the angular distance is at least (2/pi) sin(theta) dphi, theta
+            // the smaller polar angle of the two points.
+            let st = t0.sin().min(tr.sin());
+            let wphi = if st > 0.0 {
+                (reach * std::f64::consts::FRAC_PI_2 / st).min(PI)
+            } else {
+                PI
+            };
+            let (j_lo, j_hi) = if wphi >= PI {
+                (0i64, hemi.n_phi as i64 - 1)
+            } else {
+                (
+                    ((pr - wphi) / dp).floor() as i64,
+                    ((pr + wphi) / dp).ceil() as i64,
+                )
+            };
+            for jj in j_lo..=j_hi {
+                let j = jj.rem_euclid(hemi.n_phi as i64) as usize;
+                for a in 0..s {
+                    let ta = t0 + a as f64 * dt / s as f64;
+                    let tb = ta + dt / s as f64;
+                    let t = 0.5 * (ta + tb);
+                    let om = ring_solid_angle(ta, tb, dp / s as f64);
+                    for bb in 0..s {
+                        let p = (j as f64 + (bb as f64 + 0.5) / s as f64) * dp;
+                        let w = dir(t, p);
+                        let f = ward.eval(w, wo);
+                        if f <= 0.0 {
+                            continue;
+                        }
+                        // Bilinear in (theta, phi) between the surrounding centres.
+                        let ft = (t / dt - 0.5).clamp(0.0, (hemi.n_theta - 1) as f64);
+                        let ia = (ft.floor() as usize).min(hemi.n_theta - 1);
+                        let ib = (ia + 1).min(hemi.n_theta - 1);
+                        let u = ft - ia as f64;
+                        let fp = p / dp - 0.5;
+                        let ja = fp.floor() as i64;
+                        let v = fp - ja as f64;
+                        let ja_ = ja.rem_euclid(hemi.n_phi as i64) as usize;
+                        let jb_ = (ja + 1).rem_euclid(hemi.n_phi as i64) as usize;
+                        let l = (d_at(hemi.index(ia, ja_)) * (1.0 - v)
+                            + d_at(hemi.index(ia, jb_)) * v)
+                            * (1.0 - u)
+                            + (d_at(hemi.index(ib, ja_)) * (1.0 - v)
+                                + d_at(hemi.index(ib, jb_)) * v)
+                                * u;
+                        sum += l * (f * om);
+                    }
+                }
+            }
+        }
+    }
+    let out = rs * e * sum;
+    if out.is_finite() {
+        out.max(DVec3::ZERO)
+    } else {
+        DVec3::ZERO
+    }
+}
+
+/// The glossy part by tracing lobe samples into the stored solution (module comment):
+/// `glossy_trace_samples` stratified samples at depth 0, one deeper.
+pub(super) fn traced<F: IrradianceField>(
+    ctx: &RenderContext<'_, F>,
+    h: &SurfaceHit,
+    m: &Material,
+    wo: DVec3,
+    depth: u32,
+    rng: &mut Rng,
+) -> DVec3 {
+    let Some(ward) = Ward::isotropic(m.alpha_r) else {
+        return DVec3::ZERO;
+    };
+    let n = if h.front { h.normal } else { -h.normal };
+    let frame = Frame::from_normal(n);
+    let wo_l = frame.to_local(wo);
+    let count = if depth == 0 {
+        ctx.params.glossy_trace_samples.max(1) as usize
+    } else {
+        1
+    };
+    let us = if count == 1 {
+        vec![rng.next_2d_f64()]
+    } else {
+        multi_jitter(count, rng)
+    };
+    let mut sum = DVec3::ZERO;
+    for u in us {
+        let Some(wi_l) = ward.sample_direction(wo_l, u) else {
+            continue;
+        };
+        let weight = Ward::sample_weight(wi_l, wo_l);
+        let wi = frame.to_world(wi_l).normalize();
+        sum += weight * ctx.radiance(offset(h, wi), wi, depth + 1, rng);
+    }
+    m.rs * sum / count as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::grid::Grid;
+    use crate::pipeline::mesh::simplify;
+    use crate::pipeline::params::MeshParams;
+    use crate::scene::surface::ChartBounds;
+
+    /// A side whose D is `cos theta / pi` in every cell (uniform radiance), constant over
+    /// the surface.
+    fn uniform_side(hemi: HemisphereGrid) -> DirectionalSide {
+        let bounds = ChartBounds {
+            min: DVec2::ZERO,
+            max: DVec2::ONE,
+        };
+        let slices = (0..hemi.cells())
+            .map(|c| {
+                let mut g = Grid::zeros(bounds, 3, 3);
+                // The cell average of cos / pi over its solid angle.
+                let i = c / hemi.n_phi;
+                let (t0, t1) = (i as f64 * hemi.d_theta(), (i + 1) as f64 * hemi.d_theta());
+                let v = (0.5 * (t1.sin().powi(2) - t0.sin().powi(2)) / (t0.cos() - t1.cos()) / PI)
+                    as f32;
+                g.values.fill([v; 3]);
+                Some(simplify(&g, &MeshParams::default()).0)
+            })
+            .collect();
+        DirectionalSide::new(hemi, slices)
+    }
+
+    fn albedo(ward: &Ward, wo: DVec3) -> f64 {
+        let (nt, np) = (400, 800);
+        let mut s = 0.0;
+        for i in 0..nt {
+            for j in 0..np {
+                let (t0, t1) = (
+                    i as f64 * PI / 2.0 / nt as f64,
+                    (i + 1) as f64 * PI / 2.0 / nt as f64,
+                );
+                let p = (j as f64 + 0.5) * 2.0 * PI / np as f64;
+                let t = 0.5 * (t0 + t1);
+                let w = dir(t, p);
+                s += ward.eval(w, wo) * w.z * ring_solid_angle(t0, t1, 2.0 * PI / np as f64);
+            }
+        }
+        s
+    }
+
+    #[test]
+    fn uniform_radiance_gives_the_directional_albedo_with_and_without_densification() {
+        let hemi = HemisphereGrid::with_spacing(0.06);
+        let side = uniform_side(hemi);
+        let dref = DirectionalRef {
+            side: &side,
+            map: MemberMap {
+                surface: 0,
+                origin: DVec2::ZERO,
+                x: DVec2::X,
+                y: DVec2::Y,
+            },
+        };
+        // Uniform L = 1: E = pi.
+        let e = DVec3::splat(PI);
+        for (alpha, theta_o, min) in [
+            (0.5, 0.6, 100),
+            (0.2, 0.3, 100),
+            (0.05, 0.5, 100),
+            (0.05, 0.5, 1),
+        ] {
+            let ward = Ward::isotropic(alpha).unwrap();
+            let wo = dir(theta_o, 0.4);
+            let got = from_directional(&dref, DVec2::splat(0.5), wo, e, &ward, DVec3::ONE, min).x;
+            let want = albedo(&ward, wo);
+            assert!(
+                (got / want - 1.0).abs() < 0.03,
+                "alpha {alpha} min {min}: {got} vs {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn zero_irradiance_and_empty_slices_give_zero() {
+        let hemi = HemisphereGrid::with_spacing(0.3);
+        let side = DirectionalSide::new(hemi, vec![]);
+        let dref = DirectionalRef {
+            side: &side,
+            map: MemberMap {
+                surface: 0,
+                origin: DVec2::ZERO,
+                x: DVec2::X,
+                y: DVec2::Y,
+            },
+        };
+        let ward = Ward::isotropic(0.01).unwrap();
+        for e in [DVec3::ZERO, DVec3::ONE, DVec3::splat(f64::NAN)] {
+            let v = from_directional(&dref, DVec2::ZERO, DVec3::Z, e, &ward, DVec3::ONE, 100);
+            assert_eq!(v, DVec3::ZERO);
+        }
+    }
+}
