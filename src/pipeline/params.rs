@@ -261,11 +261,31 @@ pub struct ReconstructParams {
     /// reflected lobe samples into the stored solution there (paper §3.4: the grid cannot
     /// carry the lobe). See [`GLOSSY_MEASUREMENTS`] for the default.
     pub glossy_trace_alpha: f64,
+    /// Glossy sides whose roughness is under this multiple of their directional kernel
+    /// width h' get no D either (the kernel would flatten the lobe; h' shrinks as photons
+    /// are added, so more photons let D carry sharper lobes). See [`GLOSSY_MEASUREMENTS`].
+    pub glossy_trace_ratio: f64,
 }
 
-/// How the glossy defaults were chosen (C3, C4, `glossy_trace_alpha`); see
-/// `tests/glossy.rs` and the figures in `ReconstructParams`'s defaults.
-pub const GLOSSY_MEASUREMENTS: &str = "see tests/glossy.rs measure_glossy_defaults";
+/// How the glossy defaults were chosen (`cargo test --test glossy -- --ignored --nocapture
+/// measure_`): the paper's figure 3/4 scene (red and blue 0.6 m emitters 1.5 m over a
+/// glossy plane, rs 0.8, 3e5 photons, about 2.4e5 hits on the plane), the highlight peak of
+/// the D grid against the direct-lighting integral, red / blue, C4 = C3 / 2:
+///
+/// | C3 | h' (rad) | alpha 0.2 | alpha 0.1 | alpha 0.05 |
+/// |---|---|---|---|---|
+/// | 50 | 0.26 | -20.3% | | |
+/// | 25 | 0.13 | -8.8% / -8.8% | -25.3% / -27.8% | -38.0% / -43.5% |
+/// | 15 | 0.077 | -6.3% / -7.0% | -16.6% / -20.8% | -24.2% / -32.4% |
+///
+/// (halving the D lattice spacing to h/4 changed nothing: -8.1% / -8.6% at C3 = 25, 0.2).
+/// The error is a function of alpha / h': about -7% at 2.6, -9% at 1.6, -19% at 1.3, -27% at
+/// 0.7. Hence `glossy_trace_ratio` = 1.5 (D only where alpha >= 1.5 h', within about 15%)
+/// and C3 = 25 (the paper's 75..200 flattens every lobe under alpha 0.3 at these photon
+/// counts; smaller C3 costs hemisphere cells, memory and noise). `glossy_trace_alpha` =
+/// 0.02 is a floor where no affordable photon count makes h' small enough.
+/// The alpha = 0.5 plane under uniform radiance is within 1% of the albedo at C3 = 50.
+pub const GLOSSY_MEASUREMENTS: &str = "tests/glossy.rs measure_glossy_defaults";
 
 impl Default for ReconstructParams {
     /// The measured defaults of the table above.
@@ -284,11 +304,12 @@ impl Default for ReconstructParams {
             group_angle_tol: 1e-6,
             group_distance_tol: 1e-6,
             directional: true,
-            c3: 50.0,
-            c4: 25.0,
+            c3: 25.0,
+            c4: 12.5,
             d_spatial_ratio: 0.5,
             max_directional_points: 1 << 22,
-            glossy_trace_alpha: 0.08,
+            glossy_trace_alpha: 0.02,
+            glossy_trace_ratio: 1.5,
         }
     }
 }
@@ -328,6 +349,9 @@ impl ReconstructParams {
         positive("c3", self.c3)?;
         positive("c4", self.c4)?;
         positive("d_spatial_ratio", self.d_spatial_ratio)?;
+        if !(self.glossy_trace_ratio.is_finite() && self.glossy_trace_ratio >= 0.0) {
+            return Err("glossy_trace_ratio must be finite and >= 0".into());
+        }
         if !(self.glossy_trace_alpha.is_finite() && self.glossy_trace_alpha >= 0.0) {
             return Err("glossy_trace_alpha must be finite and >= 0".into());
         }

@@ -145,6 +145,13 @@ pub struct SolveStats {
     /// The roughness under which glossy sides trace lobe samples instead of storing D.
     #[serde(default)]
     pub glossy_trace_alpha: f64,
+    /// Glossy sides with alpha under this multiple of their kernel width h' trace too.
+    #[serde(default)]
+    pub glossy_trace_ratio: f64,
+    /// Glossy sides of this run that got no D, and why (lobe narrower than the kernel, too
+    /// few hits).
+    #[serde(default)]
+    pub directional_declined: Vec<String>,
     /// Bytes of E and D per stored side.
     #[serde(default)]
     pub sides: Vec<SideBytes>,
@@ -293,22 +300,25 @@ pub fn solve(
 
     // Phase 2b: directional irradiance of the glossy sides among them, from E's h.
     let t1b = Instant::now();
-    let d_jobs: Vec<(usize, bool, f64, Vec<DVec3>)> = recon
+    let d_jobs: Vec<(usize, bool, f64, f64, Vec<DVec3>)> = recon
         .iter()
         .filter_map(|(g, front, r)| {
             let r = r.as_ref()?;
-            let wants = groups[*g]
+            let alpha = groups[*g]
                 .surfaces
                 .iter()
-                .any(|&s| wants_directional(scene.material_of(s as usize), &params.reconstruct));
-            (wants && r.entry.h > 0.0).then(|| (*g, *front, r.entry.h, r.ppp.clone()))
+                .map(|&s| scene.material_of(s as usize))
+                .filter(|m| wants_directional(m, &params.reconstruct))
+                .map(|m| m.alpha_r)
+                .reduce(f64::min)?;
+            (r.entry.h > 0.0).then(|| (*g, *front, r.entry.h, alpha, r.ppp.clone()))
         })
         .collect();
     let read_err = std::sync::Mutex::new(None);
-    let directional: Vec<(usize, bool, Option<Directional>)> = d_jobs
+    let directional: Vec<(usize, bool, Result<Directional, String>)> = d_jobs
         .par_iter()
         .map(
-            |(g, front, h, ppp)| match read_group_hits(scene, &groups[*g], &hits_store) {
+            |(g, front, h, alpha, ppp)| match read_group_hits(scene, &groups[*g], &hits_store) {
                 Ok(hits) => (
                     *g,
                     *front,
@@ -319,12 +329,13 @@ pub fn solve(
                         *front,
                         ppp,
                         *h,
+                        *alpha,
                         &params.reconstruct,
                     ),
                 ),
                 Err(e) => {
                     *read_err.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
-                    (*g, *front, None)
+                    (*g, *front, Err("hits unreadable".into()))
                 }
             },
         )
@@ -336,9 +347,17 @@ pub fn solve(
 
     // Phase 3b: mesh every slice, one file per side.
     let t2b = Instant::now();
+    let declined: Vec<String> = directional
+        .iter()
+        .filter_map(|(g, front, d)| {
+            d.as_ref()
+                .err()
+                .map(|e| format!("group {g} {}: {e}", if *front { "front" } else { "back" }))
+        })
+        .collect();
     let d_entries: Vec<Result<(usize, bool, DirectionalEntry), StoreError>> = directional
         .into_par_iter()
-        .filter_map(|(g, front, d)| d.map(|d| (g, front, d)))
+        .filter_map(|(g, front, d)| d.ok().map(|d| (g, front, d)))
         .map(|(g, front, d)| {
             let meshed: Vec<(u32, Vec<u8>, crate::pipeline::mesh::MeshStats)> = d
                 .slices
@@ -461,6 +480,8 @@ pub fn solve(
             &params.reconstruct,
         ),
         glossy_trace_alpha: params.reconstruct.glossy_trace_alpha,
+        glossy_trace_ratio: params.reconstruct.glossy_trace_ratio,
+        directional_declined: declined,
         warnings,
         ..SolveStats::default()
     };
@@ -505,6 +526,11 @@ pub fn solve(
             stats.warnings.push(n.clone());
         }
     }
+    stats.left_out.push(LeftOut {
+        what: "directional irradiance grids on glossy sides whose lobe is narrower than glossy_trace_ratio x h' (or with too few hits)".into(),
+        count: stats.directional_declined.len() as u64,
+        reason: "the directional kernel would flatten the highlight: those sides trace reflected lobe samples into the stored solution (more photons shrink h')".into(),
+    });
     let mut manifest = SolutionManifest {
         format: crate::storage::solution::MANIFEST_VERSION,
         version,

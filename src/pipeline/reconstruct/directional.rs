@@ -223,9 +223,19 @@ pub fn hemisphere_bandwidth(n: usize, params: &ReconstructParams) -> (f64, f64) 
 /// comment), with the spatial kernel width `h` of that side's E. `power_per_photon` as for
 /// [`super::reconstruct_group`] (D does not depend on its scale).
 ///
-/// Returns `None` with fewer than [`ReconstructParams::min_hits`] hits on the side or a
-/// non-positive `h` (then E has no grid either and the renderer traces the lobe). Never
-/// produces NaN or Inf.
+/// `alpha` is the side's Ward roughness: when `alpha < glossy_trace_ratio * h'` the
+/// kernel is wider than the lobe and would flatten the highlight (measured in
+/// `tests/glossy.rs`), so no D is built.
+///
+/// # Errors
+/// The reason there is no D, for the stats: fewer than [`ReconstructParams::min_hits`]
+/// hits on the side, a non-positive `h` (E has no grid either), a lobe narrower than the
+/// kernel, or a chart without lattice. The renderer then traces the lobe. Never produces
+/// NaN or Inf.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the side, its hits and E's bandwidth"
+)]
 pub fn reconstruct_directional(
     scene: &Scene,
     group: &ChartGroup,
@@ -233,8 +243,9 @@ pub fn reconstruct_directional(
     front: bool,
     power_per_photon: &[DVec3],
     h: f64,
+    alpha: f64,
     params: &ReconstructParams,
-) -> Option<Directional> {
+) -> Result<Directional, String> {
     let maps = group.member_maps(scene);
     let domain = group_domain(scene, group, &maps);
     // The side's samples in the group chart and frame.
@@ -257,9 +268,15 @@ pub fn reconstruct_directional(
     }
     let n = samples.len();
     if n < params.min_hits.max(1) || !(h.is_finite() && h > 0.0) {
-        return None;
+        return Err(format!("{n} hits: no E grid, no D"));
     }
     let (h_dir, d_dir) = hemisphere_bandwidth(n, params);
+    if alpha < params.glossy_trace_ratio * h_dir {
+        return Err(format!(
+            "alpha {alpha} under glossy_trace_ratio x h' = {:.3}",
+            params.glossy_trace_ratio * h_dir
+        ));
+    }
     let hemi = HemisphereGrid::with_spacing(d_dir);
     let cells = hemi.cells();
 
@@ -291,7 +308,7 @@ pub fn reconstruct_directional(
     };
     // Guard: a zero-width chart has no lattice.
     if !(lat.du > 0.0 && lat.dv > 0.0) {
-        return None;
+        return Err("the chart rectangle has zero width".into());
     }
 
     // Directional weights per hit, normalised over the grid (module comment).
@@ -394,7 +411,7 @@ pub fn reconstruct_directional(
     let valid: Vec<bool> = rows.iter().flat_map(|(_, v)| v.iter().copied()).collect();
     let mut src: Vec<DVec3> = (0..npts).map(|k| DVec3::splat(k as f64)).collect();
     if !extrapolate(&mut src, &valid, nu, nv) {
-        return None;
+        return Err("no lattice point within h of a hit".into());
     }
     let inside = inside_flags(&domain, &lat);
     let mut slices = Vec::new();
@@ -422,7 +439,7 @@ pub fn reconstruct_directional(
             },
         ));
     }
-    Some(Directional {
+    Ok(Directional {
         hemisphere: hemi,
         h_dir,
         d_dir,
