@@ -284,7 +284,8 @@ pub struct ReconstructParams {
 /// and C3 = 25 (the paper's 75..200 flattens every lobe under alpha 0.3 at these photon
 /// counts; smaller C3 costs hemisphere cells, memory and noise). `glossy_trace_alpha` =
 /// 0.02 is a floor where no affordable photon count makes h' small enough.
-/// The alpha = 0.5 plane under uniform radiance is within 1% of the albedo at C3 = 50.
+/// The alpha = 0.5 plane under uniform radiance (`tests/glossy.rs`, 4e5 photons) reflects
+/// 0.9956 of the analytic albedo at C3 = 25 (1.0045 at C3 = 50).
 pub const GLOSSY_MEASUREMENTS: &str = "tests/glossy.rs measure_glossy_defaults";
 
 impl Default for ReconstructParams {

@@ -41,6 +41,11 @@
 //! A slice whose values are all zero (no hit's directional kernel reaches it) has no energy
 //! and is not stored.
 
+#![expect(
+    clippy::neg_cmp_op_on_partial_ord,
+    reason = "NaN-safe guards: `!(x > 0.0)` is also true for NaN"
+)]
+
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
 use glam::{DVec2, DVec3};
@@ -552,11 +557,14 @@ pub fn encode_slices(hemi: &HemisphereGrid, slices: &[(u32, Vec<u8>)]) -> Vec<u8
     out
 }
 
+/// (cell, mesh function file bytes) per stored slice.
+pub type SliceBytes<'a> = Vec<(u32, &'a [u8])>;
+
 /// Decodes [`encode_slices`]: the grid and (cell, mesh bytes) per slice.
 ///
 /// # Errors
 /// A message for a truncated file, a bad magic or format, or a cell outside the grid.
-pub fn decode_slices(bytes: &[u8]) -> Result<(HemisphereGrid, Vec<(u32, &[u8])>), String> {
+pub fn decode_slices(bytes: &[u8]) -> Result<(HemisphereGrid, SliceBytes<'_>), String> {
     let r32 = |at: usize| -> Result<u32, String> {
         bytes
             .get(at..at + 4)

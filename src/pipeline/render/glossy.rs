@@ -24,6 +24,11 @@
 //! stratified Ward-lobe samples into the stored solution at the first hit (one deeper), each
 //! weighted by its closed-form sample weight (bounded by 2 rho_s).
 
+#![expect(
+    clippy::neg_cmp_op_on_partial_ord,
+    reason = "NaN-safe guards: `!(x > 0.0)` is also true for NaN"
+)]
+
 use std::f64::consts::PI;
 
 use glam::{DVec2, DVec3};
