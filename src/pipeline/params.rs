@@ -242,7 +242,52 @@ pub struct ReconstructParams {
     /// Coplanar grouping: largest distance between planes, and the tolerance of shared
     /// edges and overlaps, as a fraction of the scene's bounding-box diagonal (default 1e-6).
     pub group_distance_tol: f64,
+    /// Build directional irradiance D (formulas 3, 4) for glossy sides. Default true;
+    /// `false` renders every glossy part by tracing lobe samples into the stored solution
+    /// (the switch the diffuse-only identity test flips).
+    pub directional: bool,
+    /// C3 of formula 7: directional kernel width `h' = C3 sqrt(2 pi / n)` (chord length on
+    /// the unit hemisphere). See [`GLOSSY_MEASUREMENTS`] for the default.
+    pub c3: f64,
+    /// C4 of formula 7: hemisphere grid spacing `d = C4 sqrt(2 pi / n)`, radians. See
+    /// [`GLOSSY_MEASUREMENTS`] for the default.
+    pub c4: f64,
+    /// Spatial spacing of the D lattice as a fraction of E's kernel width h. Default 0.5
+    /// (the paper's C2 = C1/2): D = L_i / E varies slowly over the surface (paper §2.2).
+    pub d_spatial_ratio: f64,
+    /// Most points (spatial x hemisphere) of one side's D before meshing; the spatial
+    /// lattice is coarsened beyond it. Default 2^22 (50 MB of f32 RGB while it is built).
+    pub max_directional_points: usize,
+    /// Glossy sides whose Ward roughness is below this get no D: the renderer traces
+    /// reflected lobe samples into the stored solution there (paper §3.4: the grid cannot
+    /// carry the lobe). See [`GLOSSY_MEASUREMENTS`] for the default.
+    pub glossy_trace_alpha: f64,
+    /// Glossy sides whose roughness is under this multiple of their directional kernel
+    /// width h' get no D either (the kernel would flatten the lobe; h' shrinks as photons
+    /// are added, so more photons let D carry sharper lobes). See [`GLOSSY_MEASUREMENTS`].
+    pub glossy_trace_ratio: f64,
 }
+
+/// How the glossy defaults were chosen (`cargo test --test glossy -- --ignored --nocapture
+/// measure_`): the paper's figure 3/4 scene (red and blue 0.6 m emitters 1.5 m over a
+/// glossy plane, rs 0.8, 3e5 photons, about 2.4e5 hits on the plane), the highlight peak of
+/// the D grid against the direct-lighting integral, red / blue, C4 = C3 / 2:
+///
+/// | C3 | h' (rad) | alpha 0.2 | alpha 0.1 | alpha 0.05 |
+/// |---|---|---|---|---|
+/// | 50 | 0.26 | -20.3% | | |
+/// | 25 | 0.13 | -8.8% / -8.8% | -25.3% / -27.8% | -38.0% / -43.5% |
+/// | 15 | 0.077 | -6.3% / -7.0% | -16.6% / -20.8% | -24.2% / -32.4% |
+///
+/// (halving the D lattice spacing to h/4 changed nothing: -8.1% / -8.6% at C3 = 25, 0.2).
+/// The error is a function of alpha / h': about -7% at 2.6, -9% at 1.6, -19% at 1.3, -27% at
+/// 0.7. Hence `glossy_trace_ratio` = 1.5 (D only where alpha >= 1.5 h', within about 15%)
+/// and C3 = 25 (the paper's 75..200 flattens every lobe under alpha 0.3 at these photon
+/// counts; smaller C3 costs hemisphere cells, memory and noise). `glossy_trace_alpha` =
+/// 0.02 is a floor where no affordable photon count makes h' small enough.
+/// The alpha = 0.5 plane under uniform radiance (`tests/glossy.rs`, 4e5 photons) reflects
+/// 0.9956 of the analytic albedo at C3 = 25 (1.0045 at C3 = 50).
+pub const GLOSSY_MEASUREMENTS: &str = "tests/glossy.rs measure_glossy_defaults";
 
 impl Default for ReconstructParams {
     /// The measured defaults of the table above.
@@ -260,6 +305,13 @@ impl Default for ReconstructParams {
             quadrature: 16,
             group_angle_tol: 1e-6,
             group_distance_tol: 1e-6,
+            directional: true,
+            c3: 25.0,
+            c4: 12.5,
+            d_spatial_ratio: 0.5,
+            max_directional_points: 1 << 22,
+            glossy_trace_alpha: 0.02,
+            glossy_trace_ratio: 1.5,
         }
     }
 }
@@ -295,6 +347,18 @@ impl ReconstructParams {
         }
         if self.max_grid_points < self.min_grid_points * self.min_grid_points {
             return Err("max_grid_points must be at least min_grid_points^2".into());
+        }
+        positive("c3", self.c3)?;
+        positive("c4", self.c4)?;
+        positive("d_spatial_ratio", self.d_spatial_ratio)?;
+        if !(self.glossy_trace_ratio.is_finite() && self.glossy_trace_ratio >= 0.0) {
+            return Err("glossy_trace_ratio must be finite and >= 0".into());
+        }
+        if !(self.glossy_trace_alpha.is_finite() && self.glossy_trace_alpha >= 0.0) {
+            return Err("glossy_trace_alpha must be finite and >= 0".into());
+        }
+        if self.max_directional_points < 4 {
+            return Err("max_directional_points must be at least 4".into());
         }
         if self.quadrature < 2 {
             return Err("quadrature must be at least 2".into());
