@@ -5,6 +5,7 @@
 //! `scene -> geom`. Later phases (`pipeline`, `storage`, `service`, `http`) stand on these.
 
 pub mod geom;
+pub mod http;
 pub mod material;
 pub mod pipeline;
 pub mod scene;

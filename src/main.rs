@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use glam::DVec3;
+use photonstore::http::Limits;
 use photonstore::pipeline::params::{EmissionSampling, TraceParams};
 use photonstore::pipeline::render::{PinholeCamera, RenderContext, RenderParams};
 use photonstore::pipeline::trace::Budget;
@@ -237,7 +238,8 @@ enum Command {
         #[arg(long, default_value_t = 3)]
         repetitions: usize,
     },
-    /// Start the HTTP service (not built yet: the service issue adds it).
+    /// Start the HTTP service: creates the data folder and its SQLite database, runs the
+    /// migrations, resumes interrupted jobs, serves the API and the viewer.
     Serve {
         /// Address to listen on.
         #[arg(long, default_value = "127.0.0.1:8080")]
@@ -245,6 +247,33 @@ enum Command {
         /// Data folder (SQLite database and blob files).
         #[arg(long, default_value = "./data")]
         data: PathBuf,
+        /// Largest request body, bytes.
+        #[arg(long, default_value_t = Limits::default().max_body_bytes)]
+        max_body_bytes: usize,
+        /// Largest image, pixels.
+        #[arg(long, default_value_t = Limits::default().max_image_pixels)]
+        max_image_pixels: u64,
+        /// Largest samples per pixel.
+        #[arg(long, default_value_t = Limits::default().max_spp)]
+        max_spp: u32,
+        /// Most photons per request.
+        #[arg(long, default_value_t = Limits::default().max_photons_per_request)]
+        max_photons_per_request: u64,
+        /// Most photons per scene.
+        #[arg(long, default_value_t = Limits::default().max_photons_per_scene)]
+        max_photons_per_scene: u64,
+        /// Most scenes stored.
+        #[arg(long, default_value_t = Limits::default().max_scenes)]
+        max_scenes: i64,
+        /// Most surfaces an uploaded MGF scene may expand to.
+        #[arg(long, default_value_t = Limits::default().max_surfaces)]
+        max_surfaces: usize,
+        /// Renders at once (more get 503 with Retry-After).
+        #[arg(long, default_value_t = Limits::default().render_slots)]
+        render_slots: usize,
+        /// Queued jobs in all (more get 503).
+        #[arg(long, default_value_t = Limits::default().max_queued_jobs)]
+        max_queued_jobs: i64,
     },
 }
 
@@ -430,13 +459,47 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 })
             );
         }
-        Command::Serve { addr, data } => {
-            eprintln!(
-                "photonstore serve (addr {addr}, data {}): the HTTP service is not built yet; \
-                 it is the subject of the service issue. Use `photonstore info` meanwhile.",
-                data.display()
-            );
-            return Ok(ExitCode::from(2));
+        Command::Serve {
+            addr,
+            data,
+            max_body_bytes,
+            max_image_pixels,
+            max_spp,
+            max_photons_per_request,
+            max_photons_per_scene,
+            max_scenes,
+            max_surfaces,
+            render_slots,
+            max_queued_jobs,
+        } => {
+            let limits = Limits {
+                max_body_bytes,
+                max_image_pixels,
+                max_spp,
+                max_photons_per_request,
+                max_photons_per_scene,
+                max_scenes,
+                max_surfaces,
+                render_slots,
+                max_queued_jobs,
+                ..Limits::default()
+            };
+            tracing_subscriber::fmt()
+                .with_env_filter(
+                    tracing_subscriber::EnvFilter::try_from_default_env()
+                        .unwrap_or_else(|_| "info".into()),
+                )
+                .with_writer(std::io::stderr)
+                .init();
+            let rt = tokio::runtime::Runtime::new()?;
+            rt.block_on(async {
+                let listener = tokio::net::TcpListener::bind(&addr)
+                    .await
+                    .with_context(|| format!("binding {addr}"))?;
+                // Tests and scripts read the bound address (port 0 picks a free one).
+                println!("listening on http://{}", listener.local_addr()?);
+                photonstore::http::serve(listener, data, limits).await
+            })?;
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -2,5 +2,7 @@
 //! service arrive with the service issue.)
 
 pub mod bench;
+pub mod jobs;
 pub mod solve;
 pub mod trace_job;
+pub mod views;

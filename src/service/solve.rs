@@ -131,6 +131,45 @@ pub fn solve(
     budget: Budget,
     warnings: Vec<String>,
 ) -> Result<SolveStats, SolveError> {
+    solve_with(
+        scene,
+        params,
+        dir,
+        budget,
+        warnings,
+        &SolveOptions::default(),
+    )
+}
+
+/// What the service adds to a solve: relighting and progress reports.
+#[derive(Default)]
+pub struct SolveOptions<'a> {
+    /// Per light: the factor its power is scaled by from this version on (`None`: keep the
+    /// previous version's, 1 for a new solution). Sides whose hits all come from one light
+    /// are rescaled at lookup; the others are reconstructed again.
+    pub light_scale: Option<&'a [f64]>,
+    /// Called with the running phase (`tracing`, `reconstructing`, `meshing`) and the work
+    /// done and in all of that phase.
+    pub progress: Option<&'a (dyn Fn(&str, u64, u64) + Sync)>,
+}
+
+/// [`solve`] with the service's options.
+///
+/// # Errors
+/// [`SolveError`]; the previous version stays current on any error.
+pub fn solve_with(
+    scene: &Scene,
+    params: &SolveParams,
+    dir: &Path,
+    budget: Budget,
+    warnings: Vec<String>,
+    opts: &SolveOptions<'_>,
+) -> Result<SolveStats, SolveError> {
+    let report_progress = |phase: &str, done: u64, total: u64| {
+        if let Some(p) = opts.progress {
+            p(phase, done, total);
+        }
+    };
     let store = SolutionStore::open(dir)?;
     let scene_json = json::to_string(scene);
     match store.read_scene()? {
@@ -160,7 +199,7 @@ pub fn solve(
         &params.trace,
         &store.hits_dir(),
         budget,
-        &mut |_, _| {},
+        &mut |done, total| report_progress("tracing", done, total),
     )?;
     let trace_s = t0.elapsed().as_secs_f64();
     let hits_store = open_store(scene, &params.trace, &store.hits_dir())?;
@@ -206,8 +245,18 @@ pub fn solve(
             Some(e) => e.light.is_none() && e.emitted_at != emitted,
         }
     };
+    let light_scale = light_scale_for(
+        scene,
+        opts.light_scale
+            .or(previous.as_ref().map(|p| p.light_scale.as_slice())),
+    )?;
+    let prev_scale = light_scale_for(scene, previous.as_ref().map(|p| p.light_scale.as_slice()))?;
+    let rescaled = light_scale != prev_scale;
+    let needs = |gi: usize, side: usize| -> bool {
+        needs(gi, side) || (rescaled && is_multi_light(prev_groups.as_ref(), gi, side))
+    };
     let power: Vec<DVec3> = (0..scene.lights.len())
-        .map(|i| scene.light_power(i))
+        .map(|i| scene.light_power(i) * light_scale[i])
         .collect();
 
     // Phase 2: reconstruct the sides that need it, in parallel over groups.
@@ -223,15 +272,20 @@ pub fn solve(
         })
         .collect();
     let read_err = std::sync::Mutex::new(None);
+    let done = std::sync::atomic::AtomicU64::new(0);
+    let n_jobs = jobs.len() as u64;
+    report_progress("reconstructing", 0, n_jobs);
     let recon: Vec<(usize, bool, Option<Reconstructed>)> = jobs
         .par_iter()
         .map(
             |&(g, front)| match read_group_hits(scene, &groups[g], &hits_store) {
-                Ok(hits) => (
-                    g,
-                    front,
-                    reconstruct_side(scene, &groups[g], &hits, front, &power, &emitted, params),
-                ),
+                Ok(hits) => {
+                    let r =
+                        reconstruct_side(scene, &groups[g], &hits, front, &power, &emitted, params);
+                    let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                    report_progress("reconstructing", k, n_jobs);
+                    (g, front, r)
+                }
                 Err(e) => {
                     *read_err.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
                     (g, front, None)
@@ -246,6 +300,7 @@ pub fn solve(
 
     // Phase 3: mesh and write the function files.
     let t2 = Instant::now();
+    report_progress("meshing", 0, 1);
     let meshed: Vec<MeshedSide> = recon
         .into_par_iter()
         .map(|(g, front, r)| {
@@ -328,6 +383,11 @@ pub fn solve(
         emitted,
         groups: entries,
         surface_hits,
+        light_scale: if light_scale.iter().all(|&k| k == 1.0) {
+            Vec::new()
+        } else {
+            light_scale
+        },
         params: serde_json::to_value(params).unwrap_or_default(),
         stats: serde_json::Value::Null,
     };
@@ -336,6 +396,36 @@ pub fn solve(
     store.publish(&manifest)?;
     stats.solution_bytes = store.solution_bytes();
     Ok(stats)
+}
+
+/// The per-light scale factors: `given` (empty or absent: 1 for every light), checked.
+fn light_scale_for(scene: &Scene, given: Option<&[f64]>) -> Result<Vec<f64>, SolveError> {
+    match given {
+        None | Some([]) => Ok(vec![1.0; scene.lights.len()]),
+        Some(k)
+            if k.len() == scene.lights.len() && k.iter().all(|x| x.is_finite() && *x >= 0.0) =>
+        {
+            Ok(k.to_vec())
+        }
+        Some(k) => Err(SolveError::Invalid(format!(
+            "light scale factors must be {} finite non-negative numbers, not {k:?}",
+            scene.lights.len()
+        ))),
+    }
+}
+
+/// Whether a side of the previous version stores E mixed from several lights (so a new
+/// light power needs it reconstructed; single-light sides are rescaled at lookup).
+fn is_multi_light(prev: Option<&Vec<GroupEntry>>, g: usize, side: usize) -> bool {
+    prev.and_then(|p| p.get(g))
+        .and_then(|e| {
+            if side == 0 {
+                e.front.as_ref()
+            } else {
+                e.back.as_ref()
+            }
+        })
+        .is_some_and(|e| e.light.is_none())
 }
 
 /// One side after meshing: (group, front, its manifest entry).
@@ -542,8 +632,9 @@ impl Solution {
                 surface_map[m.surface as usize] = Some((gi, m));
             }
         }
+        let light_scale = light_scale_for(&scene, Some(&manifest.light_scale))?;
         let power: Vec<DVec3> = (0..scene.lights.len())
-            .map(|i| scene.light_power(i))
+            .map(|i| scene.light_power(i) * light_scale[i])
             .collect();
         let mut sides = Vec::with_capacity(groups.len());
         for e in &manifest.groups {
@@ -576,6 +667,16 @@ impl Solution {
             surface_map,
             sides,
         })
+    }
+}
+
+impl Solution {
+    /// The mesh stored for side `front` of `surface`, with the map of the surface's chart
+    /// into the mesh's (group) chart; `None` when the side has no mesh. For debug views.
+    pub fn mesh_at(&self, surface: u32, front: bool) -> Option<(&IrradianceMesh, &MemberMap)> {
+        let (g, map) = self.surface_map.get(surface as usize)?.as_ref()?;
+        let side = self.sides[*g][if front { 0 } else { 1 }].as_ref()?;
+        Some((side.mesh.as_ref()?, map))
     }
 }
 

@@ -2,5 +2,6 @@
 //! the service issue.) Nothing here knows the pipeline's types: it stores bytes.
 
 pub mod atomic;
+pub mod db;
 pub mod hits;
 pub mod solution;

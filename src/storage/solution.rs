@@ -88,6 +88,11 @@ pub struct SolutionManifest {
     /// to the hit store but never published, e.g. a crash between the two).
     #[serde(default)]
     pub surface_hits: Vec<u64>,
+    /// Per light: the factor its power is scaled by (relighting without re-tracing: the
+    /// hits keep the light's number, so a new power needs only reconstruction). Empty means
+    /// 1 for every light.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub light_scale: Vec<f64>,
     /// Parameters used (opaque JSON; the service checks them).
     pub params: serde_json::Value,
     /// Statistics of the run that published this version (opaque JSON).

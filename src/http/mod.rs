@@ -1,0 +1,159 @@
+//! The HTTP service: one router over the scene service, the viewer and the API description.
+//!
+//! The route table ([`routes`]) is the single list the router is built from, and the test
+//! suite holds the OpenAPI document ([`openapi::document`]) to it, so neither can drift.
+
+pub mod error;
+pub mod image;
+pub mod limits;
+pub mod openapi;
+pub mod scenes;
+pub mod viewer;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use axum::http::StatusCode;
+use axum::routing::{MethodRouter, delete, get, patch, post};
+use tower_http::limit::RequestBodyLimitLayer;
+
+pub use error::ApiError;
+pub use limits::Limits;
+
+use crate::service::jobs::Service;
+use crate::service::views::Cache;
+use crate::storage::db::Db;
+
+/// What every handler sees.
+#[derive(Clone)]
+pub struct AppState {
+    /// The scene service (database, data folder, jobs).
+    pub svc: Arc<Service>,
+    /// The database (same as `svc.db`).
+    pub db: Db,
+    /// Loaded solution versions.
+    pub cache: Arc<Cache>,
+    /// Renders running at once.
+    pub render_slots: Arc<tokio::sync::Semaphore>,
+    /// Limits.
+    pub limits: Arc<Limits>,
+}
+
+/// Every route: method, path (axum syntax), handler.
+pub fn routes() -> Vec<(&'static str, &'static str, MethodRouter<AppState>)> {
+    vec![
+        ("get", "/", get(viewer::index)),
+        ("get", "/static/{file}", get(viewer::asset)),
+        ("get", "/bundled", get(viewer::bundled_list)),
+        ("get", "/bundled/{name}", get(viewer::bundled_file)),
+        ("get", "/healthz", get(healthz)),
+        ("get", "/openapi.json", get(openapi::serve)),
+        ("get", "/scenes", get(scenes::list)),
+        ("post", "/scenes", post(scenes::create)),
+        ("get", "/scenes/{id}", get(scenes::get_one)),
+        ("delete", "/scenes/{id}", delete(scenes::delete)),
+        ("get", "/scenes/{id}/image", get(image::image)),
+        ("post", "/scenes/{id}/photons", post(scenes::add_photons)),
+        (
+            "patch",
+            "/scenes/{id}/lights/{name}",
+            patch(scenes::relight),
+        ),
+        ("get", "/scenes/{id}/convergence", get(scenes::convergence)),
+    ]
+}
+
+/// The (method, path) pairs of [`routes`].
+pub fn route_table() -> Vec<(String, String)> {
+    routes()
+        .into_iter()
+        .map(|(m, p, _)| (m.to_string(), p.to_string()))
+        .collect()
+}
+
+/// The whole service as a router.
+pub fn app(state: AppState) -> Router {
+    let limit = state.limits.max_body_bytes;
+    let mut r: Router<AppState> = Router::new();
+    for (_, path, mr) in routes() {
+        r = r.route(path, mr);
+    }
+    r.fallback(no_route)
+        .layer(axum::middleware::map_response(error::json_errors))
+        .layer(DefaultBodyLimit::max(limit))
+        .layer(RequestBodyLimitLayer::new(limit))
+        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+async fn no_route() -> ApiError {
+    ApiError::new(
+        StatusCode::NOT_FOUND,
+        "no_route",
+        "no such route; see /openapi.json",
+    )
+}
+
+async fn healthz(
+    axum::extract::State(st): axum::extract::State<AppState>,
+) -> Result<axum::Json<serde_json::Value>, ApiError> {
+    st.db.ping().await?;
+    Ok(axum::Json(serde_json::json!({ "status": "ok" })))
+}
+
+/// Opens the data folder (database, migrations), starts the workers and returns the state.
+///
+/// # Errors
+/// Database or migration errors.
+pub async fn state(data: PathBuf, limits: Limits) -> anyhow::Result<AppState> {
+    std::fs::create_dir_all(data.join("scenes"))?;
+    let db = Db::open(&data).await?;
+    let svc = Service::new(db.clone(), data);
+    svc.start(limits.workers).await?;
+    Ok(AppState {
+        svc,
+        db,
+        cache: Arc::new(Cache::default()),
+        render_slots: Arc::new(tokio::sync::Semaphore::new(limits.render_slots.max(1))),
+        limits: Arc::new(limits),
+    })
+}
+
+/// Serves on `listener` until SIGINT or SIGTERM.
+///
+/// # Errors
+/// Start-up or I/O errors.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    data: PathBuf,
+    limits: Limits,
+) -> anyhow::Result<()> {
+    let st = state(data, limits).await?;
+    let addr: SocketAddr = listener.local_addr()?;
+    tracing::info!(%addr, "photonstore listening");
+    axum::serve(listener, app(st))
+        .with_graceful_shutdown(shutdown_signal())
+        .await?;
+    Ok(())
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! { _ = ctrl_c => {}, _ = term => {} }
+}

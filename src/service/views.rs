@@ -1,0 +1,280 @@
+//! Rendering a stored scene for the service: loaded versions kept in memory (so a request
+//! pays for the render, not for reading the solution and building a BVH), relighting of
+//! emitters, and the debug views.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+
+use glam::{DVec2, DVec3};
+use rayon::prelude::*;
+
+use crate::pipeline::render::{Image, IrradianceField, PinholeCamera, RenderContext, RenderParams};
+use crate::scene::accel::SceneAccel;
+use crate::scene::{LightKind, Scene};
+use crate::service::solve::{Solution, SolveError};
+
+/// A complete solution version ready to render.
+pub struct Loaded {
+    /// The version (from its manifest).
+    pub version: u64,
+    /// The solution (irradiance field).
+    pub solution: Solution,
+    /// The scene with every light's emission scaled by its relighting factor.
+    pub scene: Scene,
+    /// Ray casting structure of `scene`.
+    pub accel: SceneAccel,
+}
+
+/// The scene as rendered after relighting: emitters show `scale_i` times their radiance
+/// (each scaled area light gets a copy of its material, so lights that shared a material stay
+/// independent) and point and spot lights `scale_i` times their intensity. Only renders see
+/// this scene; the stored scene, and so the hit store's identity, never change.
+pub fn relit_scene(scene: &Scene, scale: &[f64]) -> Scene {
+    let mut out = scene.clone();
+    for (i, light) in scene.lights.iter().enumerate() {
+        let k = scale.get(i).copied().unwrap_or(1.0);
+        if k == 1.0 {
+            continue;
+        }
+        match &light.kind {
+            LightKind::Area { surface } => {
+                let s = *surface as usize;
+                let mut m = out.materials[out.surfaces[s].material as usize].clone();
+                m.emission *= k;
+                m.name = format!("{}#relit-{i}", m.name);
+                out.surfaces[s].material = out.materials.len() as u32;
+                out.materials.push(m);
+            }
+            LightKind::Point { .. } | LightKind::Spot { .. } => {
+                if let Some(
+                    LightKind::Point { intensity, .. } | LightKind::Spot { intensity, .. },
+                ) = out.lights.get_mut(i).map(|l| &mut l.kind)
+                {
+                    *intensity *= k;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Loads the current complete version in `dir` (function files are checked on load: a
+/// damaged one is an error, never garbage pixels).
+///
+/// # Errors
+/// [`SolveError`] before the first version or for damaged files.
+pub fn load(dir: &Path) -> Result<Loaded, SolveError> {
+    let solution = Solution::open(dir)?;
+    let scene = relit_scene(&solution.scene, &solution.manifest.light_scale);
+    let accel = SceneAccel::new(&scene);
+    Ok(Loaded {
+        version: solution.manifest.version,
+        solution,
+        scene,
+        accel,
+    })
+}
+
+/// Loaded versions by scene id: the newest complete one each.
+#[derive(Default)]
+pub struct Cache {
+    map: Mutex<HashMap<String, Arc<Loaded>>>,
+}
+
+impl Cache {
+    /// The cached version of `id` when it is at least `version`.
+    pub fn get(&self, id: &str, version: u64) -> Option<Arc<Loaded>> {
+        let map = self.map.lock().unwrap_or_else(|p| p.into_inner());
+        map.get(id).filter(|l| l.version >= version).cloned()
+    }
+
+    /// Stores `l` unless a newer version is cached already.
+    pub fn put(&self, id: &str, l: Arc<Loaded>) {
+        let mut map = self.map.lock().unwrap_or_else(|p| p.into_inner());
+        if map.get(id).is_none_or(|old| old.version <= l.version) {
+            map.insert(id.to_string(), l);
+        }
+    }
+
+    /// Forgets `id`.
+    pub fn remove(&self, id: &str) {
+        self.map
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(id);
+    }
+}
+
+/// What an image shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum View {
+    /// The rendered radiance.
+    Beauty,
+    /// Irradiance E at the first hit, W/m^2 (no reflectance, no emission).
+    Irradiance,
+    /// Stored hits per square metre of the surface seen (hits/m^2 as a grey level of the
+    /// image's maximum).
+    Hits,
+    /// The rendered radiance with the Garland-Heckbert meshes' edges drawn over it.
+    Mesh,
+}
+
+/// Renders `view` of `l` through `camera`; call it on a blocking thread (rayon inside).
+pub fn render(l: &Loaded, camera: &PinholeCamera, spp: u32, seed: u64, view: View) -> Image {
+    let params = RenderParams {
+        spp,
+        seed,
+        ..RenderParams::default()
+    };
+    match view {
+        View::Beauty => RenderContext::new(&l.scene, &l.accel, &l.solution, params).render(camera),
+        View::Irradiance => first_hit_image(l, camera, |h| {
+            l.solution.irradiance(h.surface, h.front, h.uv, h.point)
+        }),
+        View::Hits => {
+            let density: Vec<f64> = l
+                .scene
+                .surfaces
+                .iter()
+                .enumerate()
+                .map(|(s, surf)| {
+                    let n = l
+                        .solution
+                        .manifest
+                        .surface_hits
+                        .get(s)
+                        .copied()
+                        .unwrap_or(0);
+                    n as f64 / surf.shape.area().max(1e-300)
+                })
+                .collect();
+            let max = density.iter().copied().fold(0.0, f64::max).max(1e-300);
+            first_hit_image(l, camera, |h| {
+                DVec3::splat(density[h.surface as usize] / max)
+            })
+        }
+        View::Mesh => {
+            let mut img =
+                RenderContext::new(&l.scene, &l.accel, &l.solution, params).render(camera);
+            let edges = first_hit_image(l, camera, |h| {
+                DVec3::splat(f64::from(near_mesh_edge(
+                    &l.solution,
+                    h.surface,
+                    h.front,
+                    h.uv,
+                )))
+            });
+            let peak = img
+                .pixels
+                .iter()
+                .map(|p| p[0].max(p[1]).max(p[2]))
+                .fold(0.0f32, f32::max)
+                .max(1e-6);
+            for (p, e) in img.pixels.iter_mut().zip(&edges.pixels) {
+                if e[0] > 0.5 {
+                    *p = [0.0, peak, 0.0];
+                }
+            }
+            img
+        }
+    }
+}
+
+/// Whether chart point `uv` of a side lies within 0.4% of its mesh's chart diagonal of a
+/// mesh edge (brute force over the triangles: a debug view, not a hot path).
+fn near_mesh_edge(sol: &Solution, surface: u32, front: bool, uv: DVec2) -> bool {
+    let Some((mesh, map)) = sol.mesh_at(surface, front) else {
+        return false;
+    };
+    let p = map.to_group(uv);
+    let b = mesh.bounds();
+    let width = 0.004 * (b.max - b.min).length();
+    for t in mesh.triangles() {
+        let [a, b, c] = t.map(|k| mesh.vertex_uv(k as usize));
+        let cross = |o: DVec2, u: DVec2, v: DVec2| (u - o).perp_dot(v - o);
+        let area2 = cross(a, b, c);
+        if area2.abs() <= 1e-300 {
+            continue;
+        }
+        // Signed distances to the three edges (positive inside a counter-clockwise triangle).
+        let d = [
+            cross(a, b, p) / (b - a).length().max(1e-300),
+            cross(b, c, p) / (c - b).length().max(1e-300),
+            cross(c, a, p) / (a - c).length().max(1e-300),
+        ]
+        .map(|x| x * area2.signum());
+        if d.iter().all(|&x| x >= -1e-12) {
+            return d.iter().any(|&x| x < width);
+        }
+    }
+    false
+}
+
+/// One sample at each pixel centre: `f` of the first surface hit, black on a miss.
+fn first_hit_image(
+    l: &Loaded,
+    camera: &PinholeCamera,
+    f: impl Fn(&crate::scene::accel::SurfaceHit) -> DVec3 + Sync,
+) -> Image {
+    let w = camera.width() as usize;
+    let mut img = Image::new(camera.width(), camera.height());
+    img.pixels
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, px) in row.iter_mut().enumerate() {
+                let (o, d) = camera.ray(DVec2::new(x as f64 + 0.5, y as f64 + 0.5));
+                let v = l
+                    .accel
+                    .closest_hit(&l.scene, o, d, 0.0, f64::INFINITY)
+                    .map_or(DVec3::ZERO, |h| f(&h));
+                let v = if v.is_finite() {
+                    v.max(DVec3::ZERO)
+                } else {
+                    DVec3::ZERO
+                };
+                *px = v.to_array().map(|c| c as f32);
+            }
+        });
+    img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{Material, Polygon, Rgb, Shape, Surface};
+
+    #[test]
+    fn relighting_scales_only_the_named_light_even_when_lights_share_a_material() {
+        let lamp = Material {
+            name: "lamp".into(),
+            emission: Rgb::ONE,
+            two_sided: false,
+            ..Material::default()
+        };
+        let sq = |y: f64| Surface {
+            name: "sq".into(),
+            material: 0,
+            shape: Shape::Polygon(Polygon {
+                vertices: vec![
+                    DVec3::new(0.0, y, 0.0),
+                    DVec3::new(1.0, y, 0.0),
+                    DVec3::new(1.0, y, 1.0),
+                    DVec3::new(0.0, y, 1.0),
+                ],
+                holes: vec![],
+                normals: None,
+            }),
+        };
+        let s = Scene::new(vec![lamp], vec![sq(0.0), sq(1.0)], vec![], vec![]).unwrap();
+        let r = relit_scene(&s, &[1.0, 3.0]);
+        assert_eq!(r.material_of(0).emission, Rgb::ONE);
+        assert_eq!(r.material_of(1).emission, Rgb::splat(3.0));
+        assert_eq!(
+            s.material_of(1).emission,
+            Rgb::ONE,
+            "the stored scene is untouched"
+        );
+    }
+}

@@ -1,0 +1,486 @@
+//! The service's SQLite index: scenes, published versions and jobs. Every SQL statement of
+//! the project lives here (runtime queries, so CI needs no `DATABASE_URL`; the schema is in
+//! `migrations/`, embedded into the binary).
+//!
+//! Rows only point at blobs; the blobs themselves (hit files, function files, the solution
+//! manifest) are files under the data folder, written atomically before a row refers to them.
+
+use std::path::Path;
+use std::str::FromStr;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use serde::Serialize;
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
+
+/// The embedded migrations (`migrations/`, relative to Cargo.toml).
+pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
+
+/// Seconds since the Unix epoch, for timestamps.
+pub fn now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// The database handle (cheap to clone).
+#[derive(Clone)]
+pub struct Db {
+    pool: SqlitePool,
+}
+
+/// One scene row.
+#[derive(Debug, Clone, sqlx::FromRow, Serialize)]
+pub struct SceneRow {
+    /// Opaque id.
+    pub id: String,
+    /// Display name.
+    pub name: String,
+    /// Seconds since the epoch.
+    pub created_at: f64,
+    /// Hash of the uploaded files and parameters.
+    pub content_hash: String,
+    /// `SolveParams` JSON.
+    pub params: String,
+    /// Lights JSON (as uploaded: name and power).
+    pub lights: String,
+    /// Per-light scale JSON.
+    pub light_scale: String,
+    /// queued|tracing|reconstructing|meshing|ready|failed.
+    pub status: String,
+    /// Why it failed.
+    pub reason: Option<String>,
+    /// Latest complete version (0 before the first).
+    pub version: i64,
+    /// Photons asked for in all (queued included).
+    pub photons_requested: i64,
+    /// Reader warnings JSON.
+    pub warnings: String,
+}
+
+/// One version row.
+#[derive(Debug, Clone, sqlx::FromRow, Serialize)]
+pub struct VersionRow {
+    /// Scene id.
+    pub scene_id: String,
+    /// Version number.
+    pub version: i64,
+    /// Seconds since the epoch.
+    pub created_at: f64,
+    /// Photons emitted in all.
+    pub photons: i64,
+    /// Photons per light JSON.
+    pub emitted: String,
+    /// Seconds of this version's trace phase.
+    pub trace_s: f64,
+    /// Seconds of this version's reconstruction.
+    pub reconstruct_s: f64,
+    /// Seconds of this version's meshing.
+    pub mesh_s: f64,
+    /// Solve seconds of all versions up to this one.
+    pub cumulative_s: f64,
+    /// Error estimate, when the pipeline provides one.
+    pub error_estimate: Option<f64>,
+    /// Bytes of function files and manifest.
+    pub solution_bytes: i64,
+    /// Bytes of hit files.
+    pub hit_bytes: i64,
+    /// `SolveStats` JSON.
+    pub stats: String,
+}
+
+/// One job row.
+#[derive(Debug, Clone, sqlx::FromRow, Serialize)]
+pub struct JobRow {
+    /// Job id (run order).
+    pub id: i64,
+    /// Scene id.
+    pub scene_id: String,
+    /// solve|refine|relight.
+    pub kind: String,
+    /// Kind-specific JSON.
+    pub payload: String,
+    /// queued|running|done|failed.
+    pub state: String,
+}
+
+/// A new scene.
+pub struct NewScene<'a> {
+    /// Opaque id.
+    pub id: &'a str,
+    /// Display name.
+    pub name: &'a str,
+    /// Hash of files and parameters.
+    pub content_hash: &'a str,
+    /// `SolveParams` JSON.
+    pub params: &'a str,
+    /// Lights JSON.
+    pub lights: &'a str,
+    /// Per-light scale JSON.
+    pub light_scale: &'a str,
+    /// Reader warnings JSON.
+    pub warnings: &'a str,
+}
+
+const SCENE_COLUMNS: &str = "id, name, created_at, content_hash, params, lights, light_scale, \
+     status, reason, version, photons_requested, warnings";
+
+impl Db {
+    /// Opens (creating) `data/photonstore.db` in WAL mode and runs the migrations.
+    ///
+    /// # Errors
+    /// SQLite or migration errors.
+    pub async fn open(data: &Path) -> Result<Db, sqlx::Error> {
+        std::fs::create_dir_all(data)?;
+        let opts = SqliteConnectOptions::from_str("sqlite:")?
+            .filename(data.join("photonstore.db"))
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Normal)
+            .busy_timeout(Duration::from_secs(10))
+            .foreign_keys(true);
+        let pool = SqlitePoolOptions::new()
+            .max_connections(8)
+            .connect_with(opts)
+            .await?;
+        MIGRATOR.run(&pool).await?;
+        Ok(Db { pool })
+    }
+
+    /// Inserts a scene with its first job (one transaction: no scene without its solve).
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn insert_scene(
+        &self,
+        s: &NewScene<'_>,
+        photons: u64,
+        job_payload: &str,
+    ) -> Result<(), sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        sqlx::query(
+            "INSERT INTO scenes (id, name, created_at, content_hash, params, lights, light_scale, \
+             status, version, photons_requested, warnings) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, 'queued', 0, ?, ?)",
+        )
+        .bind(s.id)
+        .bind(s.name)
+        .bind(now())
+        .bind(s.content_hash)
+        .bind(s.params)
+        .bind(s.lights)
+        .bind(s.light_scale)
+        .bind(photons as i64)
+        .bind(s.warnings)
+        .execute(&mut *tx)
+        .await?;
+        sqlx::query(
+            "INSERT INTO jobs (scene_id, kind, payload, state, created_at) \
+             VALUES (?, 'solve', ?, 'queued', ?)",
+        )
+        .bind(s.id)
+        .bind(job_payload)
+        .bind(now())
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await
+    }
+
+    /// Number of stored scenes.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn count_scenes(&self) -> Result<i64, sqlx::Error> {
+        sqlx::query_scalar("SELECT COUNT(*) FROM scenes")
+            .fetch_one(&self.pool)
+            .await
+    }
+
+    /// One scene.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn scene(&self, id: &str) -> Result<Option<SceneRow>, sqlx::Error> {
+        sqlx::query_as::<_, SceneRow>(&format!("SELECT {SCENE_COLUMNS} FROM scenes WHERE id = ?"))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await
+    }
+
+    /// All scenes, oldest first.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn scenes(&self) -> Result<Vec<SceneRow>, sqlx::Error> {
+        sqlx::query_as::<_, SceneRow>(&format!(
+            "SELECT {SCENE_COLUMNS} FROM scenes ORDER BY created_at, id"
+        ))
+        .fetch_all(&self.pool)
+        .await
+    }
+
+    /// Sets a scene's status (and failure reason).
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn set_status(
+        &self,
+        id: &str,
+        status: &str,
+        reason: Option<&str>,
+    ) -> Result<(), sqlx::Error> {
+        sqlx::query("UPDATE scenes SET status = ?, reason = ? WHERE id = ?")
+            .bind(status)
+            .bind(reason)
+            .bind(id)
+            .execute(&self.pool)
+            .await
+            .map(|_| ())
+    }
+
+    /// Queues a job and adds `photons` to the scene's requested total, in one transaction;
+    /// returns the job id and the new total. `light_scale` replaces the scene's when given.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn queue_job(
+        &self,
+        scene: &str,
+        kind: &str,
+        photons: u64,
+        light_scale: Option<&str>,
+        payload: impl FnOnce(i64) -> String,
+    ) -> Result<(i64, i64), sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        let total: i64 = sqlx::query_scalar(
+            "UPDATE scenes SET photons_requested = photons_requested + ?, \
+             light_scale = COALESCE(?, light_scale) WHERE id = ? RETURNING photons_requested",
+        )
+        .bind(photons as i64)
+        .bind(light_scale)
+        .bind(scene)
+        .fetch_one(&mut *tx)
+        .await?;
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO jobs (scene_id, kind, payload, state, created_at) \
+             VALUES (?, ?, ?, 'queued', ?) RETURNING id",
+        )
+        .bind(scene)
+        .bind(kind)
+        .bind(payload(total))
+        .bind(now())
+        .fetch_one(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok((id, total))
+    }
+
+    /// Jobs queued or running, in all.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn pending_jobs(&self) -> Result<i64, sqlx::Error> {
+        sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state IN ('queued', 'running')")
+            .fetch_one(&self.pool)
+            .await
+    }
+
+    /// Claims the oldest queued job of a scene that has no running job, marking it running.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn claim_job(&self) -> Result<Option<JobRow>, sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        let job = sqlx::query_as::<_, JobRow>(
+            "SELECT id, scene_id, kind, payload, state FROM jobs j WHERE state = 'queued' \
+             AND NOT EXISTS (SELECT 1 FROM jobs r WHERE r.scene_id = j.scene_id \
+                             AND (r.state = 'running' OR (r.state = 'queued' AND r.id < j.id))) \
+             ORDER BY id LIMIT 1",
+        )
+        .fetch_optional(&mut *tx)
+        .await?;
+        if let Some(j) = &job {
+            sqlx::query("UPDATE jobs SET state = 'running', started_at = ? WHERE id = ?")
+                .bind(now())
+                .bind(j.id)
+                .execute(&mut *tx)
+                .await?;
+        }
+        tx.commit().await?;
+        Ok(job)
+    }
+
+    /// Marks a job done or failed.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn finish_job(&self, id: i64, error: Option<&str>) -> Result<(), sqlx::Error> {
+        sqlx::query("UPDATE jobs SET state = ?, error = ?, finished_at = ? WHERE id = ?")
+            .bind(if error.is_some() { "failed" } else { "done" })
+            .bind(error)
+            .bind(now())
+            .bind(id)
+            .execute(&self.pool)
+            .await
+            .map(|_| ())
+    }
+
+    /// Puts jobs that were running when the process stopped back in the queue (they resume
+    /// from the hit store's last committed batch); returns how many.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn requeue_running(&self) -> Result<u64, sqlx::Error> {
+        sqlx::query("UPDATE jobs SET state = 'queued', started_at = NULL WHERE state = 'running'")
+            .execute(&self.pool)
+            .await
+            .map(|r| r.rows_affected())
+    }
+
+    /// Whether a scene still has queued or running jobs.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn has_pending(&self, scene: &str) -> Result<bool, sqlx::Error> {
+        let n: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM jobs WHERE scene_id = ? AND state IN ('queued', 'running')",
+        )
+        .bind(scene)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(n > 0)
+    }
+
+    /// Records a published version and makes it the scene's current one.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn insert_version(&self, v: &VersionRow) -> Result<(), sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        sqlx::query(
+            "INSERT OR REPLACE INTO versions (scene_id, version, created_at, photons, emitted, \
+             trace_s, reconstruct_s, mesh_s, cumulative_s, error_estimate, solution_bytes, \
+             hit_bytes, stats) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(&v.scene_id)
+        .bind(v.version)
+        .bind(v.created_at)
+        .bind(v.photons)
+        .bind(&v.emitted)
+        .bind(v.trace_s)
+        .bind(v.reconstruct_s)
+        .bind(v.mesh_s)
+        .bind(v.cumulative_s)
+        .bind(v.error_estimate)
+        .bind(v.solution_bytes)
+        .bind(v.hit_bytes)
+        .bind(&v.stats)
+        .execute(&mut *tx)
+        .await?;
+        sqlx::query("UPDATE scenes SET version = MAX(version, ?) WHERE id = ?")
+            .bind(v.version)
+            .bind(&v.scene_id)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await
+    }
+
+    /// A scene's versions, oldest first.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn versions(&self, scene: &str) -> Result<Vec<VersionRow>, sqlx::Error> {
+        sqlx::query_as::<_, VersionRow>(
+            "SELECT scene_id, version, created_at, photons, emitted, trace_s, reconstruct_s, \
+             mesh_s, cumulative_s, error_estimate, solution_bytes, hit_bytes, stats \
+             FROM versions WHERE scene_id = ? ORDER BY version",
+        )
+        .bind(scene)
+        .fetch_all(&self.pool)
+        .await
+    }
+
+    /// Deletes a scene with its versions and jobs; `false` when it did not exist.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn delete_scene(&self, id: &str) -> Result<bool, sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        sqlx::query("DELETE FROM jobs WHERE scene_id = ?")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        sqlx::query("DELETE FROM versions WHERE scene_id = ?")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        let n = sqlx::query("DELETE FROM scenes WHERE id = ?")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+        tx.commit().await?;
+        Ok(n > 0)
+    }
+
+    /// Checks that the database answers.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub async fn ping(&self) -> Result<(), sqlx::Error> {
+        sqlx::query_scalar::<_, i64>("SELECT 1")
+            .fetch_one(&self.pool)
+            .await
+            .map(|_| ())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scene<'a>(id: &'a str) -> NewScene<'a> {
+        NewScene {
+            id,
+            name: "n",
+            content_hash: "h",
+            params: "{}",
+            lights: "[]",
+            light_scale: "[]",
+            warnings: "[]",
+        }
+    }
+
+    #[tokio::test]
+    async fn jobs_run_one_at_a_time_per_scene_in_order_and_requeue_after_a_crash() {
+        let dir = std::env::temp_dir().join(format!("photonstore-db-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let db = Db::open(&dir).await.unwrap();
+        db.insert_scene(&scene("a"), 10, "{}").await.unwrap();
+        db.insert_scene(&scene("b"), 10, "{}").await.unwrap();
+        let (_, total) = db
+            .queue_job("a", "refine", 5, None, |t| format!("{{\"t\":{t}}}"))
+            .await
+            .unwrap();
+        assert_eq!(total, 15);
+        let j1 = db.claim_job().await.unwrap().unwrap();
+        assert_eq!((j1.scene_id.as_str(), j1.kind.as_str()), ("a", "solve"));
+        // a's refinement waits for a's solve; b's solve may run beside it.
+        let j2 = db.claim_job().await.unwrap().unwrap();
+        assert_eq!(j2.scene_id, "b");
+        assert!(db.claim_job().await.unwrap().is_none());
+        assert_eq!(db.requeue_running().await.unwrap(), 2);
+        let again = db.claim_job().await.unwrap().unwrap();
+        assert_eq!(again.id, j1.id);
+        db.finish_job(again.id, None).await.unwrap();
+        let next = db.claim_job().await.unwrap().unwrap();
+        assert_eq!(next.id, j2.id);
+        let refine = db.claim_job().await.unwrap().unwrap();
+        assert_eq!(refine.payload, "{\"t\":15}");
+        assert!(db.delete_scene("a").await.unwrap());
+        assert!(!db.delete_scene("a").await.unwrap());
+        assert_eq!(db.count_scenes().await.unwrap(), 1);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
