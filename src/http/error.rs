@@ -113,7 +113,9 @@ pub async fn json_errors(res: Response) -> Response {
         s if s.is_server_error() => "internal",
         _ => "bad_request",
     };
-    let message = if text.trim().is_empty() {
+    let message = if status == StatusCode::PAYLOAD_TOO_LARGE {
+        "the request body exceeds the size limit (serve --max-body-bytes)".to_string()
+    } else if text.trim().is_empty() {
         status.canonical_reason().unwrap_or("error").to_string()
     } else {
         text.trim().to_string()

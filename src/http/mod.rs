@@ -81,10 +81,11 @@ pub fn app(state: AppState) -> Router {
     for (_, path, mr) in routes() {
         r = r.route(path, mr);
     }
+    // The JSON error mapping wraps the body limit, so that its 413 has the JSON shape too.
     r.fallback(no_route)
-        .layer(axum::middleware::map_response(error::json_errors))
         .layer(DefaultBodyLimit::max(limit))
         .layer(RequestBodyLimitLayer::new(limit))
+        .layer(axum::middleware::map_response(error::json_errors))
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
 }

@@ -1,0 +1,212 @@
+//! The service end to end: a real server process, a real SQLite file, real HTTP.
+
+mod http_support;
+
+use std::collections::BTreeSet;
+
+use http_support::{CORNELL, CORNELL_CAM, Server, exr, temp_data};
+use reqwest::Method;
+use serde_json::Value;
+
+#[test]
+fn a_scene_goes_from_upload_to_images_to_refinement_to_deletion() {
+    let srv = Server::start(&temp_data("lifecycle"), &[]);
+    let id = srv.post_mgf(CORNELL, "photons=200000&name=cornell");
+    let v1 = srv.wait_version(&id, 1);
+    assert_eq!(v1["photons"], 200_000);
+    assert_eq!(v1["name"], "cornell");
+    assert_eq!(v1["lights"][0]["name"], "light");
+    assert_eq!(v1["lights"][0]["photons_emitted"], 200_000);
+    assert!(v1["content_hash"].as_str().unwrap().starts_with("fnv1a64:"));
+    assert!(v1["storage_bytes"]["hits"].as_u64().unwrap() > 0);
+    assert!(v1["seconds"]["trace"].as_f64().unwrap() > 0.0);
+    assert!(v1["left_out"].is_array());
+    let (s, list) = srv.get_json("/scenes");
+    assert_eq!(s, 200);
+    assert_eq!(list["scenes"].as_array().unwrap().len(), 1);
+
+    // PNG: decodes, has the asked size and is not flat.
+    let png_path = format!("/scenes/{id}/image?{CORNELL_CAM}&width=64&height=48&spp=1");
+    let r = srv.http.get(srv.url(&png_path)).send().unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert_eq!(r.headers()["content-type"], "image/png");
+    let etag = r.headers()["etag"].to_str().unwrap().to_string();
+    let png = image::load_from_memory(&r.bytes().unwrap())
+        .unwrap()
+        .to_rgb8();
+    assert_eq!(png.dimensions(), (64, 48));
+    let distinct: BTreeSet<[u8; 3]> = png.pixels().map(|p| p.0).collect();
+    assert!(distinct.len() > 50, "only {} colours", distinct.len());
+    // Same version and camera: 304.
+    let r = srv
+        .http
+        .get(srv.url(&png_path))
+        .header("If-None-Match", &etag)
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 304);
+
+    // EXR: linear radiance, the light brighter than the walls.
+    let exr_path = format!("/scenes/{id}/image?{CORNELL_CAM}&width=64&height=64&spp=1&format=exr");
+    let (s, b) = srv.get_bytes(&exr_path);
+    assert_eq!(s, 200);
+    let img1 = exr(&b);
+    assert_eq!((img1.width, img1.height), (64, 64));
+    let mean = img1.mean();
+    assert!(mean.iter().all(|&c| c > 0.0 && c.is_finite()), "{mean:?}");
+    let peak = img1.pixels.iter().map(|p| p[0]).fold(0.0f32, f32::max);
+    assert!(f64::from(peak) > 5.0 * mean[0], "peak {peak} mean {mean:?}");
+
+    // Debug views render too.
+    for view in ["irradiance", "hits", "mesh"] {
+        let (s, b) = srv.get_bytes(&format!(
+            "/scenes/{id}/image?{CORNELL_CAM}&width=32&height=32&spp=1&view={view}"
+        ));
+        assert_eq!(s, 200, "view {view}");
+        assert!(image::load_from_memory(&b).is_ok());
+    }
+
+    // Refine: a new version with twice the photons; the old one stays servable meanwhile.
+    let (s, q) = srv.send_json(
+        Method::POST,
+        &format!("/scenes/{id}/photons"),
+        r#"{"count": 200000}"#,
+    );
+    assert_eq!(s, 202, "{q}");
+    assert_eq!(q["photons_requested"], 400_000);
+    let (s, _) = srv.get_bytes(&exr_path);
+    assert_eq!(s, 200, "the previous version is served while refining");
+    let v2 = srv.wait_version(&id, 2);
+    assert_eq!(v2["photons"], 400_000);
+    let (s, b) = srv.get_bytes(&exr_path);
+    assert_eq!(s, 200);
+    let img2 = exr(&b);
+    assert_ne!(img1.pixels, img2.pixels, "the refined image differs");
+    if let (Some(e1), Some(e2)) = (v1["error_estimate"].as_f64(), v2["error_estimate"].as_f64()) {
+        assert!(e2 < e1, "error estimate {e1} -> {e2}");
+    }
+    let (s, c) = srv.get_json(&format!("/scenes/{id}/convergence"));
+    assert_eq!(s, 200);
+    let pts = c["versions"].as_array().unwrap();
+    assert_eq!(pts.len(), 2);
+    assert!(pts[1]["seconds"].as_f64() > pts[0]["seconds"].as_f64());
+
+    // Delete: rows and files go.
+    let r = srv
+        .http
+        .delete(srv.url(&format!("/scenes/{id}")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 204);
+    assert_eq!(srv.get_json(&format!("/scenes/{id}")).0, 404);
+    assert!(!srv.data.join("scenes").join(&id).exists());
+}
+
+#[test]
+fn relighting_doubles_the_radiance_without_tracing() {
+    let srv = Server::start(&temp_data("relight"), &[]);
+    let id = srv.post_mgf(CORNELL, "photons=200000");
+    let v1 = srv.wait_version(&id, 1);
+    let path = format!("/scenes/{id}/image?{CORNELL_CAM}&width=48&height=48&spp=1&format=exr");
+    let a = exr(&srv.get_bytes(&path).1);
+    let (s, r) = srv.send_json(
+        Method::PATCH,
+        &format!("/scenes/{id}/lights/light"),
+        r#"{"scale": 2}"#,
+    );
+    assert_eq!(s, 202, "{r}");
+    let v2 = srv.wait_version(&id, 2);
+    assert_eq!(v2["photons"], v1["photons"], "no photons traced");
+    assert_eq!(v2["storage_bytes"]["hits"], v1["storage_bytes"]["hits"]);
+    assert_eq!(v2["lights"][0]["scale"], 2.0);
+    let p1 = v1["lights"][0]["power"][0].as_f64().unwrap();
+    let p2 = v2["lights"][0]["power"][0].as_f64().unwrap();
+    assert!((p2 / p1 - 2.0).abs() < 1e-9);
+    let b = exr(&srv.get_bytes(&path).1);
+    let peak = a.pixels.iter().map(|p| p[1]).fold(0.0f32, f32::max);
+    let (mut emitter, mut lit) = (0, 0);
+    for (pa, pb) in a.pixels.iter().zip(&b.pixels) {
+        for c in 0..3 {
+            if pa[c] > 1e-3 * peak {
+                let ratio = pb[c] / pa[c];
+                assert!(
+                    (ratio - 2.0).abs() < 0.02,
+                    "ratio {ratio} at {pa:?} -> {pb:?}"
+                );
+            }
+        }
+        if pa[1] > 0.5 * peak {
+            emitter += 1;
+        } else if pa[1] > 1e-3 * peak {
+            lit += 1;
+        }
+    }
+    assert!(emitter > 0 && lit > 500, "emitter {emitter} lit {lit}");
+}
+
+#[test]
+fn a_damaged_blob_is_reported_and_the_server_keeps_serving() {
+    let srv = Server::start(&temp_data("corrupt"), &[]);
+    let bad = srv.post_mgf(CORNELL, "photons=200000");
+    let good = srv.post_mgf(CORNELL, "photons=200000&seed=2");
+    srv.wait_version(&bad, 1);
+    srv.wait_version(&good, 1);
+    // Flip bytes in the middle of every function file of one scene.
+    let meshes = srv.data.join("scenes").join(&bad).join("meshes");
+    let mut n = 0;
+    for e in std::fs::read_dir(&meshes).unwrap() {
+        let p = e.unwrap().path();
+        let mut b = std::fs::read(&p).unwrap();
+        let mid = b.len() / 2;
+        b[mid] ^= 0x5a;
+        b[mid + 1] ^= 0xa5;
+        std::fs::write(&p, b).unwrap();
+        n += 1;
+    }
+    assert!(n > 0);
+    let (s, e) = srv.get_json(&format!(
+        "/scenes/{bad}/image?{CORNELL_CAM}&width=16&height=16&spp=1"
+    ));
+    assert_eq!(s, 500, "{e}");
+    assert_eq!(e["error"]["code"], "corrupt_solution");
+    assert!(
+        e["error"]["message"].as_str().unwrap().contains(".mesh"),
+        "{e}"
+    );
+    assert_eq!(srv.get_json("/healthz").0, 200);
+    let (s, _) = srv.get_bytes(&format!(
+        "/scenes/{good}/image?{CORNELL_CAM}&width=16&height=16&spp=1"
+    ));
+    assert_eq!(s, 200);
+}
+
+#[test]
+fn the_openapi_document_lists_exactly_the_routes_of_the_router() {
+    let srv = Server::start(&temp_data("openapi"), &[]);
+    let (s, doc) = srv.get_json("/openapi.json");
+    assert_eq!(s, 200);
+    assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
+    let mut documented = BTreeSet::new();
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for method in item.as_object().unwrap().keys() {
+            documented.insert((method.clone(), path.clone()));
+        }
+    }
+    let routed: BTreeSet<(String, String)> = photonstore::http::route_table().into_iter().collect();
+    assert_eq!(documented, routed);
+    // And each one answers on the live server (not the router's own 404 or 405).
+    for (method, path) in &routed {
+        let url = srv.url(
+            &path
+                .replace("{id}", "nope")
+                .replace("{name}", "nope")
+                .replace("{file}", "nope"),
+        );
+        let m = Method::from_bytes(method.to_uppercase().as_bytes()).unwrap();
+        let r = srv.http.request(m, url).send().unwrap();
+        let status = r.status().as_u16();
+        let body: Value = r.json().unwrap_or(Value::Null);
+        assert_ne!(status, 405, "{method} {path}");
+        assert_ne!(body["error"]["code"], "no_route", "{method} {path}");
+    }
+}
