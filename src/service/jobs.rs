@@ -208,8 +208,7 @@ impl Service {
                 let versions = self.db.versions(&id).await.unwrap_or_default();
                 let before: f64 = versions
                     .iter()
-                    .filter(|v| v.version < stats.version as i64)
-                    .last()
+                    .rfind(|v| v.version < stats.version as i64)
                     .map_or(0.0, |v| v.cumulative_s);
                 let s = &stats.seconds;
                 let v = VersionRow {

@@ -141,6 +141,9 @@ pub fn solve(
     )
 }
 
+/// A progress report: phase, work done, work in all.
+pub type ProgressFn<'a> = &'a (dyn Fn(&str, u64, u64) + Sync);
+
 /// What the service adds to a solve: relighting and progress reports.
 #[derive(Default)]
 pub struct SolveOptions<'a> {
@@ -150,7 +153,7 @@ pub struct SolveOptions<'a> {
     pub light_scale: Option<&'a [f64]>,
     /// Called with the running phase (`tracing`, `reconstructing`, `meshing`) and the work
     /// done and in all of that phase.
-    pub progress: Option<&'a (dyn Fn(&str, u64, u64) + Sync)>,
+    pub progress: Option<ProgressFn<'a>>,
 }
 
 /// [`solve`] with the service's options.
