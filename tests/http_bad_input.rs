@@ -408,8 +408,14 @@ fn malformed_requests_get_clear_4xx_answers_and_the_server_keeps_serving() {
         ),
     ];
     assert!(cases.len() >= 20);
+    // A fresh connection per request: after a 413 the server closes a connection whose body
+    // it did not read, and a pooled client would race that close.
+    let http = reqwest::blocking::Client::builder()
+        .pool_max_idle_per_host(0)
+        .build()
+        .unwrap();
     for c in cases {
-        let mut rb = srv.http.request(c.method.clone(), srv.url(&c.path));
+        let mut rb = http.request(c.method.clone(), srv.url(&c.path));
         if let Some(f) = c.multipart {
             rb = rb.multipart(f);
         } else {
