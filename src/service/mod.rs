@@ -4,5 +4,7 @@
 pub mod bench;
 pub mod converge;
 pub mod error_estimate;
+pub mod jobs;
 pub mod solve;
 pub mod trace_job;
+pub mod views;
