@@ -259,13 +259,15 @@ impl Service {
     }
 }
 
-/// The error estimate a version reports, when the solve statistics carry one (the error
-/// issue adds it as `error_estimate`); `None` until then.
+/// The error estimate a version reports: the split-half relative standard error of E,
+/// area-weighted over the scene ([`crate::service::error_estimate`]); `None` when the solve
+/// skipped it.
 fn error_estimate(stats: &SolveStats) -> Option<f64> {
-    serde_json::to_value(stats)
-        .ok()?
-        .get("error_estimate")?
-        .as_f64()
+    stats
+        .error_estimate
+        .as_ref()
+        .map(|e| e.rel_std_error)
+        .filter(|x| x.is_finite())
 }
 
 /// Loads the uploaded scene of `id`.

@@ -15,8 +15,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::geom::ray::offset_ray_origin;
 use crate::geom::rng::Rng;
-use crate::material::dielectric::{fresnel_dielectric, refract};
 use crate::material::Bsdf;
+use crate::material::dielectric::{fresnel_dielectric, refract};
 use crate::scene::Scene;
 use crate::scene::accel::{SceneAccel, SurfaceHit};
 
