@@ -9,7 +9,7 @@
 //! - tracing: a batch of N photons into the solution's hit store, photons/s and rays/s
 //!   (BVH build excluded, reported apart), and their ratio to the ceiling;
 //! - reconstruction and meshing of every side, seconds per million stored hits (the D grids
-//!   of glossy surfaces are not built yet: their keys are `null`);
+//!   of glossy surfaces: `null` when no side keeps D);
 //! - rendering 512 x 512 from the stored solution at 1 and 16 samples per pixel (solution
 //!   load and render BVH build reported apart);
 //! - bytes per hit, hit and solution bytes, and peak resident memory per phase.
@@ -158,6 +158,12 @@ pub struct PipelineRun {
     pub reconstruct_s: f64,
     /// Meshing and writing function files, s.
     pub mesh_s: f64,
+    /// Reconstruction of the directional irradiance D on glossy sides, s.
+    pub reconstruct_d_s: f64,
+    /// Meshing of D's slices and writing their files, s.
+    pub mesh_d_s: f64,
+    /// D slices stored (0 without glossy sides that keep D).
+    pub directional_grids: u64,
     /// Loading the solution and building the render BVH, s.
     pub load_s: f64,
     /// 512 x 512 at 1 spp, s.
@@ -190,6 +196,8 @@ impl PipelineRun {
             + self.trace_s
             + self.reconstruct_s
             + self.mesh_s
+            + self.reconstruct_d_s
+            + self.mesh_d_s
             + self.load_s
             + self.render_1spp_s
     }
@@ -258,6 +266,9 @@ pub fn run_pipeline(
     run.rss.reconstruct_mesh = peak_rss_bytes();
     run.reconstruct_s = st.seconds.reconstruct;
     run.mesh_s = st.seconds.mesh;
+    run.reconstruct_d_s = st.seconds.directional_reconstruct;
+    run.mesh_d_s = st.seconds.directional_mesh;
+    run.directional_grids = st.directional_grids;
     run.solution_bytes = st.solution_bytes;
     run.grid_points = st.grid_points;
     run.mesh_vertices = st.mesh_vertices;
@@ -510,8 +521,10 @@ pub fn bench_scene(
         hits: last.hits,
         reconstruct_s_per_mhit: med(&|r| r.reconstruct_s) / mhits,
         mesh_s_per_mhit: med(&|r| r.mesh_s) / mhits,
-        reconstruct_d_s_per_mhit: None,
-        mesh_d_s_per_mhit: None,
+        // Per million stored hits of the whole scene (like E's), when any side keeps D.
+        reconstruct_d_s_per_mhit: (last.directional_grids > 0)
+            .then(|| med(&|r| r.reconstruct_d_s) / mhits),
+        mesh_d_s_per_mhit: (last.directional_grids > 0).then(|| med(&|r| r.mesh_d_s) / mhits),
         has_glossy,
         render_ms_512_1spp: 1e3 * med(&|r| r.render_1spp_s),
         render_ms_512_16spp: cfg
@@ -727,10 +740,9 @@ pub fn table(r: &SceneReport) -> String {
                 "{} / {}{}",
                 opt(r.reconstruct_d_s_per_mhit, "s/Mhit"),
                 opt(r.mesh_d_s_per_mhit, "s/Mhit"),
-                if r.has_glossy {
-                    " (glossy surfaces present; D grids not built yet)"
-                } else {
-                    ""
+                match (r.has_glossy, r.reconstruct_d_s_per_mhit) {
+                    (true, None) => " (glossy surfaces present; every glossy side traces its lobe)",
+                    _ => "",
                 }
             ),
         ),
