@@ -283,6 +283,22 @@ fn tiny_and_huge_surfaces_and_zero_and_one_hit() {
     );
 }
 
+/// A surface with exactly one hit (one photon of a narrow spot straight down onto a plane;
+/// the bounce leaves into empty space): the solution is finite, non-negative and renders.
+#[test]
+fn a_surface_with_exactly_one_hit() {
+    let s = scene(
+        r#"{"format":"photonstore-scene","version":1,
+        "materials":[{"name":"w","rd":[0.5,0.5,0.5]}],
+        "surfaces":[{"name":"floor","material":"w","shape":{"type":"polygon","vertices":[[-1,0,-1],[-1,0,1],[1,0,1],[1,0,-1]]}}],
+        "lights":[{"name":"spot","type":"spot","position":[0,1,0],"direction":[0,-1,0],"intensity":[1,1,1],"cutoff_deg":5}]}"#,
+    );
+    let c = cam(DVec3::new(0.0, 0.5, -0.001), DVec3::ZERO, 8, 60.0);
+    let (st, img) = solve_render(&s, 1, &c, "one-hit");
+    assert_eq!((st.photons, st.hits), (1, 1), "{st:?}");
+    sane(&img, 1e3);
+}
+
 /// Lights of 1e-6 W and 1e6 W in one scene, over two floors 100 m apart with a black
 /// screen between them: both light their floor with the inverse-square value (the light
 /// choice of next-event estimation mixes a uniform share into the power share, so the weak
