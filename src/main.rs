@@ -248,6 +248,42 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A pinhole camera on the command line (`reference`, `converge`).
+#[derive(clap::Args)]
+struct ViewArgs {
+    /// Eye position x,y,z (metres).
+    #[arg(long, value_parser = parse_vec3)]
+    eye: DVec3,
+    /// Point looked at x,y,z.
+    #[arg(long, value_parser = parse_vec3)]
+    look: DVec3,
+    /// Up direction x,y,z.
+    #[arg(long, value_parser = parse_vec3, default_value = "0,1,0")]
+    up: DVec3,
+    /// Vertical field of view, degrees.
+    #[arg(long, default_value_t = 40.0)]
+    fov: f64,
+    /// Image width, pixels.
+    #[arg(long, default_value_t = 256)]
+    width: u32,
+    /// Image height, pixels.
+    #[arg(long, default_value_t = 256)]
+    height: u32,
+}
+
+impl ViewArgs {
+    fn camera(&self) -> photonstore::scene::Camera {
+        photonstore::scene::Camera {
+            eye: self.eye,
+            look: self.look,
+            up: self.up,
+            fov_deg: self.fov,
+            width: self.width,
+            height: self.height,
+        }
+    }
+}
+
 /// photonstore: view-independent global illumination, stored and rendered on demand.
 #[derive(Parser)]
 #[command(version, about)]
@@ -428,24 +464,8 @@ enum Command {
     Reference {
         /// Path to a .mgf or .json scene.
         scene: PathBuf,
-        /// Eye position x,y,z (metres).
-        #[arg(long, value_parser = parse_vec3)]
-        eye: DVec3,
-        /// Point looked at x,y,z.
-        #[arg(long, value_parser = parse_vec3)]
-        look: DVec3,
-        /// Up direction x,y,z.
-        #[arg(long, value_parser = parse_vec3, default_value = "0,1,0")]
-        up: DVec3,
-        /// Vertical field of view, degrees.
-        #[arg(long, default_value_t = 40.0)]
-        fov: f64,
-        /// Image width, pixels.
-        #[arg(long, default_value_t = 256)]
-        width: u32,
-        /// Image height, pixels.
-        #[arg(long, default_value_t = 256)]
-        height: u32,
+        #[command(flatten)]
+        view: ViewArgs,
         /// Samples per pixel.
         #[arg(long, default_value_t = 64)]
         spp: u32,
@@ -461,24 +481,8 @@ enum Command {
     Converge {
         /// Path to a .mgf or .json scene.
         scene: PathBuf,
-        /// Eye position x,y,z (metres).
-        #[arg(long, value_parser = parse_vec3)]
-        eye: DVec3,
-        /// Point looked at x,y,z.
-        #[arg(long, value_parser = parse_vec3)]
-        look: DVec3,
-        /// Up direction x,y,z.
-        #[arg(long, value_parser = parse_vec3, default_value = "0,1,0")]
-        up: DVec3,
-        /// Vertical field of view, degrees.
-        #[arg(long, default_value_t = 40.0)]
-        fov: f64,
-        /// Image width, pixels.
-        #[arg(long, default_value_t = 256)]
-        width: u32,
-        /// Image height, pixels.
-        #[arg(long, default_value_t = 256)]
-        height: u32,
+        #[command(flatten)]
+        view: ViewArgs,
         /// Reference EXR of this camera; without it one is rendered with the reference
         /// path tracer at --reference-spp.
         #[arg(long)]
@@ -740,25 +744,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Reference {
             scene,
-            eye,
-            look,
-            up,
-            fov,
-            width,
-            height,
+            view,
             spp,
             seed,
             out,
         } => {
             let loaded = photonstore::scene::load_path(&scene)?;
-            let camera = photonstore::scene::Camera {
-                eye,
-                look,
-                up,
-                fov_deg: fov,
-                width,
-                height,
-            };
+            let camera = view.camera();
             let params = photonstore::reference::ReferenceParams {
                 spp,
                 seed,
@@ -782,12 +774,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Converge {
             scene,
-            eye,
-            look,
-            up,
-            fov,
-            width,
-            height,
+            view,
             reference,
             photons,
             spp,
@@ -825,14 +812,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let _tmp = TempDir(work.clone());
             let study = photonstore::service::converge::Study {
                 photons: parse_list(&photons)?,
-                camera: photonstore::scene::Camera {
-                    eye,
-                    look,
-                    up,
-                    fov_deg: fov,
-                    width,
-                    height,
-                },
+                camera: view.camera(),
                 render_spp: spp,
                 curve_spp: parse_list(&curve_spp)?
                     .into_iter()
