@@ -27,12 +27,15 @@ pub struct TriangleHit {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WatertightRay {
     o: Vec3,
-    kx: usize,
-    ky: usize,
-    kz: usize,
-    sx: f32,
-    sy: f32,
-    sz: f32,
+    /// Rows of the per-ray permutation-and-shear: a vertex `p` (relative to `o`) maps to
+    /// `(mx . p, my . p, mz . p)`. Each row has one or two non-zero entries (`mx = e_kx -
+    /// sx e_kz`, `my = e_ky - sy e_kz`, `mz = sz e_kz`), so the dot products round exactly
+    /// as Woop et al.'s `p[kx] - sx p[kz]` (the zero term adds an exact 0, and finite
+    /// inputs give no `0 * inf`), without the per-vertex indexing by kx, ky, kz that made
+    /// the test 3 to 4 times slower.
+    mx: Vec3,
+    my: Vec3,
+    mz: Vec3,
     /// Smallest accepted ray parameter (inclusive).
     pub tmin: f32,
     /// Largest ray parameter (exclusive).
@@ -63,14 +66,20 @@ impl WatertightRay {
         }
         // Guard: d[kz] != 0 (dominant component of a non-zero vector).
         let sz = 1.0 / d[kz];
+        let (sx, sy) = (d[kx] * sz, d[ky] * sz);
+        let mut mx = Vec3::ZERO;
+        let mut my = Vec3::ZERO;
+        let mut mz = Vec3::ZERO;
+        mx[kx] = 1.0;
+        mx[kz] = -sx;
+        my[ky] = 1.0;
+        my[kz] = -sy;
+        mz[kz] = sz;
         Some(WatertightRay {
             o,
-            kx,
-            ky,
-            kz,
-            sx: d[kx] * sz,
-            sy: d[ky] * sz,
-            sz,
+            mx,
+            my,
+            mz,
             tmin,
             tmax,
         })
@@ -93,25 +102,28 @@ impl WatertightRay {
     /// closest-hit traversal shrinks it.
     #[inline]
     pub fn intersect_before(&self, tri: &[Vec3; 3], tmax: f32) -> Option<TriangleHit> {
-        let (kx, ky, kz) = (self.kx, self.ky, self.kz);
-        // Vertices relative to the origin, then sheared so that the ray is the +z axis.
+        // Vertices relative to the origin, then permuted and sheared so that the ray is the
+        // +z axis (see the fields).
         let a = tri[0] - self.o;
         let b = tri[1] - self.o;
         let c = tri[2] - self.o;
-        let (ax, ay) = (a[kx] - self.sx * a[kz], a[ky] - self.sy * a[kz]);
-        let (bx, by) = (b[kx] - self.sx * b[kz], b[ky] - self.sy * b[kz]);
-        let (cx, cy) = (c[kx] - self.sx * c[kz], c[ky] - self.sy * c[kz]);
-        let (az, bz, cz) = (self.sz * a[kz], self.sz * b[kz], self.sz * c[kz]);
+        let (ax, ay, az) = (self.mx.dot(a), self.my.dot(a), self.mz.dot(a));
+        let (bx, by, bz) = (self.mx.dot(b), self.my.dot(b), self.mz.dot(b));
+        let (cx, cy, cz) = (self.mx.dot(c), self.my.dot(c), self.mz.dot(c));
         // Edge functions: u for edge bc (weight of v0), v for ca (v1), w for ab (v2).
         let u = cx * by - cy * bx;
         let v = ax * cy - ay * cx;
         let w = bx * ay - by * ax;
-        if u == 0.0 || v == 0.0 || w == 0.0 {
-            return self.finish_f64([ax, ay, bx, by, cx, cy], [az, bz, cz], tmax);
-        }
         // Inside iff all three have one sign (NaN compares false everywhere and is caught
-        // by the finiteness test of det below).
-        if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
+        // by the finiteness test of det below). Non-short-circuit `|` and `&`: one
+        // well-predicted branch instead of up to six random ones (a ray misses most of the
+        // triangles it is tested against, at random edges).
+        let mixed = ((u < 0.0) | (v < 0.0) | (w < 0.0)) & ((u > 0.0) | (v > 0.0) | (w > 0.0));
+        let any_zero = (u == 0.0) | (v == 0.0) | (w == 0.0);
+        if mixed | any_zero {
+            if any_zero {
+                return self.finish_f64([ax, ay, bx, by, cx, cy], [az, bz, cz], tmax);
+            }
             return None;
         }
         let det = u + v + w;
