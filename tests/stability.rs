@@ -359,17 +359,16 @@ fn lights_of_1e_minus_6_and_1e6_watts() {
     );
 }
 
-/// The same scene translated 1e5 m from the origin renders like the original (ray offsets
-/// scale with the coordinates: no acne, no leaks).
+/// The same 1 m furnace box translated 1e5 m from the origin renders like the original
+/// (no acne, no leaks).
 ///
-/// Found, not fixed: `geom::ray::offset_ray_origin` moves origins by up to 256 f32 ULPs,
-/// which is 2 m at 1e5 m; a 1 m furnace box there leaks (mean 1.63 instead of 2: rays
-/// leaving the walls perpendicular to x start outside the box). The offset is shared with
-/// the photon tracer and tuned for it, so this case uses a 100 m box (radiance does not
-/// depend on scale), where the 2 m offset stays inside.
+/// Found and fixed: with the BVH in world f32 coordinates, `geom::ray::offset_ray_origin`
+/// moved origins by up to 256 ULPs, 2 m at 1e5 m, and this box leaked (mean 1.63 instead
+/// of 2: rays leaving the walls perpendicular to x started outside it). `SceneAccel` now
+/// stores the triangles relative to the scene's bounding-box centre and offsets there.
 #[test]
 fn geometry_1e5_metres_from_the_origin() {
-    const SIZE: f64 = 100.0;
+    const SIZE: f64 = 1.0;
     let box_at = |o: f64| {
         let s = furnace(0.5);
         let text = photonstore::scene::json::to_string(&s);

@@ -47,7 +47,6 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::geom::frame::Frame;
-use crate::geom::ray::offset_ray_origin;
 use crate::geom::rng::Rng;
 use crate::material::{Bsdf, ScatterEvent, Ward};
 use crate::pipeline::render::{Image, PinholeCamera, multi_jitter};
@@ -190,14 +189,9 @@ fn bsdf_pdf(m: &crate::scene::Material, b: &Bsdf, wi: DVec3, wo: DVec3, front: b
     p
 }
 
-/// A ray origin just off hit `h` toward `dir`.
-fn offset(h: &SurfaceHit, dir: DVec3) -> DVec3 {
-    offset_ray_origin(
-        h.point.as_vec3(),
-        h.triangle_normal.as_vec3(),
-        dir.as_vec3(),
-    )
-    .as_dvec3()
+/// A ray origin just off hit `h` toward `dir` ([`SceneAccel::offset_origin`]).
+fn offset(accel: &SceneAccel, h: &SurfaceHit, dir: DVec3) -> DVec3 {
+    accel.offset_origin(h.point, h.triangle_normal, dir)
 }
 
 /// Balance heuristic weight of a strategy with pdf `a` against one with pdf `b` (power 2).
@@ -232,7 +226,7 @@ impl<'a> PathTracer<'a> {
                     let s = *surface as usize;
                     let tris: Vec<[DVec3; 3]> = accel
                         .surface_triangles(s)
-                        .map(|t| accel.bvh().triangle(t).map(|p| p.as_dvec3()))
+                        .map(|t| accel.triangle(t))
                         .collect();
                     let mut cdf = Vec::with_capacity(tris.len());
                     let mut area = 0.0;
@@ -386,7 +380,7 @@ impl<'a> PathTracer<'a> {
             if self.bsdfs[m].exists_from(h.front) {
                 return Some(h);
             }
-            o = offset(&h, d);
+            o = offset(self.accel, &h, d);
         }
         None
     }
@@ -418,7 +412,7 @@ impl<'a> PathTracer<'a> {
             if self.bsdfs[m].exists_from(h.front) {
                 return false;
             }
-            from = offset(&h, d);
+            from = offset(self.accel, &h, d);
         }
         false
     }
@@ -538,11 +532,9 @@ impl<'a> PathTracer<'a> {
         if f.max_element() <= 0.0 {
             return DVec3::ZERO;
         }
-        let from = offset(h, wi);
+        let from = offset(self.accel, h, wi);
         let to = match target_ng {
-            Some(ng) => {
-                offset_ray_origin(target.as_vec3(), ng.as_vec3(), (-wi).as_vec3()).as_dvec3()
-            }
+            Some(ng) => self.accel.offset_origin(target, ng, -wi),
             None => target,
         };
         if !self.visible(from, to) {
@@ -633,7 +625,7 @@ impl<'a> PathTracer<'a> {
                 }
                 beta /= q;
             }
-            o = offset(&h, wi);
+            o = offset(self.accel, &h, wi);
             d = wi;
         }
         (l, vertices, true)

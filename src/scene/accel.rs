@@ -1,12 +1,21 @@
 //! Ray casting against a scene: every surface triangulated into one BVH, hits mapped back to
 //! (surface, u, v, exact normal, side).
+//!
+//! The BVH holds f32 coordinates *relative to the centre of the scene's bounding box*
+//! ([`SceneAccel::origin`], f64), and every query, hit point and ray offset is converted at
+//! this boundary. A scene placed far from the world origin (a site 1e5 m from its survey
+//! datum) then has the f32 precision of its own size, not of its distance: stored at world
+//! f32 coordinates, a vertex at 1e5 m rounds to 7.8 mm and the self-intersection offset of
+//! [`offset_ray_origin`] (up to 256 ULPs) grows to 2 m, which let rays start outside a 1 m
+//! box (stability case `geometry_1e5_metres_from_the_origin`).
 
-use glam::{DVec2, DVec3};
+use glam::{DVec2, DVec3, Vec3};
 use rayon::prelude::*;
 
 use super::Scene;
 use super::surface::{ChartFrame, DEFAULT_SEGMENTS};
 use crate::geom::bvh::TriangleBvh;
+use crate::geom::ray::offset_ray_origin;
 
 /// A ray's hit on a surface.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,7 +40,11 @@ pub struct SurfaceHit {
 
 /// The scene's ray-casting structure.
 pub struct SceneAccel {
+    /// Triangles relative to `origin`, in f32.
     bvh: TriangleBvh,
+    /// World position (m) of the BVH's coordinate origin: the centre of the bounding box of
+    /// the finite triangle vertices (zero when there are none).
+    origin: DVec3,
     /// Triangles of surface i are `first[i]..first[i + 1]` in the BVH's input order.
     first: Vec<usize>,
     segments: u32,
@@ -49,19 +62,33 @@ impl SceneAccel {
             .map(|s| s.shape.tessellate(segments))
             .collect();
         let count: usize = per_surface.iter().map(Vec::len).sum();
+        let (lo, hi) = per_surface
+            .iter()
+            .flatten()
+            .flatten()
+            .filter(|p| p.is_finite())
+            .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(*p), hi.max(*p))
+            });
+        let origin = if lo.x <= hi.x {
+            0.5 * (lo + hi)
+        } else {
+            DVec3::ZERO
+        };
         let mut tris = Vec::with_capacity(count);
         let mut tags = Vec::with_capacity(count);
         let mut first = Vec::with_capacity(per_surface.len() + 1);
         for (i, list) in per_surface.iter().enumerate() {
             first.push(tris.len());
             for t in list {
-                tris.push(t.map(|p| p.as_vec3()));
+                tris.push(t.map(|p| (p - origin).as_vec3()));
                 tags.push(i as u32);
             }
         }
         first.push(tris.len());
         SceneAccel {
             bvh: TriangleBvh::new(&tris, &tags),
+            origin,
             first,
             segments,
             frames: scene.surfaces.iter().map(|s| s.shape.frame()).collect(),
@@ -93,9 +120,37 @@ impl SceneAccel {
         self.first[surface]..self.first[surface + 1]
     }
 
-    /// The underlying triangle BVH.
+    /// The underlying triangle BVH, in coordinates relative to [`SceneAccel::origin`]
+    /// (convert points with [`SceneAccel::to_local`]).
     pub fn bvh(&self) -> &TriangleBvh {
         &self.bvh
+    }
+
+    /// World position (m) of the BVH's coordinate origin (see the module documentation).
+    pub fn origin(&self) -> DVec3 {
+        self.origin
+    }
+
+    /// `p` (world, m) in the BVH's f32 coordinates.
+    pub fn to_local(&self, p: DVec3) -> Vec3 {
+        (p - self.origin).as_vec3()
+    }
+
+    /// Triangle `i` of the triangulation (see [`SceneAccel::surface_triangles`]) in world
+    /// coordinates, m.
+    ///
+    /// # Panics
+    /// If `i >= self.triangle_count()`.
+    pub fn triangle(&self, i: usize) -> [DVec3; 3] {
+        self.bvh.triangle(i).map(|p| p.as_dvec3() + self.origin)
+    }
+
+    /// A ray origin moved off the hit point `p` (world, m; as [`SurfaceHit::point`]) of a
+    /// triangle with normal `ng`, to the side of `dir`: [`offset_ray_origin`] applied in the
+    /// BVH's coordinates, so the offset scales with the scene's size, not its distance from
+    /// the world origin.
+    pub fn offset_origin(&self, p: DVec3, ng: DVec3, dir: DVec3) -> DVec3 {
+        offset_ray_origin(self.to_local(p), ng.as_vec3(), dir.as_vec3()).as_dvec3() + self.origin
     }
 
     /// The nearest hit along `o + t d` for `t` in `(tmin, tmax)`, or `None`. `scene` must be
@@ -109,7 +164,7 @@ impl SceneAccel {
         tmax: f64,
     ) -> Option<SurfaceHit> {
         let h = self.bvh.closest_hit(
-            o.as_vec3(),
+            self.to_local(o),
             d.as_vec3(),
             tmin as f32,
             tmax.min(f32::MAX as f64) as f32,
@@ -127,7 +182,7 @@ impl SceneAccel {
         tmax: f64,
     ) -> Option<SurfaceHit> {
         let h = self.bvh.closest_hit_brute_force(
-            o.as_vec3(),
+            self.to_local(o),
             d.as_vec3(),
             tmin as f32,
             tmax.min(f32::MAX as f64) as f32,
@@ -138,7 +193,7 @@ impl SceneAccel {
     /// `true` when anything lies on `o + t d` for `t` in `(tmin, tmax)` (shadow rays).
     pub fn occluded(&self, o: DVec3, d: DVec3, tmin: f64, tmax: f64) -> bool {
         self.bvh.any_hit(
-            o.as_vec3(),
+            self.to_local(o),
             d.as_vec3(),
             tmin as f32,
             tmax.min(f32::MAX as f64) as f32,
@@ -149,7 +204,7 @@ impl SceneAccel {
         let tri = self.bvh.triangle(h.triangle as usize).map(|p| p.as_dvec3());
         let (b1, b2) = (h.bary[0] as f64, h.bary[1] as f64);
         // Barycentric interpolation in f64 is more precise than o + t d far from the origin.
-        let point = tri[0] * (1.0 - b1 - b2) + tri[1] * b1 + tri[2] * b2;
+        let point = tri[0] * (1.0 - b1 - b2) + tri[1] * b1 + tri[2] * b2 + self.origin;
         let shape = &scene.surfaces[h.tag as usize].shape;
         let frame = &self.frames[h.tag as usize];
         let uv = shape.uv_of_in(frame, point);

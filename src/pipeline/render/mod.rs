@@ -13,7 +13,6 @@ use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::geom::ray::offset_ray_origin;
 use crate::geom::rng::Rng;
 use crate::material::Bsdf;
 use crate::material::dielectric::{fresnel_dielectric, refract};
@@ -190,7 +189,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             };
             let m = self.scene.surfaces[h.surface as usize].material as usize;
             if !self.bsdfs[m].exists_from(h.front) {
-                o = offset(&h, d);
+                o = offset(self.accel, &h, d);
                 continue;
             }
             return self.shade(&h, d, depth, rng);
@@ -228,7 +227,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             let ward = crate::material::Ward::of_material(m);
             if ward.is_none() {
                 let r = (2.0 * wo.dot(n) * n - wo).normalize();
-                l += m.rs * self.radiance(offset(h, r), r, depth + 1, rng);
+                l += m.rs * self.radiance(offset(self.accel, h, r), r, depth + 1, rng);
             } else if let (Some(dref), Some(ward)) =
                 (self.field.directional(h.surface, h.front), ward)
             {
@@ -259,15 +258,17 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                 let cos_i = wo.dot(n).clamp(0.0, 1.0);
                 let f = fresnel_dielectric(cos_i, eta);
                 let r = (2.0 * wo.dot(n) * n - wo).normalize();
-                l += m.ts * f * self.radiance(offset(h, r), r, depth + 1, rng);
+                l += m.ts * f * self.radiance(offset(self.accel, h, r), r, depth + 1, rng);
                 let frame = crate::geom::frame::Frame::from_normal(n);
                 if let Some(t_local) = refract(frame.to_local(wo), eta) {
                     let t = frame.to_world(t_local).normalize();
-                    l += m.ts * (1.0 - f) * self.radiance(offset(h, t), t, depth + 1, rng);
+                    l += m.ts
+                        * (1.0 - f)
+                        * self.radiance(offset(self.accel, h, t), t, depth + 1, rng);
                 }
             } else {
                 // Thin pane: straight through.
-                l += m.ts * self.radiance(offset(h, d), d, depth + 1, rng);
+                l += m.ts * self.radiance(offset(self.accel, h, d), d, depth + 1, rng);
             }
         }
         l
@@ -317,14 +318,9 @@ pub fn multi_jitter(count: usize, rng: &mut Rng) -> Vec<DVec2> {
     p
 }
 
-/// A ray origin just off the hit toward `dir`.
-fn offset(h: &SurfaceHit, dir: DVec3) -> DVec3 {
-    offset_ray_origin(
-        h.point.as_vec3(),
-        h.triangle_normal.as_vec3(),
-        dir.as_vec3(),
-    )
-    .as_dvec3()
+/// A ray origin just off the hit toward `dir` ([`SceneAccel::offset_origin`]).
+fn offset(accel: &SceneAccel, h: &SurfaceHit, dir: DVec3) -> DVec3 {
+    accel.offset_origin(h.point, h.triangle_normal, dir)
 }
 
 #[cfg(test)]

@@ -67,7 +67,7 @@ impl Emitter {
                 let s = *surface as usize;
                 let tris: Vec<[DVec3; 3]> = accel
                     .surface_triangles(s)
-                    .map(|i| accel.bvh().triangle(i).map(|p| p.as_dvec3()))
+                    .map(|i| accel.triangle(i))
                     .collect();
                 let mut cdf = Vec::with_capacity(tris.len());
                 let mut total = 0.0;

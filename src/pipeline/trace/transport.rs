@@ -6,7 +6,6 @@ use glam::DVec3;
 use super::emit::Emitter;
 use super::hit::{self, HIT_BYTES, Hit};
 use crate::geom::lds::halton;
-use crate::geom::ray::offset_ray_origin;
 use crate::geom::rng::Rng;
 use crate::material::{Bsdf, ScatterEvent};
 use crate::pipeline::params::{EmissionSampling, TraceParams};
@@ -127,7 +126,7 @@ pub fn trace_photon(
     };
     let mut d = start.dir;
     let mut o = match start.offset_normal {
-        Some(n) => offset(start.origin, n, d),
+        Some(n) => ctx.accel.offset_origin(start.origin, n, d),
         None => start.origin,
     };
     let mut rho = DVec3::ONE;
@@ -150,7 +149,7 @@ pub fn trace_photon(
                 stats.capped += 1;
                 return;
             }
-            o = offset(h.point, h.triangle_normal, d);
+            o = ctx.accel.offset_origin(h.point, h.triangle_normal, d);
             continue;
         }
         let [t, b, n] = ctx.scene.surfaces[surface]
@@ -184,7 +183,7 @@ pub fn trace_photon(
             }
             ScatterEvent::PassThrough => {
                 stats.pass_through += 1;
-                o = offset(h.point, h.triangle_normal, d);
+                o = ctx.accel.offset_origin(h.point, h.triangle_normal, d);
             }
             ScatterEvent::Scattered {
                 wi_local, weight, ..
@@ -197,14 +196,8 @@ pub fn trace_photon(
                     return;
                 }
                 d = (t * wi_local.x + b * wi_local.y + n * wi_local.z).normalize();
-                o = offset(h.point, h.triangle_normal, d);
+                o = ctx.accel.offset_origin(h.point, h.triangle_normal, d);
             }
         }
     }
-}
-
-/// Moves `p` off the surface with normal `ng` to the side of `dir` (f32 ULP-scaled offset,
-/// [`offset_ray_origin`]).
-fn offset(p: DVec3, ng: DVec3, dir: DVec3) -> DVec3 {
-    offset_ray_origin(p.as_vec3(), ng.as_vec3(), dir.as_vec3()).as_dvec3()
 }

@@ -120,7 +120,7 @@ pub fn ceiling(
                     let d = square_to_uniform_sphere(rng.next_2d_f64());
                     accel
                         .bvh()
-                        .closest_hit(o.as_vec3(), d.as_vec3(), 0.0, f32::INFINITY)
+                        .closest_hit(accel.to_local(o), d.as_vec3(), 0.0, f32::INFINITY)
                         .is_some() as u64
                 })
                 .sum();
