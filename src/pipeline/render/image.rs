@@ -118,8 +118,9 @@ impl Image {
         if lum.is_empty() {
             return 1.0;
         }
-        lum.sort_by(f64::total_cmp);
-        let p99 = lum[((lum.len() - 1) as f64 * 0.99) as usize];
+        // The k-th smallest in O(n) (a full sort took 17 ms of a 512x512 request).
+        let k = ((lum.len() - 1) as f64 * 0.99) as usize;
+        let p99 = *lum.select_nth_unstable_by(k, f64::total_cmp).1;
         // Guard: p99 > 0 by the filter above.
         1.0 / p99
     }
@@ -129,19 +130,63 @@ impl Image {
     /// # Errors
     /// [`ImageError::Png`] from the codec.
     pub fn to_png(&self, exposure: f64) -> Result<Vec<u8>, ImageError> {
-        use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+        use image::codecs::png::{CompressionType, PngEncoder};
         use image::{ExtendedColorType, ImageEncoder};
-        let rgb8: Vec<u8> = self
-            .pixels
-            .iter()
-            .flat_map(|p| p.map(|c| srgb8(c as f64 * exposure)))
-            .collect();
+        use rayon::prelude::*;
+        let table = srgb8_thresholds();
+        let mut rgb8 = vec![0u8; self.pixels.len() * 3];
+        rgb8.par_chunks_mut(3 * 4096)
+            .zip(self.pixels.par_chunks(4096))
+            .for_each(|(out, px)| {
+                for (o, p) in out.chunks_exact_mut(3).zip(px) {
+                    for (oc, c) in o.iter_mut().zip(p) {
+                        *oc = srgb8_from_table(table, *c as f64 * exposure);
+                    }
+                }
+            });
         let mut out = Vec::new();
-        PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
+        PngEncoder::new_with_quality(&mut out, CompressionType::Fast, PNG_FILTER)
             .write_image(&rgb8, self.width, self.height, ExtendedColorType::Rgb8)
             .map_err(|e| ImageError::Png(e.to_string()))?;
         Ok(out)
     }
+}
+
+/// The PNG row filter. Measured on a 512x512 Cornell render (`CompressionType::Fast`):
+/// `Adaptive` (all five per row) 2.0 ms and 206 kB, `Paeth` 1.7 ms and 212 kB, no filter
+/// 1.2 ms and 787 kB; the encoder is not where a request's time goes.
+const PNG_FILTER: image::codecs::png::FilterType = image::codecs::png::FilterType::Adaptive;
+
+/// `thresholds[k]` (k in 1..=255) is the smallest linear value whose sRGB code is at least
+/// k: the inverse transfer of `(k - 0.5) / 255`. `thresholds[0]` is never read.
+fn srgb8_thresholds() -> &'static [f64; 256] {
+    static T: std::sync::OnceLock<[f64; 256]> = std::sync::OnceLock::new();
+    T.get_or_init(|| {
+        let mut t = [f64::NEG_INFINITY; 256];
+        for (k, tk) in t.iter_mut().enumerate().skip(1) {
+            let s = (k as f64 - 0.5) / 255.0;
+            *tk = if s <= 0.040_45 {
+                s / 12.92
+            } else {
+                ((s + 0.055) / 1.055).powf(2.4)
+            };
+        }
+        t
+    })
+}
+
+/// [`srgb8`] by a branch-free binary search of [`srgb8_thresholds`]: 8 comparisons
+/// instead of a `powf` (the `powf` of every channel took 16 ms of a 512x512 request). Equal
+/// to [`srgb8`] except within rounding of a threshold (tested). NaN maps to 0 (every
+/// comparison is false).
+fn srgb8_from_table(t: &[f64; 256], x: f64) -> u8 {
+    let mut k = 0usize;
+    for step in [128, 64, 32, 16, 8, 4, 2, 1] {
+        if x >= t[k + step] {
+            k += step;
+        }
+    }
+    k as u8
 }
 
 /// Linear value to an 8-bit sRGB code (IEC 61966-2-1 transfer), clamped; NaN maps to 0.
@@ -179,6 +224,43 @@ pub fn relative_rmse(a: &Image, r: &Image) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn srgb_table_matches_the_transfer_function() {
+        let t = srgb8_thresholds();
+        let mut r = crate::geom::rng::Rng::new(3, 0, 0);
+        let mut near = 0;
+        for i in 0..1_000_000 {
+            // Uniform on [-0.1, 1.2] and log-uniform over 1e-6..1 (the dark end).
+            let x = if i % 2 == 0 {
+                r.next_f64() * 1.3 - 0.1
+            } else {
+                10f64.powf(-6.0 * r.next_f64())
+            };
+            let (a, b) = (srgb8_from_table(t, x), srgb8(x));
+            if a != b {
+                // Only where x is within rounding of the threshold between the two codes.
+                let k = a.max(b) as usize;
+                assert!(
+                    (x - t[k]).abs() <= 1e-12 * t[k],
+                    "x {x}: table {a}, formula {b}"
+                );
+                near += 1;
+            }
+        }
+        assert!(near < 10, "{near} mismatches");
+        for x in [
+            f64::NAN,
+            f64::NEG_INFINITY,
+            -1.0,
+            0.0,
+            1.0,
+            2.0,
+            f64::INFINITY,
+        ] {
+            assert_eq!(srgb8_from_table(t, x), srgb8(x), "{x}");
+        }
+    }
 
     #[test]
     fn exr_round_trips_exactly_and_png_decodes() {
