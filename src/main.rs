@@ -487,6 +487,11 @@ enum Command {
         /// path tracer at --reference-spp.
         #[arg(long)]
         reference: Option<PathBuf>,
+        /// A second reference EXR of the same camera, rendered independently (another
+        /// seed): the study compares against the mean of the two and also reports the
+        /// error with the references' own noise removed (estimated from their difference).
+        #[arg(long, requires = "reference")]
+        reference2: Option<PathBuf>,
         /// Photon budgets, comma-separated (1e4 notation allowed).
         #[arg(long, default_value = "1e4,3e4,1e5,3e5,1e6,3e6")]
         photons: String,
@@ -545,6 +550,9 @@ enum Command {
         /// Queued jobs in all (more get 503).
         #[arg(long, default_value_t = Limits::default().max_queued_jobs)]
         max_queued_jobs: i64,
+        /// Bytes of encoded images kept for repeated requests (0 turns the cache off).
+        #[arg(long, default_value_t = Limits::default().image_cache_bytes)]
+        image_cache_bytes: usize,
     },
 }
 
@@ -776,6 +784,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             scene,
             view,
             reference,
+            reference2,
             photons,
             spp,
             curve_spp,
@@ -797,16 +806,20 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     })
                     .collect()
             };
-            let reference = match reference {
-                Some(p) => {
-                    let b =
-                        std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?;
-                    let img = photonstore::pipeline::render::Image::from_exr(&b)
-                        .with_context(|| format!("decoding {}", p.display()))?;
-                    Some((p, img))
+            let read_exr = |p: Option<PathBuf>| -> anyhow::Result<_> {
+                match p {
+                    Some(p) => {
+                        let b = std::fs::read(&p)
+                            .with_context(|| format!("reading {}", p.display()))?;
+                        let img = photonstore::pipeline::render::Image::from_exr(&b)
+                            .with_context(|| format!("decoding {}", p.display()))?;
+                        Ok(Some((p, img)))
+                    }
+                    None => Ok(None),
                 }
-                None => None,
             };
+            let reference = read_exr(reference)?;
+            let reference2 = read_exr(reference2)?;
             let work =
                 std::env::temp_dir().join(format!("photonstore-converge-{}", std::process::id()));
             let _tmp = TempDir(work.clone());
@@ -820,6 +833,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     .collect(),
                 reference_spp,
                 reference,
+                reference2,
                 seed,
                 work,
             };
@@ -851,6 +865,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             max_surfaces,
             render_slots,
             max_queued_jobs,
+            image_cache_bytes,
         } => {
             let limits = Limits {
                 max_body_bytes,
@@ -862,6 +877,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 max_surfaces,
                 render_slots,
                 max_queued_jobs,
+                image_cache_bytes,
                 ..Limits::default()
             };
             tracing_subscriber::fmt()

@@ -31,9 +31,9 @@ fn a_scene_goes_from_upload_to_images_to_refinement_to_deletion() {
     assert_eq!(r.status().as_u16(), 200);
     assert_eq!(r.headers()["content-type"], "image/png");
     let etag = r.headers()["etag"].to_str().unwrap().to_string();
-    let png = image::load_from_memory(&r.bytes().unwrap())
-        .unwrap()
-        .to_rgb8();
+    assert_eq!(r.headers()["x-photonstore-cache"], "miss");
+    let body1 = r.bytes().unwrap();
+    let png = image::load_from_memory(&body1).unwrap().to_rgb8();
     assert_eq!(png.dimensions(), (64, 48));
     let distinct: BTreeSet<[u8; 3]> = png.pixels().map(|p| p.0).collect();
     assert!(distinct.len() > 50, "only {} colours", distinct.len());
@@ -45,6 +45,16 @@ fn a_scene_goes_from_upload_to_images_to_refinement_to_deletion() {
         .send()
         .unwrap();
     assert_eq!(r.status().as_u16(), 304);
+    // The same request again comes from the image cache; the same camera asked differently
+    // (the default seed spelled out, parameters reordered) renders anew, and rendering is
+    // deterministic, so all three bodies are equal byte for byte.
+    let r = srv.http.get(srv.url(&png_path)).send().unwrap();
+    assert_eq!(r.headers()["x-photonstore-cache"], "hit");
+    assert_eq!(r.bytes().unwrap(), body1);
+    let again = format!("/scenes/{id}/image?spp=1&seed=1&height=48&width=64&{CORNELL_CAM}");
+    let r = srv.http.get(srv.url(&again)).send().unwrap();
+    assert_eq!(r.headers()["x-photonstore-cache"], "miss");
+    assert_eq!(r.bytes().unwrap(), body1);
 
     // EXR: linear radiance, the light brighter than the walls.
     let exr_path = format!("/scenes/{id}/image?{CORNELL_CAM}&width=64&height=64&spp=1&format=exr");

@@ -2,6 +2,7 @@
 
 use std::sync::Arc;
 
+use axum::body::Bytes;
 use axum::extract::{Path, RawQuery, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -17,6 +18,7 @@ use crate::storage::hits::{FNV_OFFSET, StoreError, fnv1a};
 
 use super::AppState;
 use super::error::ApiError;
+use super::image_cache::{CachedImage, ImageCache};
 use super::scenes::{only_known, parse_param, query_pairs, scene_or_404};
 
 const IMAGE_PARAMS: &[&str] = &[
@@ -187,6 +189,9 @@ pub async fn image(
     if not_modified(&headers, &tag) {
         return Ok((StatusCode::NOT_MODIFIED, [(header::ETAG, tag)]).into_response());
     }
+    if let Some(hit) = st.images.get(&ImageCache::key(&id, version, &raw)) {
+        return Ok(image_response(hit, &tag, "hit"));
+    }
     // Bounded: beyond the render slots, ask the client to come back.
     let Ok(permit) = st.render_slots.clone().try_acquire_owned() else {
         let mut e = ApiError::new(
@@ -213,7 +218,8 @@ pub async fn image(
             l
         }
     };
-    let tag = etag(&id, loaded.version, &raw);
+    let version = loaded.version;
+    let tag = etag(&id, version, &raw);
     let bytes = tokio::task::spawn_blocking(move || {
         let _permit = permit;
         let cam = PinholeCamera::new(&req.camera)?;
@@ -228,19 +234,36 @@ pub async fn image(
     .await
     .map_err(ApiError::internal)?
     .map_err(ApiError::internal)?;
-    let ctype = if q.get("format").map(String::as_str) == Some("exr") {
+    let content_type = if q.get("format").map(String::as_str) == Some("exr") {
         "image/x-exr"
     } else {
         "image/png"
     };
-    let mut res = (StatusCode::OK, bytes).into_response();
+    let image = CachedImage {
+        body: Bytes::from(bytes),
+        content_type,
+    };
+    st.images
+        .put(ImageCache::key(&id, version, &raw), image.clone());
+    Ok(image_response(image, &tag, "miss"))
+}
+
+/// The 200 answer with an image: its type, the ETag, `Cache-Control: no-cache` (clients
+/// revalidate: a refinement changes the image behind the same URL) and
+/// `X-Photonstore-Cache` (`hit` when it came from the server's image cache).
+fn image_response(image: CachedImage, tag: &str, cache: &'static str) -> Response {
+    let mut res = (StatusCode::OK, image.body).into_response();
     let h = res.headers_mut();
-    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(ctype));
+    h.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static(image.content_type),
+    );
     h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-cache"));
-    if let Ok(v) = HeaderValue::from_str(&tag) {
+    h.insert("x-photonstore-cache", HeaderValue::from_static(cache));
+    if let Ok(v) = HeaderValue::from_str(tag) {
         h.insert(header::ETAG, v);
     }
-    Ok(res)
+    res
 }
 
 /// A solution that cannot be loaded: damaged files are reported as such (500, the data on

@@ -22,6 +22,8 @@ pub struct Limits {
     pub render_slots: usize,
     /// Queued and running jobs in all; more get 503 with Retry-After.
     pub max_queued_jobs: i64,
+    /// Bytes of encoded images kept for repeated requests (0: no image cache).
+    pub image_cache_bytes: usize,
     /// Workers running jobs (each job uses every core through rayon).
     pub workers: usize,
 }
@@ -38,6 +40,7 @@ impl Default for Limits {
             max_surfaces: 1_000_000,
             render_slots: 8,
             max_queued_jobs: 256,
+            image_cache_bytes: 64 << 20,
             workers: 1,
         }
     }

@@ -5,6 +5,7 @@
 
 pub mod error;
 pub mod image;
+pub mod image_cache;
 pub mod limits;
 pub mod openapi;
 pub mod scenes;
@@ -36,6 +37,8 @@ pub struct AppState {
     pub db: Db,
     /// Loaded solution versions.
     pub cache: Arc<Cache>,
+    /// Encoded images of recent requests.
+    pub images: Arc<image_cache::ImageCache>,
     /// Renders running at once.
     pub render_slots: Arc<tokio::sync::Semaphore>,
     /// Limits.
@@ -118,6 +121,7 @@ pub async fn state(data: PathBuf, limits: Limits) -> anyhow::Result<AppState> {
         svc,
         db,
         cache: Arc::new(Cache::default()),
+        images: Arc::new(image_cache::ImageCache::new(limits.image_cache_bytes)),
         render_slots: Arc::new(tokio::sync::Semaphore::new(limits.render_slots.max(1))),
         limits: Arc::new(limits),
     })

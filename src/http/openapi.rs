@@ -72,7 +72,7 @@ pub fn document() -> Value {
                     q("spp", "integer", "samples per pixel (4)"), q("seed", "integer", "pixel seed (1)"),
                     q("format", "string", "png (default) or exr"), q("exposure", "string", "auto or a factor (PNG)"),
                     q("view", "string", "beauty (default), irradiance, hits or mesh") ],
-                "responses": { "200": { "description": "image/png or image/x-exr, with an ETag" },
+                "responses": { "200": { "description": "image/png or image/x-exr, with an ETag; X-Photonstore-Cache is hit when a repeated request was answered from the server's image cache" },
                                "304": { "description": "not modified (If-None-Match)" },
                                "400": err(), "404": err(), "409": err(), "500": err(), "503": err() } } },
             "/scenes/{id}/photons": { "post": {

@@ -585,6 +585,7 @@ pub async fn delete(
         return Err(ApiError::not_found(format!("no scene with id '{id}'")));
     }
     st.cache.remove(&id);
+    st.images.remove_scene(&id);
     if !st.svc.is_running(&id) {
         let _ = std::fs::remove_dir_all(scene_dir(&st.svc.data, &id));
     }

@@ -119,6 +119,9 @@ pub struct Point {
     /// The split-half estimate of the solution's relative standard error of E (no
     /// reference needed; variance only).
     pub estimated_rel_std_error: Option<f64>,
+    /// `rel_rmse` with the references' own noise removed (with two references; see
+    /// [`noise_corrected`]).
+    pub rel_rmse_noise_corrected: Option<f64>,
 }
 
 /// One point of the reference renderer's own curve.
@@ -131,6 +134,8 @@ pub struct ReferencePoint {
     /// The metrics against the reference.
     #[serde(flatten)]
     pub metrics: Metrics,
+    /// `rel_rmse` with the references' own noise removed (with two references).
+    pub rel_rmse_noise_corrected: Option<f64>,
 }
 
 /// Where the reference image came from.
@@ -146,6 +151,12 @@ pub struct ReferenceSource {
     pub rendered_seconds: Option<f64>,
     /// Seed of the reference-curve renders (independent of the rendered reference).
     pub curve_seed: u64,
+    /// A second, independent reference (`--reference2`): the study compares against the
+    /// mean of the two.
+    pub second_file: Option<String>,
+    /// Relative RMS noise of the reference used (the mean of the two), estimated from their
+    /// difference; `None` with one reference.
+    pub noise_rel_rmse: Option<f64>,
 }
 
 /// The report (`report.json`).
@@ -184,6 +195,9 @@ pub struct Study {
     pub reference_spp: u32,
     /// The reference image, if given.
     pub reference: Option<(PathBuf, Image)>,
+    /// A second reference of the same camera rendered independently (another seed), if
+    /// given; needs `reference`.
+    pub reference2: Option<(PathBuf, Image)>,
     /// Seed of the solutions and renders.
     pub seed: u64,
     /// Work folder (solutions are made and deleted under it).
@@ -217,16 +231,35 @@ pub fn run(
                     study.camera.height
                 ));
             }
-            (
-                img,
-                ReferenceSource {
-                    file: Some(path.display().to_string()),
-                    rendered_spp: None,
-                    rendered_seed: None,
-                    rendered_seconds: None,
-                    curve_seed,
-                },
-            )
+            let mut source = ReferenceSource {
+                file: Some(path.display().to_string()),
+                rendered_spp: None,
+                rendered_seed: None,
+                rendered_seconds: None,
+                curve_seed,
+                second_file: None,
+                noise_rel_rmse: None,
+            };
+            match study.reference2 {
+                Some((path2, img2)) => {
+                    let (mean, noise) = combine_references(&img, &img2).ok_or_else(|| {
+                        format!(
+                            "{} and {}: the two references differ in size or are black",
+                            path.display(),
+                            path2.display()
+                        )
+                    })?;
+                    let msg = format!(
+                        "two references: comparing against their mean, whose own noise (estimated from their difference) is {noise:.4} rel RMSE; rel_rmse_noise_corrected removes it"
+                    );
+                    progress(&msg);
+                    notes.push(msg);
+                    source.second_file = Some(path2.display().to_string());
+                    source.noise_rel_rmse = Some(noise);
+                    (mean, source)
+                }
+                None => (img, source),
+            }
         }
         None => {
             let msg = format!(
@@ -254,10 +287,13 @@ pub fn run(
                     rendered_seed: Some(reference_seed),
                     rendered_seconds: Some(t.elapsed().as_secs_f64()),
                     curve_seed,
+                    second_file: None,
+                    noise_rel_rmse: None,
                 },
             )
         }
     };
+    let noise = source.noise_rel_rmse;
     std::fs::create_dir_all(&study.work).map_err(|e| format!("{}: {e}", study.work.display()))?;
     let mut points = Vec::new();
     let mut params = SolveParams::default();
@@ -309,6 +345,7 @@ pub fn run(
                 .as_ref()
                 .filter(|e| e.sides > 0)
                 .map(|e| e.rel_std_error),
+            rel_rmse_noise_corrected: noise.map(|n| noise_corrected(m.rel_rmse, n)),
         });
         drop(sol);
         let _ = std::fs::remove_dir_all(&dir);
@@ -335,9 +372,21 @@ pub fn run(
             spp,
             seconds,
             metrics: m,
+            rel_rmse_noise_corrected: noise.map(|n| noise_corrected(m.rel_rmse, n)),
         });
     }
-    if let Some(n) = floor_note(&points) {
+    let raw: Vec<(u64, f64)> = points
+        .iter()
+        .map(|p| (p.photons, p.metrics.rel_rmse))
+        .collect();
+    if let Some(n) = floor_note(&raw, "rel RMSE") {
+        notes.push(n);
+    }
+    let corrected: Vec<(u64, f64)> = points
+        .iter()
+        .filter_map(|p| Some((p.photons, p.rel_rmse_noise_corrected?)))
+        .collect();
+    if let Some(n) = floor_note(&corrected, "noise-corrected rel RMSE") {
         notes.push(n);
     }
     Ok(Report {
@@ -352,22 +401,52 @@ pub fn run(
     })
 }
 
+/// The mean of two independent references of one camera, and the relative RMS noise of
+/// that mean: `sqrt(mean((a - b)^2) / 4) / mean((a + b) / 2)`. For independent unbiased
+/// estimates with per-pixel variance s^2, `E (a - b)^2 = 2 s^2` and the mean has variance
+/// `s^2 / 2`. `None` when the sizes differ or the mean is black.
+pub fn combine_references(a: &Image, b: &Image) -> Option<(Image, f64)> {
+    if a.width != b.width || a.height != b.height || a.pixels.is_empty() {
+        return None;
+    }
+    let mut mean = a.clone();
+    let (mut sq, mut sum) = (0.0f64, 0.0f64);
+    for (m, q) in mean.pixels.iter_mut().zip(&b.pixels) {
+        for c in 0..3 {
+            let (x, y) = (m[c] as f64, q[c] as f64);
+            sq += (x - y) * (x - y);
+            sum += 0.5 * (x + y);
+            m[c] = (0.5 * (x + y)) as f32;
+        }
+    }
+    let n = (3 * a.pixels.len()) as f64;
+    let mean_r = sum / n;
+    // Guard: the division needs a non-black mean; both sums are finite for finite images.
+    if !(mean_r > 0.0 && sq.is_finite()) {
+        return None;
+    }
+    Some((mean, (sq / n / 4.0).sqrt() / mean_r))
+}
+
+/// The rel RMSE against the true image, from `rel_rmse` against a reference with relative
+/// RMS noise `noise` (independent of the image): `E |x - r|^2 = |x - r_true|^2 + noise^2`,
+/// so `sqrt(max(0, rel_rmse^2 - noise^2))`. Clamped at 0 where the noise estimate exceeds
+/// the measured error (the difference is then below what the references resolve).
+pub fn noise_corrected(rel_rmse: f64, noise: f64) -> f64 {
+    (rel_rmse * rel_rmse - noise * noise).max(0.0).sqrt()
+}
+
 /// Where the error stops falling: the earliest budget from which every further photon
-/// increase (3x steps) lowers rel RMSE by less than 10 %, with the local slopes.
-pub fn floor_note(points: &[Point]) -> Option<String> {
+/// increase (3x steps) lowers the error by less than 10 %, with the local slopes.
+/// `points` are (photons, error); `what` names the error in the note.
+pub fn floor_note(points: &[(u64, f64)], what: &str) -> Option<String> {
     let mut slopes = Vec::new();
     for w in points.windows(2) {
-        let (a, b) = (&w[0], &w[1]);
+        let ((pa, ea), (pb, eb)) = (w[0], w[1]);
         // Guard: logs of positive values only.
-        if a.photons > 0 && b.photons > a.photons && a.metrics.rel_rmse > 0.0 {
-            let s = (b.metrics.rel_rmse / a.metrics.rel_rmse).ln()
-                / (b.photons as f64 / a.photons as f64).ln();
-            slopes.push((
-                a.photons,
-                b.photons,
-                s,
-                b.metrics.rel_rmse / a.metrics.rel_rmse,
-            ));
+        if pa > 0 && pb > pa && ea > 0.0 && eb > 0.0 {
+            let s = (eb / ea).ln() / (pb as f64 / pa as f64).ln();
+            slopes.push((pa, pb, s, eb / ea));
         }
     }
     if slopes.is_empty() {
@@ -385,11 +464,11 @@ pub fn floor_note(points: &[Point]) -> Option<String> {
     let floor = slopes.get(start);
     Some(match floor {
         Some((a, _, _, _)) => format!(
-            "log-log slopes of rel RMSE against photons: {}; the error stops falling (less than 10% per step) from about {a} photons: the kernel-bias floor",
+            "log-log slopes of {what} against photons: {}; the error stops falling (less than 10% per step) from about {a} photons: the floor (kernel bias, or the reference's own noise where it is not removed)",
             text.join(", ")
         ),
         None => format!(
-            "log-log slopes of rel RMSE against photons: {}; no floor reached within the budgets",
+            "log-log slopes of {what} against photons: {}; no floor reached within the budgets",
             text.join(", ")
         ),
     })
@@ -403,7 +482,7 @@ pub fn floor_note(points: &[Point]) -> Option<String> {
 pub fn plot(report: &Report) -> Result<Vec<u8>, String> {
     use crate::reference::plot::{Series, log_log_png};
     let label = |n: u64| format!("{:.0e}", n as f64).replace("e", "e");
-    let series = vec![
+    let mut series = vec![
         Series {
             label: format!("photonstore, {} spp render", report.render_spp),
             colour: [200, 40, 40],
@@ -442,6 +521,20 @@ pub fn plot(report: &Report) -> Result<Vec<u8>, String> {
             dashed: false,
         },
     ];
+    if report.reference.noise_rel_rmse.is_some() {
+        series.push(Series {
+            label: "photonstore, reference noise removed".into(),
+            colour: [120, 20, 120],
+            points: report
+                .points
+                .iter()
+                .filter_map(|p| Some((p.total_seconds, p.rel_rmse_noise_corrected?)))
+                .filter(|q| q.1 > 0.0)
+                .collect(),
+            point_labels: Vec::new(),
+            dashed: true,
+        });
+    }
     let name = Path::new(&report.scene)
         .file_name()
         .map(|s| s.to_string_lossy().to_string())
@@ -477,5 +570,55 @@ mod tests {
         assert_eq!(m.rel_rmse_trimmed, 0.0);
         assert_eq!(m.rel_mse_trimmed, 0.0);
         assert!(metrics(&x, &Image::new(10, 100)).is_none());
+    }
+
+    #[test]
+    fn two_noisy_references_estimate_their_noise_and_it_can_be_removed() {
+        // Truth 1 everywhere; a and b add independent noise of standard deviation 0.2, the
+        // image under test has a bias of 0.05: rel RMSE against the mean reference is
+        // sqrt(0.05^2 + 0.2^2 / 2), and removing the estimated noise leaves about 0.05.
+        let (w, h) = (200, 200);
+        let mut rng = crate::geom::rng::Rng::new(5, 0, 0);
+        let mut noisy = || {
+            let mut im = Image::new(w, h);
+            for p in &mut im.pixels {
+                for c in p.iter_mut() {
+                    // Uniform noise on [-a, a] has standard deviation a / sqrt(3).
+                    *c = 1.0 + (rng.next_f32() * 2.0 - 1.0) * 0.2 * 3f32.sqrt();
+                }
+            }
+            im
+        };
+        let (a, b) = (noisy(), noisy());
+        let (mean, noise) = combine_references(&a, &b).unwrap();
+        assert!((noise - 0.2 / 2f64.sqrt()).abs() < 0.003, "noise {noise}");
+        let mut x = Image::new(w, h);
+        for p in &mut x.pixels {
+            *p = [1.05; 3];
+        }
+        let m = metrics(&x, &mean).unwrap();
+        let expected = (0.05f64 * 0.05 + 0.02).sqrt();
+        assert!((m.rel_rmse - expected).abs() < 0.004, "{}", m.rel_rmse);
+        let c = noise_corrected(m.rel_rmse, noise);
+        assert!((c - 0.05).abs() < 0.01, "corrected {c}");
+        assert_eq!(noise_corrected(0.1, 0.2), 0.0);
+        assert!(combine_references(&a, &Image::new(w, h + 1)).is_none());
+        assert!(combine_references(&Image::new(w, h), &Image::new(w, h)).is_none());
+    }
+
+    #[test]
+    fn the_floor_note_finds_where_the_error_stops_falling() {
+        let pts = [
+            (1000, 0.4),
+            (3000, 0.25),
+            (10000, 0.15),
+            (30000, 0.14),
+            (100000, 0.139),
+        ];
+        let n = floor_note(&pts, "rel RMSE").unwrap();
+        assert!(n.contains("from about 10000 photons"), "{n}");
+        let falling = [(1000, 0.4), (3000, 0.23), (10000, 0.13)];
+        assert!(floor_note(&falling, "x").unwrap().contains("no floor"));
+        assert!(floor_note(&[(1000, 0.1)], "x").is_none());
     }
 }
