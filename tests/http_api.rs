@@ -220,3 +220,34 @@ fn the_openapi_document_lists_exactly_the_routes_of_the_router() {
         assert_ne!(body["error"]["code"], "no_route", "{method} {path}");
     }
 }
+
+#[test]
+fn deleting_a_scene_stops_its_running_job() {
+    let data = temp_data("cancel");
+    let srv = Server::start(&data, &[]);
+    // 1e8 photons: more than a minute of tracing on two cores.
+    let id = srv.post_mgf(CORNELL, "photons=100000000");
+    let v = srv.wait_for(&id, |v| {
+        v["status"] == "tracing" && v["progress"]["fraction"].as_f64().unwrap_or(0.0) > 0.0
+    });
+    assert_eq!(v["version"], 0);
+    let t = std::time::Instant::now();
+    let (s, _) = srv.send_json(Method::DELETE, &format!("/scenes/{id}"), "");
+    assert_eq!(s, 204);
+    // The one worker is free again at once: a small scene queued now is ready long before
+    // the deleted scene's tracing could have finished, and its files are gone.
+    let small = srv.post_mgf(CORNELL, "photons=20000");
+    srv.wait_version(&small, 1);
+    let dir = data.join("scenes").join(&id);
+    while dir.exists() && t.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    assert!(!dir.exists(), "{} still there", dir.display());
+    assert!(
+        t.elapsed().as_secs() < 30,
+        "the deleted job kept the worker for {:?}",
+        t.elapsed()
+    );
+    let (s, _) = srv.get_json(&format!("/scenes/{id}"));
+    assert_eq!(s, 404);
+}

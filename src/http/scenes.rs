@@ -584,6 +584,7 @@ pub async fn delete(
     if !st.db.delete_scene(&id).await? {
         return Err(ApiError::not_found(format!("no scene with id '{id}'")));
     }
+    st.svc.cancel(&id);
     st.cache.remove(&id);
     st.images.remove_scene(&id);
     if !st.svc.is_running(&id) {

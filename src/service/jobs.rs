@@ -7,8 +7,9 @@
 //! queued again on start-up and traces only what the hit store lacks (an interrupted batch
 //! was never committed, so the store is at its last committed batch), then publishes.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -62,7 +63,8 @@ pub struct Service {
     /// The data folder.
     pub data: PathBuf,
     progress: Mutex<HashMap<String, LiveProgress>>,
-    running: Mutex<HashSet<String>>,
+    /// Scenes with a running job, each with the flag that cancels it.
+    running: Mutex<HashMap<String, Arc<AtomicBool>>>,
     wake: tokio::sync::Notify,
 }
 
@@ -81,7 +83,7 @@ impl Service {
             db,
             data,
             progress: Mutex::new(HashMap::new()),
-            running: Mutex::new(HashSet::new()),
+            running: Mutex::new(HashMap::new()),
             wake: tokio::sync::Notify::new(),
         })
     }
@@ -96,7 +98,20 @@ impl Service {
         self.running
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .contains(id)
+            .contains_key(id)
+    }
+
+    /// Asks the running job of scene `id` (if any) to stop: it stops at its next wave of
+    /// photons or next side, discards its batch and publishes nothing. Used by `DELETE`.
+    pub fn cancel(&self, id: &str) {
+        if let Some(flag) = self
+            .running
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(id)
+        {
+            flag.store(true, Ordering::Relaxed);
+        }
     }
 
     /// Progress of scene `id`'s running job.
@@ -181,10 +196,11 @@ impl Service {
                 .await;
             return;
         };
+        let cancel = Arc::new(AtomicBool::new(false));
         self.running
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .insert(id.clone());
+            .insert(id.clone(), cancel.clone());
         let _ = self.db.set_status(&id, "tracing", None).await;
         let svc = self.clone();
         let (sid, params) = (id.clone(), row.params.clone());
@@ -192,7 +208,7 @@ impl Service {
             let progress = |phase: &str, done: u64, total: u64| {
                 svc.set_progress(&sid, phase, done, total);
             };
-            run_job(&svc.data, &sid, &params, &job.payload, &progress)
+            run_job(&svc.data, &sid, &params, &job.payload, &progress, &cancel)
         })
         .await
         .unwrap_or_else(|e| Err(format!("the job panicked: {e}")));
@@ -289,6 +305,7 @@ fn run_job(
     params: &str,
     payload: &str,
     progress: &(dyn Fn(&str, u64, u64) + Sync),
+    cancel: &AtomicBool,
 ) -> Result<SolveStats, String> {
     let job: JobPayload =
         serde_json::from_str(payload).map_err(|e| format!("job payload unreadable: {e}"))?;
@@ -310,6 +327,7 @@ fn run_job(
     let opts = SolveOptions {
         light_scale: job.light_scale.as_deref(),
         progress: Some(progress),
+        cancel: Some(cancel),
     };
     solve::solve_with(&scene, &params, &dir, budget, Vec::new(), &opts).map_err(|e| e.to_string())
 }

@@ -39,7 +39,7 @@ use crate::storage::solution::{
 };
 
 use super::bench::peak_rss_bytes;
-use super::trace_job::{TraceJobError, TraceReport, open_store, trace_batch};
+use super::trace_job::{TraceJobError, TraceReport, open_store, trace_batch_cancellable};
 
 /// Every parameter of a solution.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -219,6 +219,9 @@ pub struct SolveOptions<'a> {
     /// Called with the running phase (`tracing`, `reconstructing`, `meshing`) and the work
     /// done and in all of that phase.
     pub progress: Option<ProgressFn<'a>>,
+    /// When set (by another thread), the solve stops at the next wave of photons or the
+    /// next side with [`TraceJobError::Cancelled`]; nothing new is published.
+    pub cancel: Option<&'a std::sync::atomic::AtomicBool>,
 }
 
 /// [`solve`] with the service's options.
@@ -237,6 +240,10 @@ pub fn solve_with(
         if let Some(p) = opts.progress {
             p(phase, done, total);
         }
+    };
+    let cancelled = || {
+        opts.cancel
+            .is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed))
     };
     let store = SolutionStore::open(dir)?;
     let scene_json = json::to_string(scene);
@@ -262,12 +269,13 @@ pub fn solve_with(
     }
     // Phase 1: trace.
     let t0 = Instant::now();
-    let report: TraceReport = trace_batch(
+    let report: TraceReport = trace_batch_cancellable(
         scene,
         &params.trace,
         &store.hits_dir(),
         budget,
         &mut |done, total| report_progress("tracing", done, total),
+        opts.cancel,
     )?;
     let trace_s = t0.elapsed().as_secs_f64();
     let hits_store = open_store(scene, &params.trace, &store.hits_dir())?;
@@ -345,8 +353,9 @@ pub fn solve_with(
     report_progress("reconstructing", 0, n_jobs);
     let recon: Vec<(usize, bool, Option<Reconstructed>)> = jobs
         .par_iter()
-        .map(
-            |&(g, front)| match read_group_hits(scene, &groups[g], &hits_store) {
+        .map(|&(g, front)| match cancelled() {
+            true => (g, front, None),
+            false => match read_group_hits(scene, &groups[g], &hits_store) {
                 Ok(hits) => {
                     let r =
                         reconstruct_side(scene, &groups[g], &hits, front, &power, &emitted, params);
@@ -359,10 +368,13 @@ pub fn solve_with(
                     (g, front, None)
                 }
             },
-        )
+        })
         .collect();
     if let Some(e) = read_err.into_inner().unwrap_or_else(|p| p.into_inner()) {
         return Err(e.into());
+    }
+    if cancelled() {
+        return Err(TraceJobError::Cancelled.into());
     }
     let reconstruct_s = t1.elapsed().as_secs_f64();
     let (recon_thread_s, estimate_thread_s) = recon
@@ -479,13 +491,20 @@ pub fn solve_with(
 
     // Phase 3: mesh and write the function files.
     let t2 = Instant::now();
-    report_progress("meshing", 0, 1);
+    if cancelled() {
+        return Err(TraceJobError::Cancelled.into());
+    }
+    let n_mesh = recon.iter().filter(|r| r.2.is_some()).count() as u64;
+    let meshes_done = std::sync::atomic::AtomicU64::new(0);
+    report_progress("meshing", 0, n_mesh);
     let meshed: Vec<MeshedSide> = recon
         .into_par_iter()
         .map(|(g, front, r)| {
             let Some(r) = r else {
                 return Ok((g, front, None));
             };
+            let k = meshes_done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            report_progress("meshing", k, n_mesh);
             let mut entry = r.entry;
             entry.directional = d_by_side.get(&(g, front)).cloned();
             if let Some(grid) = r.grid {

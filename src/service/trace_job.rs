@@ -1,6 +1,7 @@
 //! Tracing a batch of photons into a scene's hit store, committed atomically.
 
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use serde::Serialize;
@@ -47,6 +48,9 @@ pub enum TraceJobError {
     /// The hit store failed.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// Stopped by its caller (the scene was deleted); the batch was discarded.
+    #[error("cancelled")]
+    Cancelled,
 }
 
 /// The identity of a scene's hit store: a hash of the scene (as JSON) and of the parameters
@@ -98,6 +102,23 @@ pub fn trace_batch(
     budget: Budget,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<TraceReport, TraceJobError> {
+    trace_batch_cancellable(scene, params, dir, budget, progress, None)
+}
+
+/// [`trace_batch`] that stops with [`TraceJobError::Cancelled`] soon after `cancel` is set
+/// (at the next wave of work units): the batch is aborted like any failed one, so the store
+/// keeps its previous committed state.
+///
+/// # Errors
+/// As [`trace_batch`], and [`TraceJobError::Cancelled`].
+pub fn trace_batch_cancellable(
+    scene: &Scene,
+    params: &TraceParams,
+    dir: &Path,
+    budget: Budget,
+    progress: &mut dyn FnMut(u64, u64),
+    cancel: Option<&AtomicBool>,
+) -> Result<TraceReport, TraceJobError> {
     params.validate().map_err(TraceJobError::Invalid)?;
     if let Budget::Light { light, .. } = budget
         && light as usize >= scene.lights.len()
@@ -145,8 +166,11 @@ pub fn trace_batch(
         &ctx,
         &units,
         &mut |s, bytes| {
+            if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+                return Err(TraceJobError::Cancelled);
+            }
             touched.insert(s);
-            store.append(s, bytes)
+            store.append(s, bytes).map_err(TraceJobError::from)
         },
         progress,
     );
@@ -154,7 +178,7 @@ pub fn trace_batch(
         Ok(s) => s,
         Err(e) => {
             store.abort()?;
-            return Err(e.into());
+            return Err(e);
         }
     };
     let trace_s = t1.elapsed().as_secs_f64();
