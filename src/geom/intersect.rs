@@ -61,15 +61,15 @@ impl WatertightRay {
         };
         let (mut kx, mut ky) = ((kz + 1) % 3, (kz + 2) % 3);
         // Swapping keeps the winding (the sign of the edge functions) independent of d's sign.
-        if d[kz] < 0.0 {
+        if d.to_array()[kz] < 0.0 {
             std::mem::swap(&mut kx, &mut ky);
         }
         // Guard: d[kz] != 0 (dominant component of a non-zero vector).
-        let sz = 1.0 / d[kz];
-        let (sx, sy) = (d[kx] * sz, d[ky] * sz);
-        let mut mx = Vec3::ZERO;
-        let mut my = Vec3::ZERO;
-        let mut mz = Vec3::ZERO;
+        let da = d.to_array();
+        let sz = 1.0 / da[kz];
+        let (sx, sy) = (da[kx] * sz, da[ky] * sz);
+        // Plain arrays: glam's IndexMut on Vec3 is a match per store.
+        let (mut mx, mut my, mut mz) = ([0.0f32; 3], [0.0f32; 3], [0.0f32; 3]);
         mx[kx] = 1.0;
         mx[kz] = -sx;
         my[ky] = 1.0;
@@ -77,9 +77,9 @@ impl WatertightRay {
         mz[kz] = sz;
         Some(WatertightRay {
             o,
-            mx,
-            my,
-            mz,
+            mx: Vec3::from_array(mx),
+            my: Vec3::from_array(my),
+            mz: Vec3::from_array(mz),
             tmin,
             tmax,
         })
