@@ -544,9 +544,12 @@ enum Command {
         /// Most surfaces an uploaded MGF scene may expand to.
         #[arg(long, default_value_t = Limits::default().max_surfaces)]
         max_surfaces: usize,
-        /// Renders at once (more get 503 with Retry-After).
+        /// Renders at once (each uses every core).
         #[arg(long, default_value_t = Limits::default().render_slots)]
         render_slots: usize,
+        /// Renders waiting for a slot, in arrival order (more get 503 with Retry-After).
+        #[arg(long, default_value_t = Limits::default().render_queue)]
+        render_queue: usize,
         /// Queued jobs in all (more get 503).
         #[arg(long, default_value_t = Limits::default().max_queued_jobs)]
         max_queued_jobs: i64,
@@ -864,6 +867,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             max_scenes,
             max_surfaces,
             render_slots,
+            render_queue,
             max_queued_jobs,
             image_cache_bytes,
         } => {
@@ -876,6 +880,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 max_scenes,
                 max_surfaces,
                 render_slots,
+                render_queue,
                 max_queued_jobs,
                 image_cache_bytes,
                 ..Limits::default()

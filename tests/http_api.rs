@@ -251,3 +251,51 @@ fn deleting_a_scene_stops_its_running_job() {
     let (s, _) = srv.get_json(&format!("/scenes/{id}"));
     assert_eq!(s, 404);
 }
+
+#[test]
+fn renders_beyond_the_slots_and_the_queue_get_503_with_retry_after() {
+    let srv = Server::start(
+        &temp_data("busy"),
+        &[
+            "--render-slots",
+            "1",
+            "--render-queue",
+            "1",
+            "--image-cache-bytes",
+            "0",
+        ],
+    );
+    let id = srv.post_mgf(CORNELL, "photons=20000");
+    srv.wait_version(&id, 1);
+    // Six slow renders at once: one runs, one waits, the others are turned away.
+    let path = format!("/scenes/{id}/image?{CORNELL_CAM}&width=512&height=512&spp=16");
+    let answers: Vec<(u16, Option<String>, String)> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..6)
+            .map(|_| {
+                s.spawn(|| {
+                    let r = srv.http.get(srv.url(&path)).send().unwrap();
+                    let retry = r
+                        .headers()
+                        .get("retry-after")
+                        .map(|v| v.to_str().unwrap().to_string());
+                    (r.status().as_u16(), retry, r.text().unwrap_or_default())
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let ok = answers.iter().filter(|a| a.0 == 200).count();
+    let busy: Vec<_> = answers.iter().filter(|a| a.0 == 503).collect();
+    assert!(ok >= 1 && ok + busy.len() == 6, "{answers:?}");
+    assert!(!busy.is_empty(), "no request was turned away");
+    for (_, retry, body) in &busy {
+        assert_eq!(retry.as_deref(), Some("1"));
+        let v: Value = serde_json::from_str(body).unwrap();
+        assert_eq!(v["error"]["code"], "busy", "{v}");
+    }
+    // Once the burst is over, renders are served again.
+    let (s, _) = srv.get_bytes(&format!(
+        "/scenes/{id}/image?{CORNELL_CAM}&width=32&height=32"
+    ));
+    assert_eq!(s, 200);
+}

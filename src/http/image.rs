@@ -192,19 +192,27 @@ pub async fn image(
     if let Some(hit) = st.images.get(&ImageCache::key(&id, version, &raw)) {
         return Ok(image_response(hit, &tag, "hit"));
     }
-    // Bounded: beyond the render slots, ask the client to come back.
-    let Ok(permit) = st.render_slots.clone().try_acquire_owned() else {
+    // Bounded: renders run `render_slots` at a time in arrival order, at most
+    // `render_queue` wait; beyond that, ask the client to come back.
+    let pending = PendingRender::enter(&st);
+    if pending.count > st.limits.render_slots.max(1) + st.limits.render_queue {
         let mut e = ApiError::new(
             StatusCode::SERVICE_UNAVAILABLE,
             "busy",
             format!(
-                "{} renders are running; try again shortly",
-                st.limits.render_slots
+                "{} renders are running and {} waiting; try again shortly",
+                st.limits.render_slots, st.limits.render_queue
             ),
         );
         e.retry_after = Some(1);
         return Err(e);
-    };
+    }
+    let permit = st
+        .render_slots
+        .clone()
+        .acquire_owned()
+        .await
+        .map_err(ApiError::internal)?;
     let loaded = match st.cache.get(&id, version) {
         Some(l) => l,
         None => {
@@ -222,6 +230,7 @@ pub async fn image(
     let tag = etag(&id, version, &raw);
     let bytes = tokio::task::spawn_blocking(move || {
         let _permit = permit;
+        let _pending = pending;
         let cam = PinholeCamera::new(&req.camera)?;
         let img = views::render(&loaded, &cam, req.spp, req.seed, req.view);
         let out = if req.exr {
@@ -246,6 +255,29 @@ pub async fn image(
     st.images
         .put(ImageCache::key(&id, version, &raw), image.clone());
     Ok(image_response(image, &tag, "miss"))
+}
+
+/// A request counted in [`AppState::renders_pending`] until it is dropped (also when the
+/// client goes away while it waits).
+struct PendingRender {
+    counter: Arc<std::sync::atomic::AtomicUsize>,
+    /// Renders pending including this one, when it entered.
+    count: usize,
+}
+
+impl PendingRender {
+    fn enter(st: &AppState) -> PendingRender {
+        let counter = st.renders_pending.clone();
+        let count = counter.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+        PendingRender { counter, count }
+    }
+}
+
+impl Drop for PendingRender {
+    fn drop(&mut self) {
+        self.counter
+            .fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+    }
 }
 
 /// The 200 answer with an image: its type, the ETag, `Cache-Control: no-cache` (clients

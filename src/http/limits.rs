@@ -18,8 +18,15 @@ pub struct Limits {
     pub max_scenes: i64,
     /// Most surfaces an uploaded MGF scene may expand to (the reader's work budget).
     pub max_surfaces: usize,
-    /// Renders running at once; more get 503 with Retry-After.
+    /// Renders running at once. Each render already uses every core (rayon over tiles), so
+    /// more at once only interleave. Measured with `.ci/bench-http` (8 clients, a new
+    /// camera each request, 2 cores), p50 / p99 / images per second at 256x256 and
+    /// 512x512: 2 slots 134 / 215 ms / 58.6 and 433 / 583 ms / 18.1; 4 slots 110 / 204 ms
+    /// / 69.1 and 421 / 689 ms / 18.3; 8 slots 105 / 582 ms / 64.3 and 385 ms / 1.55 s /
+    /// 17.6 with a client timeout. Default 4.
     pub render_slots: usize,
+    /// Renders waiting, in arrival order, for a slot; beyond these, 503 with Retry-After.
+    pub render_queue: usize,
     /// Queued and running jobs in all; more get 503 with Retry-After.
     pub max_queued_jobs: i64,
     /// Bytes of encoded images kept for repeated requests (0: no image cache).
@@ -38,7 +45,8 @@ impl Default for Limits {
             max_photons_per_scene: 1_000_000_000,
             max_scenes: 1000,
             max_surfaces: 1_000_000,
-            render_slots: 8,
+            render_slots: 4,
+            render_queue: 64,
             max_queued_jobs: 256,
             image_cache_bytes: 64 << 20,
             workers: 1,

@@ -39,8 +39,10 @@ pub struct AppState {
     pub cache: Arc<Cache>,
     /// Encoded images of recent requests.
     pub images: Arc<image_cache::ImageCache>,
-    /// Renders running at once.
+    /// Renders running at once (tokio's semaphore is fair: waiters are served in order).
     pub render_slots: Arc<tokio::sync::Semaphore>,
+    /// Renders running or waiting for a slot.
+    pub renders_pending: Arc<std::sync::atomic::AtomicUsize>,
     /// Limits.
     pub limits: Arc<Limits>,
 }
@@ -123,6 +125,7 @@ pub async fn state(data: PathBuf, limits: Limits) -> anyhow::Result<AppState> {
         cache: Arc::new(Cache::default()),
         images: Arc::new(image_cache::ImageCache::new(limits.image_cache_bytes)),
         render_slots: Arc::new(tokio::sync::Semaphore::new(limits.render_slots.max(1))),
+        renders_pending: Arc::new(std::sync::atomic::AtomicUsize::new(0)),
         limits: Arc::new(limits),
     })
 }
