@@ -98,8 +98,10 @@ fn cornell_box_matches_the_independent_reference() {
             r[c]
         );
     }
-    // The bound of ../shared/refs/README.md.
-    assert!(rel <= 0.05, "relative RMSE {rel} exceeds 0.05");
+    // The bound of ../shared/refs/README.md is 0.05 and its aim 0.03. Measured 0.0278 (it was
+    // 0.0474 before bright pixels were probed at their corners: one pixel at the light's
+    // corner, whose 16 samples all hit the light, held 75% of the squared error).
+    assert!(rel <= 0.03, "relative RMSE {rel} exceeds the aim of 0.03");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -144,7 +144,9 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     /// sample exceeds `adaptive_contrast` times the smallest and by more than
     /// `adaptive_min_radiance`) is sampled again with `adaptive_factor` times as many
     /// samples: a few hundred pixels of the Cornell box, whose light is 100 times brighter
-    /// than the walls, where a fixed 16 samples leave +-1/16 of that contrast as noise.
+    /// than the walls, where a fixed 16 samples leave +-1/16 of that contrast as noise. A
+    /// bright pixel whose samples agree is probed at its four corners first, so that an edge
+    /// every sample missed still triggers the resampling.
     fn pixel(&self, camera: &PinholeCamera, x: usize, y: usize, index: u64) -> DVec3 {
         let spp = self.params.spp.max(1) as usize;
         let mut rng = Rng::new(self.params.seed, index, 0);
@@ -161,8 +163,29 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             }
             (sum / count as f64, lo, hi)
         };
-        let (mut l, lo, hi) = estimate(spp, &mut rng);
+        let (mut l, mut lo, mut hi) = estimate(spp, &mut rng);
         let p = &self.params;
+        if p.adaptive_factor > 1
+            && spp > 1
+            && hi > p.adaptive_min_radiance
+            && hi <= p.adaptive_contrast * lo
+        {
+            // The samples agree, but a bright pixel may still hold an edge that all of them
+            // missed: the Cornell light's corner left 10% of one pixel uncovered, its 16
+            // samples all hit the light, and that one pixel (18.6 against 16.6) held 75% of
+            // the image's squared error. Probe the pixel's four corners too.
+            for (cx, cy) in [
+                (0.001, 0.001),
+                (0.999, 0.001),
+                (0.001, 0.999),
+                (0.999, 0.999),
+            ] {
+                let (o, d) = camera.ray(DVec2::new(x as f64 + cx, y as f64 + cy));
+                let v = self.radiance(o, d, 0, &mut rng).max_element();
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+        }
         if p.adaptive_factor > 1
             && spp > 1
             && hi > p.adaptive_min_radiance
