@@ -351,23 +351,42 @@ pub fn solve_with(
     let done = std::sync::atomic::AtomicU64::new(0);
     let n_jobs = jobs.len() as u64;
     report_progress("reconstructing", 0, n_jobs);
-    let recon: Vec<(usize, bool, Option<Reconstructed>)> = jobs
+    // One task per group, reading its hits once for both of its sides (reading them per
+    // side read, sorted and decoded every two-sided group's hits twice, and held two copies
+    // of a large group at once).
+    let mut by_group: Vec<(usize, Vec<bool>)> = Vec::new();
+    for &(g, front) in &jobs {
+        match by_group.last_mut() {
+            Some((last, sides)) if *last == g => sides.push(front),
+            _ => by_group.push((g, vec![front])),
+        }
+    }
+    let recon: Vec<(usize, bool, Option<Reconstructed>)> = by_group
         .par_iter()
-        .map(|&(g, front)| match cancelled() {
-            true => (g, front, None),
-            false => match read_group_hits(scene, &groups[g], &hits_store) {
-                Ok(hits) => {
-                    let r =
-                        reconstruct_side(scene, &groups[g], &hits, front, &power, &emitted, params);
+        .flat_map_iter(|(g, sides)| {
+            let g = *g;
+            let hits = if cancelled() {
+                None
+            } else {
+                match read_group_hits(scene, &groups[g], &hits_store) {
+                    Ok(h) => Some(h),
+                    Err(e) => {
+                        *read_err.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+                        None
+                    }
+                }
+            };
+            sides
+                .iter()
+                .map(|&front| {
+                    let r = hits.as_ref().filter(|_| !cancelled()).and_then(|hits| {
+                        reconstruct_side(scene, &groups[g], hits, front, &power, &emitted, params)
+                    });
                     let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                     report_progress("reconstructing", k, n_jobs);
                     (g, front, r)
-                }
-                Err(e) => {
-                    *read_err.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
-                    (g, front, None)
-                }
-            },
+                })
+                .collect::<Vec<_>>()
         })
         .collect();
     if let Some(e) = read_err.into_inner().unwrap_or_else(|p| p.into_inner()) {
