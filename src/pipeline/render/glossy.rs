@@ -133,27 +133,30 @@ pub fn from_directional(
     let in_lobe = lobe / (2.0 * PI / cells as f64);
     let need = min_lobe_samples.max(1) as f64;
     let mut sum = DVec3::ZERO;
+    let (dt, dp) = (hemi.d_theta(), hemi.d_phi());
+    let window = LobeWindow::new(&hemi, wo, alpha);
     if in_lobe >= need {
-        // Formula 5 over the grid cells.
-        for c in 0..cells {
-            if side.slices[c].is_none() {
-                continue;
-            }
-            let f = ward.eval(side.dirs[c], wo);
-            if f > 0.0 {
-                sum += side.d(c, g_uv) * (f * side.omegas[c]);
+        // Formula 5 over the grid cells within the lobe's reach (f below e^-9 of its peak
+        // beyond). Every cell of the hemisphere was summed before: a fine grid (the Graz
+        // office's desk: 14,400 cells at alpha 0.08) then cost 14,400 mesh lookups per
+        // shading point, 91% of the render.
+        for i in window.i0..=window.i1 {
+            let (j_lo, j_hi) = window.sectors(i as f64 * dt);
+            for jj in j_lo..=j_hi {
+                let c = hemi.index(i, jj.rem_euclid(hemi.n_phi as i64) as usize);
+                if side.slices[c].is_none() {
+                    continue;
+                }
+                let f = ward.eval(side.dirs[c], wo);
+                if f > 0.0 {
+                    sum += side.d(c, g_uv) * (f * side.omegas[c]);
+                }
             }
         }
     } else {
         // Densified (module comment).
         let s = ((need / in_lobe.max(1e-9)).sqrt().ceil() as usize).clamp(1, MAX_SUBDIVISION);
-        let (dt, dp) = (hemi.d_theta(), hemi.d_phi());
-        let r = DVec3::new(-wo.x, -wo.y, wo.z);
-        let tr = r.z.clamp(-1.0, 1.0).acos();
-        let pr = r.y.atan2(r.x).rem_euclid(std::f64::consts::TAU);
-        let reach = 6.0 * alpha + (dt * dt + dp * dp).sqrt();
-        let i0 = ((tr - reach) / dt).floor().max(0.0) as usize;
-        let i1 = (((tr + reach) / dt).ceil().max(0.0) as usize).min(hemi.n_theta - 1);
+        let (i0, i1) = (window.i0, window.i1);
         let mut cache: Vec<Option<DVec3>> = vec![None; cells];
         let mut d_at = |c: usize| -> DVec3 {
             if let Some(v) = cache[c] {
@@ -165,23 +168,7 @@ pub fn from_directional(
         };
         for i in i0..=i1 {
             let t0 = i as f64 * dt;
-            // Sectors within reach of the mirror azimuth (all near the pole).
-            // Along a ring the angular distance is at least (2/pi) sin(theta) dphi, theta
-            // the smaller polar angle of the two points.
-            let st = t0.sin().min(tr.sin());
-            let wphi = if st > 0.0 {
-                (reach * std::f64::consts::FRAC_PI_2 / st).min(PI)
-            } else {
-                PI
-            };
-            let (j_lo, j_hi) = if wphi >= PI {
-                (0i64, hemi.n_phi as i64 - 1)
-            } else {
-                (
-                    ((pr - wphi) / dp).floor() as i64,
-                    ((pr + wphi) / dp).ceil() as i64,
-                )
-            };
+            let (j_lo, j_hi) = window.sectors(t0);
             for jj in j_lo..=j_hi {
                 let j = jj.rem_euclid(hemi.n_phi as i64) as usize;
                 for a in 0..s {
@@ -223,6 +210,67 @@ pub fn from_directional(
         out.max(DVec3::ZERO)
     } else {
         DVec3::ZERO
+    }
+}
+
+/// The hemisphere cells within reach of a Ward lobe around the mirror direction of `wo`:
+/// rings `i0..=i1` and, per ring, a range of sectors (indices may leave `0..n_phi`; wrap
+/// them). Reach is `6 alpha` plus one cell diagonal: beyond it f is below e^-9 of its peak.
+struct LobeWindow {
+    i0: usize,
+    i1: usize,
+    /// Polar angle and azimuth of the mirror direction.
+    tr: f64,
+    pr: f64,
+    reach: f64,
+    dp: f64,
+    n_phi: usize,
+}
+
+impl LobeWindow {
+    fn new(hemi: &HemisphereGrid, wo: DVec3, alpha: f64) -> LobeWindow {
+        let (dt, dp) = (hemi.d_theta(), hemi.d_phi());
+        let r = DVec3::new(-wo.x, -wo.y, wo.z);
+        // Guard: acos of a clamped cosine.
+        let tr = r.z.clamp(-1.0, 1.0).acos();
+        let pr = r.y.atan2(r.x).rem_euclid(std::f64::consts::TAU);
+        let reach = 6.0 * alpha + (dt * dt + dp * dp).sqrt();
+        LobeWindow {
+            i0: ((tr - reach) / dt).floor().max(0.0) as usize,
+            i1: (((tr + reach) / dt).ceil().max(0.0) as usize).min(hemi.n_theta - 1),
+            tr,
+            pr,
+            reach,
+            dp,
+            n_phi: hemi.n_phi,
+        }
+    }
+
+    /// Sectors of the ring starting at polar angle `t0` within reach of the mirror azimuth
+    /// (all of them near the pole). Along a ring the angular distance is at least
+    /// (2/pi) sin(theta) dphi, theta the smaller polar angle of the two points.
+    fn sectors(&self, t0: f64) -> (i64, i64) {
+        let st = t0.sin().min(self.tr.sin());
+        // Guard: the division needs sin > 0; at the pole every sector is in reach.
+        let wphi = if st > 0.0 {
+            (self.reach * std::f64::consts::FRAC_PI_2 / st).min(PI)
+        } else {
+            PI
+        };
+        let all = (0, self.n_phi as i64 - 1);
+        if wphi >= PI {
+            return all;
+        }
+        let (lo, hi) = (
+            ((self.pr - wphi) / self.dp).floor() as i64,
+            ((self.pr + wphi) / self.dp).ceil() as i64,
+        );
+        // A range as long as the ring would visit a sector twice after wrapping.
+        if hi - lo + 1 >= self.n_phi as i64 {
+            all
+        } else {
+            (lo, hi)
+        }
     }
 }
 
