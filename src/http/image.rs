@@ -18,7 +18,7 @@ use crate::storage::hits::{FNV_OFFSET, StoreError, fnv1a};
 
 use super::AppState;
 use super::error::ApiError;
-use super::image_cache::{CachedImage, ImageCache};
+use super::image_cache::{CachedImage, ImageCache, normalized_query};
 use super::scenes::{only_known, parse_param, query_pairs, scene_or_404};
 
 const IMAGE_PARAMS: &[&str] = &[
@@ -150,9 +150,7 @@ fn parse(
 
 /// A strong ETag: the scene, its version and the normalised request.
 fn etag(id: &str, version: u64, raw: &str) -> String {
-    let mut pairs: Vec<&str> = raw.split('&').filter(|s| !s.is_empty()).collect();
-    pairs.sort_unstable();
-    let h = fnv1a(FNV_OFFSET, pairs.join("&").as_bytes());
+    let h = fnv1a(FNV_OFFSET, normalized_query(raw).as_bytes());
     format!("\"{id}-v{version}-{h:016x}\"")
 }
 

@@ -13,6 +13,14 @@ use std::sync::Mutex;
 
 use axum::body::Bytes;
 
+/// The query pairs of `raw` sorted and joined by `&` (empty pairs dropped): the same request
+/// whatever the order of its parameters (the cache key and the ETag both use it).
+pub fn normalized_query(raw: &str) -> String {
+    let mut pairs: Vec<&str> = raw.split('&').filter(|s| !s.is_empty()).collect();
+    pairs.sort_unstable();
+    pairs.join("&")
+}
+
 /// One cached response body and its content type.
 #[derive(Clone)]
 pub struct CachedImage {
@@ -53,9 +61,7 @@ impl ImageCache {
     /// the order of the parameters does not matter). The full text, not a hash: two
     /// requests share an entry only when they are the same request.
     pub fn key(id: &str, version: u64, raw_query: &str) -> String {
-        let mut pairs: Vec<&str> = raw_query.split('&').filter(|s| !s.is_empty()).collect();
-        pairs.sort_unstable();
-        format!("{id}\n{version}\n{}", pairs.join("&"))
+        format!("{id}\n{version}\n{}", normalized_query(raw_query))
     }
 
     /// The cached image of `key`, marking it recently used.

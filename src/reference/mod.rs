@@ -189,11 +189,6 @@ fn bsdf_pdf(m: &crate::scene::Material, b: &Bsdf, wi: DVec3, wo: DVec3, front: b
     p
 }
 
-/// A ray origin just off hit `h` toward `dir` ([`SceneAccel::offset_origin`]).
-fn offset(accel: &SceneAccel, h: &SurfaceHit, dir: DVec3) -> DVec3 {
-    accel.offset_origin(h.point, h.triangle_normal, dir)
-}
-
 /// Balance heuristic weight of a strategy with pdf `a` against one with pdf `b` (power 2).
 fn mis(a: f64, b: f64) -> f64 {
     let (a2, b2) = (a * a, b * b);
@@ -380,7 +375,7 @@ impl<'a> PathTracer<'a> {
             if self.bsdfs[m].exists_from(h.front) {
                 return Some(h);
             }
-            o = offset(self.accel, &h, d);
+            o = self.accel.offset_from(&h, d);
         }
         None
     }
@@ -412,7 +407,7 @@ impl<'a> PathTracer<'a> {
             if self.bsdfs[m].exists_from(h.front) {
                 return false;
             }
-            from = offset(self.accel, &h, d);
+            from = self.accel.offset_from(&h, d);
         }
         false
     }
@@ -532,7 +527,7 @@ impl<'a> PathTracer<'a> {
         if f.max_element() <= 0.0 {
             return DVec3::ZERO;
         }
-        let from = offset(self.accel, h, wi);
+        let from = self.accel.offset_from(h, wi);
         let to = match target_ng {
             Some(ng) => self.accel.offset_origin(target, ng, -wi),
             None => target,
@@ -625,7 +620,7 @@ impl<'a> PathTracer<'a> {
                 }
                 beta /= q;
             }
-            o = offset(self.accel, &h, wi);
+            o = self.accel.offset_from(&h, wi);
             d = wi;
         }
         (l, vertices, true)

@@ -153,6 +153,11 @@ impl SceneAccel {
         offset_ray_origin(self.to_local(p), ng.as_vec3(), dir.as_vec3()).as_dvec3() + self.origin
     }
 
+    /// [`SceneAccel::offset_origin`] off hit `h` (its point and triangle normal) toward `dir`.
+    pub fn offset_from(&self, h: &SurfaceHit, dir: DVec3) -> DVec3 {
+        self.offset_origin(h.point, h.triangle_normal, dir)
+    }
+
     /// The nearest hit along `o + t d` for `t` in `(tmin, tmax)`, or `None`. `scene` must be
     /// the scene the structure was built from. Non-finite input gives `None`.
     pub fn closest_hit(

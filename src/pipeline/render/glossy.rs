@@ -33,7 +33,7 @@ use std::f64::consts::PI;
 
 use glam::{DVec2, DVec3};
 
-use super::{IrradianceField, RenderContext, multi_jitter, offset};
+use super::{IrradianceField, RenderContext, multi_jitter};
 use crate::geom::frame::Frame;
 use crate::geom::rng::Rng;
 use crate::material::Ward;
@@ -313,7 +313,7 @@ pub(super) fn traced<F: IrradianceField>(
         };
         let weight = Ward::sample_weight(wi_l, wo_l);
         let wi = frame.to_world(wi_l).normalize();
-        sum += weight * ctx.radiance(offset(ctx.accel, h, wi), wi, depth + 1, rng);
+        sum += weight * ctx.radiance(ctx.accel.offset_from(h, wi), wi, depth + 1, rng);
     }
     m.rs * sum / count as f64
 }

@@ -165,11 +165,10 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         };
         let (mut l, mut lo, mut hi) = estimate(spp, &mut rng);
         let p = &self.params;
-        if p.adaptive_factor > 1
-            && spp > 1
-            && hi > p.adaptive_min_radiance
-            && hi <= p.adaptive_contrast * lo
-        {
+        // Probing only raises hi, so a pixel bright enough to probe stays bright enough to
+        // resample.
+        let adaptive = p.adaptive_factor > 1 && spp > 1 && hi > p.adaptive_min_radiance;
+        if adaptive && hi <= p.adaptive_contrast * lo {
             // The samples agree, but a bright pixel may still hold an edge that all of them
             // missed: the Cornell light's corner left 10% of one pixel uncovered, its 16
             // samples all hit the light, and that one pixel (18.6 against 16.6) held 75% of
@@ -186,11 +185,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                 hi = hi.max(v);
             }
         }
-        if p.adaptive_factor > 1
-            && spp > 1
-            && hi > p.adaptive_min_radiance
-            && hi > p.adaptive_contrast * lo
-        {
+        if adaptive && hi > p.adaptive_contrast * lo {
             l = estimate(spp * p.adaptive_factor as usize, &mut rng).0;
         }
         // No NaN or Inf may reach a pixel: a non-finite sample means a defect upstream;
@@ -212,7 +207,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             };
             let m = self.scene.surfaces[h.surface as usize].material as usize;
             if !self.bsdfs[m].exists_from(h.front) {
-                o = offset(self.accel, &h, d);
+                o = self.accel.offset_from(&h, d);
                 continue;
             }
             return self.shade(&h, d, depth, rng);
@@ -250,7 +245,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             let ward = crate::material::Ward::of_material(m);
             if ward.is_none() {
                 let r = (2.0 * wo.dot(n) * n - wo).normalize();
-                l += m.rs * self.radiance(offset(self.accel, h, r), r, depth + 1, rng);
+                l += m.rs * self.radiance(self.accel.offset_from(h, r), r, depth + 1, rng);
             } else if let (Some(dref), Some(ward)) =
                 (self.field.directional(h.surface, h.front), ward)
             {
@@ -281,17 +276,17 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                 let cos_i = wo.dot(n).clamp(0.0, 1.0);
                 let f = fresnel_dielectric(cos_i, eta);
                 let r = (2.0 * wo.dot(n) * n - wo).normalize();
-                l += m.ts * f * self.radiance(offset(self.accel, h, r), r, depth + 1, rng);
+                l += m.ts * f * self.radiance(self.accel.offset_from(h, r), r, depth + 1, rng);
                 let frame = crate::geom::frame::Frame::from_normal(n);
                 if let Some(t_local) = refract(frame.to_local(wo), eta) {
                     let t = frame.to_world(t_local).normalize();
                     l += m.ts
                         * (1.0 - f)
-                        * self.radiance(offset(self.accel, h, t), t, depth + 1, rng);
+                        * self.radiance(self.accel.offset_from(h, t), t, depth + 1, rng);
                 }
             } else {
                 // Thin pane: straight through.
-                l += m.ts * self.radiance(offset(self.accel, h, d), d, depth + 1, rng);
+                l += m.ts * self.radiance(self.accel.offset_from(h, d), d, depth + 1, rng);
             }
         }
         l
@@ -339,11 +334,6 @@ pub fn multi_jitter(count: usize, rng: &mut Rng) -> Vec<DVec2> {
     }
     p.truncate(count);
     p
-}
-
-/// A ray origin just off the hit toward `dir` ([`SceneAccel::offset_origin`]).
-fn offset(accel: &SceneAccel, h: &SurfaceHit, dir: DVec3) -> DVec3 {
-    accel.offset_origin(h.point, h.triangle_normal, dir)
 }
 
 #[cfg(test)]

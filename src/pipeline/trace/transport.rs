@@ -149,7 +149,7 @@ pub fn trace_photon(
                 stats.capped += 1;
                 return;
             }
-            o = ctx.accel.offset_origin(h.point, h.triangle_normal, d);
+            o = ctx.accel.offset_from(&h, d);
             continue;
         }
         let [t, b, n] = ctx.scene.surfaces[surface]
@@ -183,7 +183,7 @@ pub fn trace_photon(
             }
             ScatterEvent::PassThrough => {
                 stats.pass_through += 1;
-                o = ctx.accel.offset_origin(h.point, h.triangle_normal, d);
+                o = ctx.accel.offset_from(&h, d);
             }
             ScatterEvent::Scattered {
                 wi_local, weight, ..
@@ -196,7 +196,7 @@ pub fn trace_photon(
                     return;
                 }
                 d = (t * wi_local.x + b * wi_local.y + n * wi_local.z).normalize();
-                o = ctx.accel.offset_origin(h.point, h.triangle_normal, d);
+                o = ctx.accel.offset_from(&h, d);
             }
         }
     }
