@@ -49,14 +49,28 @@ pub struct RenderParams {
     pub max_depth: u32,
     /// Rows per parallel stripe.
     pub stripe_rows: u32,
-    /// Sample multiplier for high-contrast pixels (1 turns adaptive sampling off).
-    /// Default 16.
+    /// Sample multiplier for pixels at the edge of something bright (1 turns all adaptive
+    /// sampling off). Default 16.
     pub adaptive_factor: u32,
-    /// Contrast (largest / smallest sample, per pixel) that triggers resampling. Default 8.
+    /// Fewest samples of a pixel at the edge of something bright. Default 256: at 1 sample
+    /// per pixel, 16 left the Cornell image at relative RMSE 0.067, 256 at 0.056.
+    pub adaptive_min_samples: u32,
+    /// Contrast (largest / smallest sample over a pixel and its neighbours) that marks the
+    /// edge of something bright. Default 8.
     pub adaptive_contrast: f64,
-    /// Radiance the largest sample must exceed to trigger resampling, W/sr/m^2. Default 1
-    /// (only emitters and their reflections are that bright in MGF scenes).
+    /// Radiance the largest sample must exceed to mark the edge of something bright,
+    /// W/sr/m^2. Default 1 (only emitters and their reflections are that bright in MGF
+    /// scenes).
     pub adaptive_min_radiance: f64,
+    /// Samples of a pixel on any other edge (contrast `adaptive_edge_contrast`, brighter
+    /// than `adaptive_edge_floor` times the image's mean); only where more than `spp`.
+    /// Default 16 (0 turns it off).
+    pub adaptive_edge_samples: u32,
+    /// Contrast that marks an edge. Default 2.
+    pub adaptive_edge_contrast: f64,
+    /// Fraction of the image's mean (largest channel) the brighter side of an edge must
+    /// exceed. Default 0.2.
+    pub adaptive_edge_floor: f64,
     /// Lobe samples traced at the first hit of a glossy side without directional
     /// irradiance (one at deeper hits). Default 8.
     pub glossy_trace_samples: u32,
@@ -73,8 +87,12 @@ impl Default for RenderParams {
             max_depth: 12,
             stripe_rows: 8,
             adaptive_factor: 16,
+            adaptive_min_samples: 256,
             adaptive_contrast: 8.0,
             adaptive_min_radiance: 1.0,
+            adaptive_edge_samples: 16,
+            adaptive_edge_contrast: 2.0,
+            adaptive_edge_floor: 0.2,
             glossy_trace_samples: 8,
             min_lobe_samples: 100,
         }
@@ -112,11 +130,30 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         }
     }
 
-    /// Renders the image seen by `camera`.
+    /// Renders the image seen by `camera`, in two passes. The first estimates every pixel
+    /// from `spp` samples and keeps its largest and smallest sample. The second resamples
+    /// every pixel near an edge, the more where the edge is that of something bright (see
+    /// [`resampling_count`]).
     pub fn render(&self, camera: &PinholeCamera) -> Image {
-        let (w, h) = (camera.width() as usize, camera.height() as usize);
+        let w = camera.width() as usize;
+        let p = &self.params;
+        let spp = p.spp.max(1) as usize;
+        let stripe = p.stripe_rows.max(1) as usize * w;
+        let mut first = vec![PixelEstimate::default(); w * camera.height() as usize];
+        first
+            .par_chunks_mut(stripe.max(1))
+            .enumerate()
+            .for_each(|(s, rows)| {
+                for (k, px) in rows.iter_mut().enumerate() {
+                    let index = s * stripe + k;
+                    let mut rng = Rng::new(p.seed, index as u64, 0);
+                    *px = self.estimate(camera, index % w, index / w, spp, &mut rng);
+                }
+            });
+        // The image's mean, for the edge test's floor (f64: a sum over all pixels).
+        let mean =
+            first.iter().map(|e| e.mean.max_element()).sum::<f64>() / first.len().max(1) as f64;
         let mut img = Image::new(camera.width(), camera.height());
-        let stripe = self.params.stripe_rows.max(1) as usize * w;
         img.pixels
             .par_chunks_mut(stripe.max(1))
             .enumerate()
@@ -124,76 +161,52 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                 for (k, px) in rows.iter_mut().enumerate() {
                     let index = s * stripe + k;
                     let (x, y) = (index % w, index / w);
-                    *px = self
-                        .pixel(camera, x, y, (y * w + x) as u64)
-                        .to_array()
-                        .map(|c| c as f32);
+                    let mut l = first[index].mean;
+                    let count = resampling_count(&first, w, x, y, p, mean);
+                    if count > spp {
+                        let mut rng = Rng::new(p.seed, index as u64, 1);
+                        l = self.estimate(camera, x, y, count, &mut rng).mean;
+                    }
+                    // No NaN or Inf may reach a pixel: a non-finite sample means a defect
+                    // upstream; black is the safe value and keeps the image usable.
+                    let l = if l.is_finite() {
+                        l.max(DVec3::ZERO)
+                    } else {
+                        DVec3::ZERO
+                    };
+                    *px = l.to_array().map(|c| c as f32);
                 }
             });
-        let _ = h;
         img
     }
 
-    /// The box-filtered radiance of pixel (x, y): `spp` samples placed by multi-jittered
-    /// sampling (Chiu, Shirley & Wang, "Multi-Jittered Sampling", Graphics Gems IV, 1994):
-    /// stratified on an m x n grid and, at the same time, each sample alone in its row and
-    /// column of the fine m*n x m*n grid, so that edges in any direction (the light's, in
-    /// the Cornell box) are estimated with resolution 1/spp along both axes.
-    ///
-    /// A pixel whose samples disagree strongly (an emitter's edge crosses it: the largest
-    /// sample exceeds `adaptive_contrast` times the smallest and by more than
-    /// `adaptive_min_radiance`) is sampled again with `adaptive_factor` times as many
-    /// samples: a few hundred pixels of the Cornell box, whose light is 100 times brighter
-    /// than the walls, where a fixed 16 samples leave +-1/16 of that contrast as noise. A
-    /// bright pixel whose samples agree is probed at its four corners first, so that an edge
-    /// every sample missed still triggers the resampling.
-    fn pixel(&self, camera: &PinholeCamera, x: usize, y: usize, index: u64) -> DVec3 {
-        let spp = self.params.spp.max(1) as usize;
-        let mut rng = Rng::new(self.params.seed, index, 0);
-        let estimate = |count: usize, rng: &mut Rng| {
-            let mut sum = DVec3::ZERO;
-            let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-            for offset in multi_jitter(count, rng) {
-                let (o, d) = camera.ray(DVec2::new(x as f64, y as f64) + offset);
-                let l = self.radiance(o, d, 0, rng);
-                let y = l.max_element();
-                lo = lo.min(y);
-                hi = hi.max(y);
-                sum += l;
-            }
-            (sum / count as f64, lo, hi)
-        };
-        let (mut l, mut lo, mut hi) = estimate(spp, &mut rng);
-        let p = &self.params;
-        // Probing only raises hi, so a pixel bright enough to probe stays bright enough to
-        // resample.
-        let adaptive = p.adaptive_factor > 1 && spp > 1 && hi > p.adaptive_min_radiance;
-        if adaptive && hi <= p.adaptive_contrast * lo {
-            // The samples agree, but a bright pixel may still hold an edge that all of them
-            // missed: the Cornell light's corner left 10% of one pixel uncovered, its 16
-            // samples all hit the light, and that one pixel (18.6 against 16.6) held 75% of
-            // the image's squared error. Probe the pixel's four corners too.
-            for (cx, cy) in [
-                (0.001, 0.001),
-                (0.999, 0.001),
-                (0.001, 0.999),
-                (0.999, 0.999),
-            ] {
-                let (o, d) = camera.ray(DVec2::new(x as f64 + cx, y as f64 + cy));
-                let v = self.radiance(o, d, 0, &mut rng).max_element();
-                lo = lo.min(v);
-                hi = hi.max(v);
-            }
+    /// The box-filtered radiance of pixel (x, y) from `count` samples placed by
+    /// multi-jittered sampling (Chiu, Shirley & Wang, "Multi-Jittered Sampling", Graphics
+    /// Gems IV, 1994): stratified on an m x n grid and, at the same time, each sample alone
+    /// in its row and column of the fine m*n x m*n grid, so that edges in any direction (the
+    /// light's, in the Cornell box) are estimated with resolution 1/count along both axes.
+    fn estimate(
+        &self,
+        camera: &PinholeCamera,
+        x: usize,
+        y: usize,
+        count: usize,
+        rng: &mut Rng,
+    ) -> PixelEstimate {
+        let mut sum = DVec3::ZERO;
+        let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+        for offset in multi_jitter(count, rng) {
+            let (o, d) = camera.ray(DVec2::new(x as f64, y as f64) + offset);
+            let l = self.radiance(o, d, 0, rng);
+            let v = l.max_element();
+            lo = lo.min(v);
+            hi = hi.max(v);
+            sum += l;
         }
-        if adaptive && hi > p.adaptive_contrast * lo {
-            l = estimate(spp * p.adaptive_factor as usize, &mut rng).0;
-        }
-        // No NaN or Inf may reach a pixel: a non-finite sample means a defect upstream;
-        // black is the safe value and keeps the image usable.
-        if l.is_finite() {
-            l.max(DVec3::ZERO)
-        } else {
-            DVec3::ZERO
+        PixelEstimate {
+            mean: sum / count.max(1) as f64,
+            lo: lo as f32,
+            hi: hi as f32,
         }
     }
 
@@ -293,6 +306,74 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     }
 }
 
+/// A pixel's first-pass estimate: the mean of its samples, and the smallest and largest
+/// sample (largest channel) for the resampling test.
+#[derive(Clone, Copy, Debug)]
+struct PixelEstimate {
+    mean: DVec3,
+    lo: f32,
+    hi: f32,
+}
+
+impl Default for PixelEstimate {
+    fn default() -> Self {
+        PixelEstimate {
+            mean: DVec3::ZERO,
+            lo: f32::INFINITY,
+            hi: 0.0,
+        }
+    }
+}
+
+/// How many samples pixel (x, y) needs after the first pass: `spp` (no resampling) unless,
+/// over the pixel and its eight neighbours, the largest sample exceeds the smallest by a
+/// contrast that marks an edge. Looking at the neighbours, and not only at the pixel's own
+/// samples, catches the pixels whose samples all fell on one side of the edge (at 1 sample
+/// per pixel, every pixel): the neighbour across the edge disagrees.
+///
+/// - The edge of something bright (the largest sample above `adaptive_min_radiance` and
+///   `adaptive_contrast` times the smallest): max(`spp * adaptive_factor`,
+///   `adaptive_min_samples`). The Cornell light is 100 times brighter than the walls; a
+///   pixel its edge crosses keeps +-1/n of that contrast as noise from n samples. Without
+///   this, the Cornell image at 1 sample per pixel had relative RMSE 1.1.
+/// - Any other edge (contrast `adaptive_edge_contrast`, brighter side above
+///   `adaptive_edge_floor` times the image's mean `mean`): `adaptive_edge_samples`. This
+///   takes the aliasing of geometric edges out: the Cornell box at 1 sample per pixel went
+///   from 0.056 to 0.032.
+///
+/// Comparisons are written so that a NaN sample never triggers anything (they are false
+/// for NaN); a zero smallest sample is handled by the multiplications (no division).
+fn resampling_count(
+    first: &[PixelEstimate],
+    w: usize,
+    x: usize,
+    y: usize,
+    p: &RenderParams,
+    mean: f64,
+) -> usize {
+    let spp = p.spp.max(1) as usize;
+    if p.adaptive_factor <= 1 {
+        return spp;
+    }
+    let h = first.len() / w.max(1);
+    let (mut lo, mut hi) = (f32::INFINITY, 0.0f32);
+    for yy in y.saturating_sub(1)..(y + 2).min(h) {
+        for xx in x.saturating_sub(1)..(x + 2).min(w) {
+            let e = &first[yy * w + xx];
+            lo = lo.min(e.lo);
+            hi = hi.max(e.hi);
+        }
+    }
+    let (lo, hi) = (f64::from(lo), f64::from(hi));
+    if hi > p.adaptive_min_radiance && hi > p.adaptive_contrast * lo {
+        (spp * p.adaptive_factor as usize).max(p.adaptive_min_samples as usize)
+    } else if hi > p.adaptive_edge_floor * mean && hi > p.adaptive_edge_contrast * lo {
+        spp.max(p.adaptive_edge_samples as usize)
+    } else {
+        spp
+    }
+}
+
 /// `count` multi-jittered sample positions in the unit square. With m = floor(sqrt(count))
 /// and n = ceil(count / m), the canonical arrangement puts sample (i, j) of the m x n grid
 /// at sub-cell (j, i) of its cell; random swaps of the fine columns within each coarse
@@ -339,6 +420,78 @@ pub fn multi_jitter(count: usize, rng: &mut Rng) -> Vec<DVec2> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn flat(w: usize, h: usize, v: f64) -> Vec<PixelEstimate> {
+        vec![
+            PixelEstimate {
+                mean: DVec3::splat(v),
+                lo: v as f32,
+                hi: v as f32,
+            };
+            w * h
+        ]
+    }
+
+    #[test]
+    fn resampling_follows_edges_and_ignores_nan() {
+        let p = RenderParams {
+            spp: 1,
+            ..RenderParams::default()
+        };
+        let (w, h) = (5, 4);
+        // A flat image: nothing resampled, corners and borders included.
+        let img = flat(w, h, 0.5);
+        for y in 0..h {
+            for x in 0..w {
+                assert_eq!(resampling_count(&img, w, x, y, &p, 0.5), 1);
+            }
+        }
+        // One bright pixel (an emitter's edge): it and its eight neighbours get 256
+        // samples; a pixel two away does not.
+        let mut img = flat(w, h, 0.5);
+        img[w + 1] = PixelEstimate {
+            mean: DVec3::splat(16.0),
+            lo: 16.0,
+            hi: 16.0,
+        };
+        assert_eq!(resampling_count(&img, w, 0, 0, &p, 1.0), 256);
+        assert_eq!(resampling_count(&img, w, 2, 2, &p, 1.0), 256);
+        assert_eq!(resampling_count(&img, w, 3, 2, &p, 1.0), 1);
+        // With spp 32 the bright edge gets spp * factor.
+        let p32 = RenderParams {
+            spp: 32,
+            ..p.clone()
+        };
+        assert_eq!(resampling_count(&img, w, 1, 1, &p32, 1.0), 512);
+        // A dim geometric edge (contrast 4, above the floor): 16 samples at 1 spp, none
+        // added at 16 spp or more; below the floor, nothing.
+        let mut img = flat(w, h, 0.1);
+        img[2] = PixelEstimate {
+            mean: DVec3::splat(0.4),
+            lo: 0.4,
+            hi: 0.4,
+        };
+        assert_eq!(resampling_count(&img, w, 1, 1, &p, 0.2), 16);
+        assert_eq!(resampling_count(&img, w, 1, 1, &p32, 0.2), 32);
+        assert_eq!(resampling_count(&img, w, 1, 1, &p, 10.0), 1);
+        // A zero neighbour (black background) is an infinite contrast, not a division.
+        img[3] = PixelEstimate::default();
+        img[3].lo = 0.0;
+        assert_eq!(resampling_count(&img, w, 3, 1, &p, 0.2), 16);
+        // NaN samples trigger nothing.
+        let mut img = flat(w, h, 0.1);
+        img[6].lo = f32::NAN;
+        img[6].hi = f32::NAN;
+        assert_eq!(resampling_count(&img, w, 1, 1, &p, 0.1), 1);
+        // adaptive_factor 1 turns it all off.
+        let off = RenderParams {
+            adaptive_factor: 1,
+            ..p.clone()
+        };
+        let mut img = flat(w, h, 0.5);
+        img[0].hi = 100.0;
+        assert_eq!(resampling_count(&img, w, 1, 1, &off, 0.5), 1);
+    }
 
     #[test]
     fn multi_jitter_is_stratified_on_both_grids() {
