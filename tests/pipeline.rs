@@ -104,7 +104,7 @@ fn cornell_box_matches_the_independent_reference() {
     assert!(rel <= 0.03, "relative RMSE {rel} exceeds the aim of 0.03");
 
     // One sample per pixel, as the viewer asks while the camera moves: the second pass
-    // resamples only the pixels along edges. Measured 0.0316 (1.12 when no pixel was
+    // resamples only the pixels along edges. Measured 0.0320 (1.12 when no pixel was
     // resampled at 1 spp, 0.114 with the light's edges alone resampled at 16 samples).
     let one = render(&dir, &cornell_camera(), 1);
     let rel1 = relative_rmse(&one, &reference).unwrap();

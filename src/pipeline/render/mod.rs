@@ -162,10 +162,11 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                     let index = s * stripe + k;
                     let (x, y) = (index % w, index / w);
                     let mut l = first[index].mean;
-                    let count = resampling_count(&first, w, x, y, p, mean);
-                    if count > spp {
+                    if let Some(edge) = resampling(&first, w, x, y, p, mean) {
                         let mut rng = Rng::new(p.seed, index as u64, 1);
-                        l = self.estimate(camera, x, y, count, &mut rng).mean;
+                        if self.edge_inside(camera, x, y, &first[index], edge.contrast, &mut rng) {
+                            l = self.estimate(camera, x, y, edge.samples, &mut rng).mean;
+                        }
                     }
                     // No NaN or Inf may reach a pixel: a non-finite sample means a defect
                     // upstream; black is the safe value and keeps the image usable.
@@ -208,6 +209,38 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             lo: lo as f32,
             hi: hi as f32,
         }
+    }
+
+    /// Whether an edge (`contrast` between the largest and smallest sample) may cross pixel
+    /// (x, y): its first-pass samples `first` and its four corners, probed now, disagree.
+    /// Three in four of the pixels [`resampling`] marks are only next to an edge; four rays
+    /// spare them the resampling. A straight edge that crosses the pixel puts at least one
+    /// corner on its other side, so only an edge that enters and leaves through the same
+    /// side of the pixel (a polygon's corner poking in) is missed when the first-pass
+    /// samples missed it too.
+    fn edge_inside(
+        &self,
+        camera: &PinholeCamera,
+        x: usize,
+        y: usize,
+        first: &PixelEstimate,
+        contrast: f64,
+        rng: &mut Rng,
+    ) -> bool {
+        let (mut lo, mut hi) = (f64::from(first.lo), f64::from(first.hi));
+        for (cx, cy) in [
+            (0.001, 0.001),
+            (0.999, 0.001),
+            (0.001, 0.999),
+            (0.999, 0.999),
+        ] {
+            let (o, d) = camera.ray(DVec2::new(x as f64 + cx, y as f64 + cy));
+            let v = self.radiance(o, d, 0, rng).max_element();
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+        // False for NaN: a NaN corner resamples nothing.
+        hi > contrast * lo
     }
 
     /// Radiance arriving at `o` from direction `-d` (the ray `o + t d`).
@@ -325,35 +358,43 @@ impl Default for PixelEstimate {
     }
 }
 
-/// How many samples pixel (x, y) needs after the first pass: `spp` (no resampling) unless,
-/// over the pixel and its eight neighbours, the largest sample exceeds the smallest by a
-/// contrast that marks an edge. Looking at the neighbours, and not only at the pixel's own
-/// samples, catches the pixels whose samples all fell on one side of the edge (at 1 sample
-/// per pixel, every pixel): the neighbour across the edge disagrees.
+/// An edge near a pixel: how many samples the pixel takes if the edge crosses it, and the
+/// contrast that marks it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct NearEdge {
+    samples: usize,
+    contrast: f64,
+}
+
+/// Whether pixel (x, y) lies near an edge after the first pass, and which: over the pixel
+/// and its eight neighbours the largest sample exceeds the smallest by a contrast that
+/// marks an edge. Looking at the neighbours, and not only at the pixel's own samples,
+/// catches the pixels whose samples all fell on one side of the edge (at 1 sample per
+/// pixel, every pixel): the neighbour across the edge disagrees.
 ///
 /// - The edge of something bright (the largest sample above `adaptive_min_radiance` and
 ///   `adaptive_contrast` times the smallest): max(`spp * adaptive_factor`,
-///   `adaptive_min_samples`). The Cornell light is 100 times brighter than the walls; a
-///   pixel its edge crosses keeps +-1/n of that contrast as noise from n samples. Without
-///   this, the Cornell image at 1 sample per pixel had relative RMSE 1.1.
+///   `adaptive_min_samples`) samples. The Cornell light is 100 times brighter than the
+///   walls; a pixel its edge crosses keeps +-1/n of that contrast as noise from n samples.
+///   Without this, the Cornell image at 1 sample per pixel had relative RMSE 1.1.
 /// - Any other edge (contrast `adaptive_edge_contrast`, brighter side above
-///   `adaptive_edge_floor` times the image's mean `mean`): `adaptive_edge_samples`. This
-///   takes the aliasing of geometric edges out: the Cornell box at 1 sample per pixel went
-///   from 0.056 to 0.032.
+///   `adaptive_edge_floor` times the image's mean `mean`): `adaptive_edge_samples`, where
+///   that is more than `spp`. This takes the aliasing of geometric edges out: the Cornell
+///   box at 1 sample per pixel went from 0.056 to 0.032.
 ///
 /// Comparisons are written so that a NaN sample never triggers anything (they are false
 /// for NaN); a zero smallest sample is handled by the multiplications (no division).
-fn resampling_count(
+fn resampling(
     first: &[PixelEstimate],
     w: usize,
     x: usize,
     y: usize,
     p: &RenderParams,
     mean: f64,
-) -> usize {
+) -> Option<NearEdge> {
     let spp = p.spp.max(1) as usize;
     if p.adaptive_factor <= 1 {
-        return spp;
+        return None;
     }
     let h = first.len() / w.max(1);
     let (mut lo, mut hi) = (f32::INFINITY, 0.0f32);
@@ -366,19 +407,29 @@ fn resampling_count(
     }
     let (lo, hi) = (f64::from(lo), f64::from(hi));
     if hi > p.adaptive_min_radiance && hi > p.adaptive_contrast * lo {
-        (spp * p.adaptive_factor as usize).max(p.adaptive_min_samples as usize)
-    } else if hi > p.adaptive_edge_floor * mean && hi > p.adaptive_edge_contrast * lo {
-        spp.max(p.adaptive_edge_samples as usize)
+        Some(NearEdge {
+            samples: (spp * p.adaptive_factor as usize).max(p.adaptive_min_samples as usize),
+            contrast: p.adaptive_contrast,
+        })
+    } else if hi > p.adaptive_edge_floor * mean
+        && hi > p.adaptive_edge_contrast * lo
+        && p.adaptive_edge_samples as usize > spp
+    {
+        Some(NearEdge {
+            samples: p.adaptive_edge_samples as usize,
+            contrast: p.adaptive_edge_contrast,
+        })
     } else {
-        spp
+        None
     }
 }
 
 /// `count` multi-jittered sample positions in the unit square. With m = floor(sqrt(count))
 /// and n = ceil(count / m), the canonical arrangement puts sample (i, j) of the m x n grid
 /// at sub-cell (j, i) of its cell; random swaps of the fine columns within each coarse
-/// column and of the fine rows within each coarse row keep both stratifications. Samples
-/// beyond `count` are dropped (then the fine-row property holds for all but the last row).
+/// column and of the fine rows within each coarse row keep both stratifications. When
+/// `count` < m*n, a random m*n - `count` of them are dropped (then both stratifications
+/// hold up to the dropped samples' cells).
 pub fn multi_jitter(count: usize, rng: &mut Rng) -> Vec<DVec2> {
     let count = count.max(1);
     let m = ((count as f64).sqrt().floor() as usize).max(1);
@@ -413,6 +464,16 @@ pub fn multi_jitter(count: usize, rng: &mut Rng) -> Vec<DVec2> {
             p[b].y = t;
         }
     }
+    // Keep a random `count` of the m*n samples (a partial Fisher-Yates shuffle): every kept
+    // sample stays uniform over the pixel. Dropping the last ones instead left the top of
+    // the pixel (the last coarse row) short of samples, a bias wherever an edge runs along
+    // a pixel row: with 128 samples the pixels along the Cornell light's edges were 20%
+    // off and the image's relative RMSE 0.098 (0.032 now).
+    for k in 0..(m * n - count) {
+        let last = m * n - 1 - k;
+        let j = ((rng.next_f64() * (last + 1) as f64) as usize).min(last);
+        p.swap(j, last);
+    }
     p.truncate(count);
     p
 }
@@ -438,51 +499,61 @@ mod tests {
             spp: 1,
             ..RenderParams::default()
         };
+        let bright = |samples| {
+            Some(NearEdge {
+                samples,
+                contrast: 8.0,
+            })
+        };
+        let dim = Some(NearEdge {
+            samples: 16,
+            contrast: 2.0,
+        });
         let (w, h) = (5, 4);
         // A flat image: nothing resampled, corners and borders included.
         let img = flat(w, h, 0.5);
         for y in 0..h {
             for x in 0..w {
-                assert_eq!(resampling_count(&img, w, x, y, &p, 0.5), 1);
+                assert_eq!(resampling(&img, w, x, y, &p, 0.5), None);
             }
         }
-        // One bright pixel (an emitter's edge): it and its eight neighbours get 256
-        // samples; a pixel two away does not.
+        // One bright pixel (an emitter's edge): it and its eight neighbours are near the
+        // edge, to get 256 samples; a pixel two away is not.
         let mut img = flat(w, h, 0.5);
         img[w + 1] = PixelEstimate {
             mean: DVec3::splat(16.0),
             lo: 16.0,
             hi: 16.0,
         };
-        assert_eq!(resampling_count(&img, w, 0, 0, &p, 1.0), 256);
-        assert_eq!(resampling_count(&img, w, 2, 2, &p, 1.0), 256);
-        assert_eq!(resampling_count(&img, w, 3, 2, &p, 1.0), 1);
+        assert_eq!(resampling(&img, w, 0, 0, &p, 1.0), bright(256));
+        assert_eq!(resampling(&img, w, 2, 2, &p, 1.0), bright(256));
+        assert_eq!(resampling(&img, w, 3, 2, &p, 1.0), None);
         // With spp 32 the bright edge gets spp * factor.
         let p32 = RenderParams {
             spp: 32,
             ..p.clone()
         };
-        assert_eq!(resampling_count(&img, w, 1, 1, &p32, 1.0), 512);
+        assert_eq!(resampling(&img, w, 1, 1, &p32, 1.0), bright(512));
         // A dim geometric edge (contrast 4, above the floor): 16 samples at 1 spp, none
-        // added at 16 spp or more; below the floor, nothing.
+        // at 16 spp or more; below the floor, nothing.
         let mut img = flat(w, h, 0.1);
         img[2] = PixelEstimate {
             mean: DVec3::splat(0.4),
             lo: 0.4,
             hi: 0.4,
         };
-        assert_eq!(resampling_count(&img, w, 1, 1, &p, 0.2), 16);
-        assert_eq!(resampling_count(&img, w, 1, 1, &p32, 0.2), 32);
-        assert_eq!(resampling_count(&img, w, 1, 1, &p, 10.0), 1);
+        assert_eq!(resampling(&img, w, 1, 1, &p, 0.2), dim);
+        assert_eq!(resampling(&img, w, 1, 1, &p32, 0.2), None);
+        assert_eq!(resampling(&img, w, 1, 1, &p, 10.0), None);
         // A zero neighbour (black background) is an infinite contrast, not a division.
         img[3] = PixelEstimate::default();
         img[3].lo = 0.0;
-        assert_eq!(resampling_count(&img, w, 3, 1, &p, 0.2), 16);
+        assert_eq!(resampling(&img, w, 3, 1, &p, 0.2), dim);
         // NaN samples trigger nothing.
         let mut img = flat(w, h, 0.1);
         img[6].lo = f32::NAN;
         img[6].hi = f32::NAN;
-        assert_eq!(resampling_count(&img, w, 1, 1, &p, 0.1), 1);
+        assert_eq!(resampling(&img, w, 1, 1, &p, 0.1), None);
         // adaptive_factor 1 turns it all off.
         let off = RenderParams {
             adaptive_factor: 1,
@@ -490,7 +561,30 @@ mod tests {
         };
         let mut img = flat(w, h, 0.5);
         img[0].hi = 100.0;
-        assert_eq!(resampling_count(&img, w, 1, 1, &off, 0.5), 1);
+        assert_eq!(resampling(&img, w, 1, 1, &off, 0.5), None);
+    }
+
+    #[test]
+    fn multi_jitter_is_unbiased_when_the_count_is_not_a_product() {
+        // Every sample must be uniform over the pixel: the share of samples in the top and
+        // right tenths is 0.1 (it was 0.072 for y at 128 samples when the last ones were
+        // dropped).
+        let mut rng = Rng::new(9, 0, 0);
+        for count in [3usize, 12, 128, 200, 512] {
+            let (mut top, mut right, mut all) = (0usize, 0usize, 0usize);
+            for _ in 0..4000 {
+                for q in multi_jitter(count, &mut rng) {
+                    top += usize::from(q.y > 0.9);
+                    right += usize::from(q.x > 0.9);
+                    all += 1;
+                }
+            }
+            let (t, r) = (top as f64 / all as f64, right as f64 / all as f64);
+            assert!(
+                (t - 0.1).abs() < 0.005 && (r - 0.1).abs() < 0.005,
+                "{count}: top {t} right {r}"
+            );
+        }
     }
 
     #[test]
