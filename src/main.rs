@@ -110,6 +110,7 @@ struct BenchArgs {
     scenes_dir: PathBuf,
     spp16: bool,
     images: Option<PathBuf>,
+    reference: Option<PathBuf>,
 }
 
 /// Runs the benchmark suite (see `photonstore::service::bench`), printing progress on
@@ -118,6 +119,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
     use photonstore::service::bench::{self as b, family};
     let started = Instant::now();
     let machine = b::Machine::now();
+    let default_scene = a.scene.is_none();
     let main_path = match a.scene {
         Some(p) => p,
         None => {
@@ -140,6 +142,20 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
         spp16: a.spp16,
         work: std::env::temp_dir(),
         images: a.images.clone(),
+        reference: None,
+    };
+    // The new-view series: the given reference, else the shared Cornell reference when the
+    // scene is the default shared Cornell box.
+    let reference = a.reference.clone().or_else(|| {
+        let r = a.scenes_dir.join("../refs/cornell_cam1.exr");
+        (default_scene && main_path.starts_with(&a.scenes_dir) && r.exists()).then_some(r)
+    });
+    let cfg = b::SuiteConfig {
+        reference: reference
+            .map(|r| b::ReferenceView::load(&r))
+            .transpose()
+            .map_err(anyhow::Error::msg)?,
+        ..cfg
     };
     let load = |p: &std::path::Path| -> anyhow::Result<(photonstore::scene::Scene, photonstore::scene::Camera)> {
         let scene = photonstore::scene::load_path(p)
@@ -222,6 +238,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
                 &b::SuiteConfig {
                     photons,
                     repetitions: a.real_reps,
+                    reference: None,
                     ..cfg.clone()
                 },
             )?;
@@ -458,6 +475,11 @@ enum Command {
         /// Write a PNG of each suite's render into this folder.
         #[arg(long)]
         images: Option<PathBuf>,
+        /// Reference EXR (its camera in the JSON beside it, as ../shared/refs/ has them):
+        /// render that camera at 1, 4 and 16 spp from the stored solution and report time
+        /// and error. Default: ../shared/refs/cornell_cam1.exr for the default scene.
+        #[arg(long)]
+        reference: Option<PathBuf>,
     },
     /// Render a reference image with the unbiased path tracer (next-event estimation, MIS),
     /// independent of any stored solution; prints its statistics as JSON.
@@ -623,6 +645,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             scenes_dir,
             no_16spp,
             images,
+            reference,
         } => bench(BenchArgs {
             scene: scene.or(scene_arg),
             photons,
@@ -635,6 +658,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             scenes_dir,
             spp16: !no_16spp,
             images,
+            reference,
         })?,
         Command::Solve {
             scene,

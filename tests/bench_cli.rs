@@ -8,10 +8,26 @@ use std::process::Command;
 fn bench_reports_every_required_key() {
     let out =
         std::env::temp_dir().join(format!("photonstore-bench-cli-{}.json", std::process::id()));
-    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/cornell-measured.mgf");
-    let run = Command::new(env!("CARGO_BIN_EXE_photonstore"))
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let reference = root.join("../shared/refs/cornell_cam1.exr");
+    let shared_scene = root.join("../shared/scenes/cornell-box/cornell.mgf");
+    // The reference was made from the shared Cornell box (our own conversion in scenes/
+    // differs in its emission units).
+    let with_reference = reference.exists() && shared_scene.exists();
+    let scene = if with_reference {
+        shared_scene
+    } else {
+        root.join("scenes/cornell-measured.mgf")
+    };
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_photonstore"));
+    if with_reference {
+        cmd.arg("bench").arg("--reference").arg(&reference);
+    } else {
+        eprintln!("no new-view series: {} is absent", reference.display());
+        cmd.arg("bench");
+    }
+    let run = cmd
         .args([
-            "bench",
             "--photons",
             "20000",
             "--reps",
@@ -64,6 +80,24 @@ fn bench_reports_every_required_key() {
         );
     }
     assert_eq!(v["bytes_per_hit"].as_f64(), Some(16.0));
+    // The new-view series: the reference camera at 1, 4 and 16 spp, each timed and scored
+    // (about 0.10 at these 20,000 photons).
+    let series = v["new_view"].as_array().expect("new_view");
+    if with_reference {
+        let spp: Vec<u64> = series.iter().filter_map(|p| p["spp"].as_u64()).collect();
+        assert_eq!(spp, [1, 4, 16]);
+        for p in series {
+            let (ms, rel) = (p["render_ms"].as_f64(), p["relative_rmse"].as_f64());
+            assert!(
+                ms.is_some_and(|x| x.is_finite() && x > 0.0)
+                    && rel.is_some_and(|x| x.is_finite() && x > 0.0 && x < 0.3),
+                "{p}"
+            );
+        }
+        assert!(table.contains("new view vs reference"));
+    } else {
+        assert!(series.is_empty());
+    }
     assert!(v["machine"]["cores"].as_u64().is_some_and(|c| c >= 1));
     for phase in ["trace", "reconstruct_mesh", "render"] {
         assert!(
@@ -73,4 +107,21 @@ fn bench_reports_every_required_key() {
             "{phase}"
         );
     }
+}
+
+#[test]
+fn bench_names_a_reference_without_its_camera() {
+    let dir = std::env::temp_dir().join(format!("photonstore-bench-ref-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let exr = dir.join("lonely.exr");
+    std::fs::write(&exr, b"not an exr").unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_photonstore"))
+        .args(["bench", "--photons", "1000", "--reps", "1", "--reference"])
+        .arg(&exr)
+        .output()
+        .expect("run photonstore bench");
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success());
+    assert!(err.contains("lonely.json"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -146,6 +146,8 @@ pub struct PhaseRss {
 pub struct PipelineRun {
     /// Photons traced.
     pub photons: u64,
+    /// The new-view series: (spp, render seconds, relative RMSE).
+    pub new_view: Vec<(u32, f64, f64)>,
     /// Rays cast by the tracer.
     pub rays: u64,
     /// Hits stored.
@@ -220,6 +222,89 @@ pub struct RenderPlan {
     pub spp16: bool,
     /// Write the 16 spp (else 1 spp) image as PNG here.
     pub png: Option<PathBuf>,
+    /// Also render this reference's camera at [`NEW_VIEW_SPP`] and score each image.
+    pub reference: Option<ReferenceView>,
+}
+
+/// Samples per pixel of the new-view series.
+pub const NEW_VIEW_SPP: [u32; 3] = [1, 4, 16];
+
+/// An independent reference image and its camera, for the new-view series: what a user
+/// asking for a view the solution was not made for gets, and how fast.
+#[derive(Debug, Clone)]
+pub struct ReferenceView {
+    /// Where the reference came from.
+    pub name: String,
+    /// Its camera (size included).
+    pub camera: Camera,
+    /// The image.
+    pub image: crate::pipeline::render::Image,
+}
+
+impl ReferenceView {
+    /// Reads `exr` and its camera from the JSON beside it (same stem, `.json`, with
+    /// `camera: {eye, look, up, fov, width, height}` as `../shared/refs/` writes it).
+    ///
+    /// # Errors
+    /// A message naming the file and what is missing or wrong.
+    pub fn load(exr: &Path) -> Result<ReferenceView, String> {
+        let json = exr.with_extension("json");
+        let text = std::fs::read_to_string(&json)
+            .map_err(|e| format!("reading {}: {e}", json.display()))?;
+        let doc: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", json.display()))?;
+        let c = &doc["camera"];
+        let v3 = |k: &str| -> Result<glam::DVec3, String> {
+            let a = c[k]
+                .as_array()
+                .filter(|a| a.len() == 3)
+                .ok_or_else(|| format!("{}: camera.{k} is not an array of 3", json.display()))?;
+            let f = |i: usize| a[i].as_f64().unwrap_or(f64::NAN);
+            Ok(glam::DVec3::new(f(0), f(1), f(2)))
+        };
+        let num = |k: &str| {
+            c[k].as_f64()
+                .ok_or_else(|| format!("{}: camera.{k} is not a number", json.display()))
+        };
+        let camera = Camera {
+            eye: v3("eye")?,
+            look: v3("look")?,
+            up: v3("up")?,
+            fov_deg: num("fov")?,
+            width: num("width")? as u32,
+            height: num("height")? as u32,
+        };
+        PinholeCamera::new(&camera).map_err(|e| format!("{}: {e}", json.display()))?;
+        let bytes = std::fs::read(exr).map_err(|e| format!("reading {}: {e}", exr.display()))?;
+        let image = crate::pipeline::render::Image::from_exr(&bytes)
+            .map_err(|e| format!("{}: {e}", exr.display()))?;
+        if (image.width, image.height) != (camera.width, camera.height) {
+            return Err(format!(
+                "{}: {}x{} pixels, its camera says {}x{}",
+                exr.display(),
+                image.width,
+                image.height,
+                camera.width,
+                camera.height
+            ));
+        }
+        Ok(ReferenceView {
+            name: exr.display().to_string(),
+            camera,
+            image,
+        })
+    }
+}
+
+/// One point of the new-view series.
+#[derive(Debug, Clone, Serialize)]
+pub struct NewViewPoint {
+    /// Samples per pixel.
+    pub spp: u32,
+    /// Render time from the loaded solution, ms (median of the repetitions).
+    pub render_ms: f64,
+    /// Relative RMSE against the reference (`sqrt(mean((x-r)^2)) / mean(r)`).
+    pub relative_rmse: f64,
 }
 
 /// Runs the whole pipeline once on `scene` with `photons` photons in a fresh folder under
@@ -311,6 +396,26 @@ pub fn run_pipeline(
         last = Some(img);
     }
     run.rss.render = peak_rss_bytes();
+    if let Some(r) = &render.reference {
+        let cam = PinholeCamera::new(&r.camera).map_err(BenchError::Invalid)?;
+        for spp in NEW_VIEW_SPP {
+            let ctx = RenderContext::new(
+                &sol.scene,
+                &accel,
+                &sol,
+                RenderParams {
+                    spp,
+                    ..RenderParams::default()
+                },
+            );
+            let t = Instant::now();
+            let img = ctx.render(&cam);
+            let s = t.elapsed().as_secs_f64();
+            let rel =
+                crate::pipeline::render::image::relative_rmse(&img, &r.image).unwrap_or(f64::NAN);
+            run.new_view.push((spp, s, rel));
+        }
+    }
     if let (Some(p), Some(img)) = (&render.png, last) {
         let bytes = img
             .to_png(img.auto_exposure())
@@ -397,6 +502,10 @@ pub struct SceneReport {
     pub render_ms_512_1spp: f64,
     /// 512 x 512 at 16 spp, ms (`null` when skipped).
     pub render_ms_512_16spp: Option<f64>,
+    /// The reference the new-view series is scored against (`null`: no series).
+    pub new_view_reference: Option<String>,
+    /// New views: render time and error against an independent reference, per spp.
+    pub new_view: Vec<NewViewPoint>,
     /// Bytes per stored hit record.
     pub bytes_per_hit: f64,
     /// Bytes of the hit files per hit, file headers included.
@@ -443,6 +552,8 @@ pub struct SuiteConfig {
     pub work: PathBuf,
     /// Folder for PNG images of the renders (none when `None`).
     pub images: Option<PathBuf>,
+    /// A reference view to score new-view renders against (the main scene's suite only).
+    pub reference: Option<ReferenceView>,
 }
 
 fn slug(s: &str) -> String {
@@ -479,6 +590,7 @@ pub fn bench_scene(
                 .as_ref()
                 .filter(|_| rep == 0)
                 .map(|d| d.join(format!("{}.png", slug(name)))),
+            reference: cfg.reference.clone(),
         };
         runs.push(run_pipeline(
             scene,
@@ -530,6 +642,14 @@ pub fn bench_scene(
         render_ms_512_16spp: cfg
             .spp16
             .then(|| 1e3 * med(&|r| r.render_16spp_s.unwrap_or(0.0))),
+        new_view_reference: cfg.reference.as_ref().map(|r| r.name.clone()),
+        new_view: (0..last.new_view.len())
+            .map(|i| NewViewPoint {
+                spp: last.new_view[i].0,
+                render_ms: 1e3 * med(&|r| r.new_view.get(i).map_or(0.0, |p| p.1)),
+                relative_rmse: last.new_view[i].2,
+            })
+            .collect(),
         bytes_per_hit: last.record_bytes as f64,
         hit_file_bytes_per_hit: last.hit_bytes as f64 / last.hits.max(1) as f64,
         hit_bytes: last.hit_bytes,
@@ -607,6 +727,7 @@ pub fn scale_series(
             camera: camera.clone(),
             spp16: false,
             png: None,
+            reference: None,
         };
         let runs = (0..cfg.repetitions.max(1))
             .map(|_| run_pipeline(scene, &cfg.params, *photons, &plan, &cfg.work))
@@ -755,6 +876,23 @@ pub fn table(r: &SceneReport) -> String {
                     .map_or("skipped".to_string(), |x| format!("{x:.1} ms")),
                 r.phase_s.load
             ),
+        ),
+        (
+            "new view vs reference".into(),
+            if r.new_view.is_empty() {
+                "no reference".to_string()
+            } else {
+                r.new_view
+                    .iter()
+                    .map(|p| {
+                        format!(
+                            "{} spp {:.1} ms rel RMSE {:.4}",
+                            p.spp, p.render_ms, p.relative_rmse
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            },
         ),
         (
             "storage".into(),
