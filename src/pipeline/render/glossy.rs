@@ -275,13 +275,15 @@ impl LobeWindow {
 }
 
 /// The glossy part by tracing lobe samples into the stored solution (module comment):
-/// `glossy_trace_samples` stratified samples at depth 0, one deeper.
+/// `lobe` stratified samples at depth 0 (`glossy_trace_samples` for a pixel's first
+/// samples), one deeper.
 pub(super) fn traced<F: IrradianceField>(
     ctx: &RenderContext<'_, F>,
     h: &SurfaceHit,
     m: &Material,
     wo: DVec3,
     depth: u32,
+    lobe: u32,
     rng: &mut Rng,
 ) -> DVec3 {
     let Some(ward) = Ward::of_material(m) else {
@@ -296,11 +298,7 @@ pub(super) fn traced<F: IrradianceField>(
     let n = if h.front { n } else { -n };
     let frame = Frame { s: t, t: b, n };
     let wo_l = frame.to_local(wo);
-    let count = if depth == 0 {
-        ctx.params.glossy_trace_samples.max(1) as usize
-    } else {
-        1
-    };
+    let count = if depth == 0 { lobe.max(1) as usize } else { 1 };
     let us = if count == 1 {
         vec![rng.next_2d_f64()]
     } else {

@@ -109,6 +109,9 @@ pub struct RenderContext<'a, F: IrradianceField> {
     pub field: &'a F,
     /// Per material: its scattering model (for glossy sampling and the one-sided test).
     pub bsdfs: Vec<Bsdf>,
+    /// Per material: whether it shows other surfaces sharply (an ideal mirror, or specular
+    /// transmission), so that an edge may run across it.
+    pub specular: Vec<bool>,
     /// Parameters.
     pub params: RenderParams,
 }
@@ -126,6 +129,15 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             accel,
             field,
             bsdfs: scene.materials.iter().map(Bsdf::new).collect(),
+            specular: scene
+                .materials
+                .iter()
+                .map(|m| {
+                    m.ts.max_element() > 0.0
+                        || (m.rs.max_element() > 0.0
+                            && crate::material::Ward::of_material(m).is_none())
+                })
+                .collect(),
             params,
         }
     }
@@ -194,11 +206,32 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         count: usize,
         rng: &mut Rng,
     ) -> PixelEstimate {
+        // Lobe samples per camera sample of a traced glossy side: glossy_trace_samples at
+        // `spp` camera samples, fewer (at least one) at more, so that a resampled pixel keeps
+        // about the same number of lobe rays per camera sample as the whole pixel had: a
+        // pixel resampled at 256 samples with 8 lobe rays each made the LBL office's
+        // second pass four times as costly as the first.
+        let p = &self.params;
+        let lobe = (p.glossy_trace_samples as usize * p.spp.max(1) as usize / count.max(1))
+            .clamp(1, p.glossy_trace_samples.max(1) as usize) as u32;
         let mut sum = DVec3::ZERO;
         let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+        let mut seen = Seen::Nothing;
         for offset in multi_jitter(count, rng) {
             let (o, d) = camera.ray(DVec2::new(x as f64, y as f64) + offset);
-            let l = self.radiance(o, d, 0, rng);
+            let (l, first) = match self.first_visible(o, d) {
+                Some(h) => {
+                    let m = self.scene.surfaces[h.surface as usize].material as usize;
+                    let seen = if self.specular[m] {
+                        Seen::Mixed
+                    } else {
+                        Seen::Surface(h.surface)
+                    };
+                    (self.shade(&h, d, 0, lobe, rng), seen)
+                }
+                None => (DVec3::ZERO, Seen::Surface(u32::MAX)),
+            };
+            seen = seen.and(first);
             let v = l.max_element();
             lo = lo.min(v);
             hi = hi.max(v);
@@ -208,6 +241,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             mean: sum / count.max(1) as f64,
             lo: lo as f32,
             hi: hi as f32,
+            seen,
         }
     }
 
@@ -235,7 +269,11 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             (0.999, 0.999),
         ] {
             let (o, d) = camera.ray(DVec2::new(x as f64 + cx, y as f64 + cy));
-            let v = self.radiance(o, d, 0, rng).max_element();
+            // One lobe sample: the corner only has to tell the sides of an edge apart.
+            let v = match self.first_visible(o, d) {
+                Some(h) => self.shade(&h, d, 0, 1, rng).max_element(),
+                None => 0.0,
+            };
             lo = lo.min(v);
             hi = hi.max(v);
         }
@@ -245,24 +283,32 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
 
     /// Radiance arriving at `o` from direction `-d` (the ray `o + t d`).
     pub fn radiance(&self, o: DVec3, d: DVec3, depth: u32, rng: &mut Rng) -> DVec3 {
-        let mut o = o;
-        // One-sided backs are skipped (bounded, against loops in coincident geometry).
-        for _ in 0..64 {
-            let Some(h) = self.accel.closest_hit(self.scene, o, d, 0.0, f64::INFINITY) else {
-                return DVec3::ZERO;
-            };
-            let m = self.scene.surfaces[h.surface as usize].material as usize;
-            if !self.bsdfs[m].exists_from(h.front) {
-                o = self.accel.offset_from(&h, d);
-                continue;
-            }
-            return self.shade(&h, d, depth, rng);
+        match self.first_visible(o, d) {
+            Some(h) => self.shade(&h, d, depth, self.params.glossy_trace_samples, rng),
+            None => DVec3::ZERO,
         }
-        DVec3::ZERO
     }
 
-    /// Outgoing radiance toward `-d` at hit `h`.
-    fn shade(&self, h: &SurfaceHit, d: DVec3, depth: u32, rng: &mut Rng) -> DVec3 {
+    /// The first surface the ray `o + t d` sees: the closest hit, one-sided backs skipped
+    /// (bounded, against loops in coincident geometry).
+    fn first_visible(&self, o: DVec3, d: DVec3) -> Option<SurfaceHit> {
+        let mut o = o;
+        for _ in 0..64 {
+            let h = self
+                .accel
+                .closest_hit(self.scene, o, d, 0.0, f64::INFINITY)?;
+            let m = self.scene.surfaces[h.surface as usize].material as usize;
+            if self.bsdfs[m].exists_from(h.front) {
+                return Some(h);
+            }
+            o = self.accel.offset_from(&h, d);
+        }
+        None
+    }
+
+    /// Outgoing radiance toward `-d` at hit `h`; a glossy side without directional
+    /// irradiance traces `lobe` samples of its lobe at depth 0 (one deeper).
+    fn shade(&self, h: &SurfaceHit, d: DVec3, depth: u32, lobe: u32, rng: &mut Rng) -> DVec3 {
         let s = h.surface as usize;
         let m = &self.scene.materials[self.scene.surfaces[s].material as usize];
         let mut l = DVec3::ZERO;
@@ -310,7 +356,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                     self.params.min_lobe_samples,
                 );
             } else {
-                l += glossy::traced(self, h, m, wo, depth, rng);
+                l += glossy::traced(self, h, m, wo, depth, lobe, rng);
             }
         }
         // Specular transmission.
@@ -346,6 +392,8 @@ struct PixelEstimate {
     mean: DVec3,
     lo: f32,
     hi: f32,
+    /// What the pixel's samples saw first.
+    seen: Seen,
 }
 
 impl Default for PixelEstimate {
@@ -354,6 +402,32 @@ impl Default for PixelEstimate {
             mean: DVec3::ZERO,
             lo: f32::INFINITY,
             hi: 0.0,
+            seen: Seen::Nothing,
+        }
+    }
+}
+
+/// What a pixel's samples saw first, for the edge test: an edge can only cross a pixel
+/// where the first surface changes, or where a mirror or glass shows other surfaces.
+/// Noise within one surface (a glossy lobe traced at a few samples) is no edge, and more
+/// samples there would cost much and change little.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Seen {
+    /// No sample yet.
+    Nothing,
+    /// Every sample saw this surface first (`u32::MAX`: the background).
+    Surface(u32),
+    /// Samples saw different surfaces, or a mirror or glass (which may show several).
+    Mixed,
+}
+
+impl Seen {
+    /// What two sets of samples saw together.
+    fn and(self, other: Seen) -> Seen {
+        match (self, other) {
+            (Seen::Nothing, o) | (o, Seen::Nothing) => o,
+            (Seen::Surface(a), Seen::Surface(b)) if a == b => Seen::Surface(a),
+            _ => Seen::Mixed,
         }
     }
 }
@@ -382,6 +456,11 @@ struct NearEdge {
 ///   that is more than `spp`. This takes the aliasing of geometric edges out: the Cornell
 ///   box at 1 sample per pixel went from 0.056 to 0.032.
 ///
+/// Both need the pixel and its neighbours to have seen more than one surface first, or a
+/// mirror or glass ([`Seen`]): within one surface the irradiance is interpolated in a
+/// mesh and smooth at the scale of a pixel, and contrast there is noise (a glossy lobe
+/// traced at a few samples), which made the LBL office's 1 spp render 6 times slower.
+///
 /// Comparisons are written so that a NaN sample never triggers anything (they are false
 /// for NaN); a zero smallest sample is handled by the multiplications (no division).
 fn resampling(
@@ -398,12 +477,18 @@ fn resampling(
     }
     let h = first.len() / w.max(1);
     let (mut lo, mut hi) = (f32::INFINITY, 0.0f32);
+    let mut seen = Seen::Nothing;
     for yy in y.saturating_sub(1)..(y + 2).min(h) {
         for xx in x.saturating_sub(1)..(x + 2).min(w) {
             let e = &first[yy * w + xx];
             lo = lo.min(e.lo);
             hi = hi.max(e.hi);
+            seen = seen.and(e.seen);
         }
+    }
+    // One surface seen everywhere, and no mirror or glass: no edge can cross the pixel.
+    if matches!(seen, Seen::Surface(_)) {
+        return None;
     }
     let (lo, hi) = (f64::from(lo), f64::from(hi));
     if hi > p.adaptive_min_radiance && hi > p.adaptive_contrast * lo {
@@ -482,15 +567,28 @@ pub fn multi_jitter(count: usize, rng: &mut Rng) -> Vec<DVec2> {
 mod tests {
     use super::*;
 
+    fn px(v: f64, surface: u32) -> PixelEstimate {
+        PixelEstimate {
+            mean: DVec3::splat(v),
+            lo: v as f32,
+            hi: v as f32,
+            seen: Seen::Surface(surface),
+        }
+    }
+
     fn flat(w: usize, h: usize, v: f64) -> Vec<PixelEstimate> {
-        vec![
-            PixelEstimate {
-                mean: DVec3::splat(v),
-                lo: v as f32,
-                hi: v as f32,
-            };
-            w * h
-        ]
+        vec![px(v, 0); w * h]
+    }
+
+    #[test]
+    fn seen_combines_to_one_surface_or_mixed() {
+        let a = Seen::Surface(3);
+        assert_eq!(Seen::Nothing.and(a), a);
+        assert_eq!(a.and(Seen::Nothing), a);
+        assert_eq!(a.and(a), a);
+        assert_eq!(a.and(Seen::Surface(4)), Seen::Mixed);
+        assert_eq!(Seen::Mixed.and(a), Seen::Mixed);
+        assert_eq!(a.and(Seen::Mixed), Seen::Mixed);
     }
 
     #[test]
@@ -520,11 +618,7 @@ mod tests {
         // One bright pixel (an emitter's edge): it and its eight neighbours are near the
         // edge, to get 256 samples; a pixel two away is not.
         let mut img = flat(w, h, 0.5);
-        img[w + 1] = PixelEstimate {
-            mean: DVec3::splat(16.0),
-            lo: 16.0,
-            hi: 16.0,
-        };
+        img[w + 1] = px(16.0, 1);
         assert_eq!(resampling(&img, w, 0, 0, &p, 1.0), bright(256));
         assert_eq!(resampling(&img, w, 2, 2, &p, 1.0), bright(256));
         assert_eq!(resampling(&img, w, 3, 2, &p, 1.0), None);
@@ -537,20 +631,25 @@ mod tests {
         // A dim geometric edge (contrast 4, above the floor): 16 samples at 1 spp, none
         // at 16 spp or more; below the floor, nothing.
         let mut img = flat(w, h, 0.1);
-        img[2] = PixelEstimate {
-            mean: DVec3::splat(0.4),
-            lo: 0.4,
-            hi: 0.4,
-        };
+        img[2] = px(0.4, 2);
         assert_eq!(resampling(&img, w, 1, 1, &p, 0.2), dim);
         assert_eq!(resampling(&img, w, 1, 1, &p32, 0.2), None);
         assert_eq!(resampling(&img, w, 1, 1, &p, 10.0), None);
         // A zero neighbour (black background) is an infinite contrast, not a division.
-        img[3] = PixelEstimate::default();
-        img[3].lo = 0.0;
+        img[3] = px(0.0, u32::MAX);
         assert_eq!(resampling(&img, w, 3, 1, &p, 0.2), dim);
+        // Contrast within one surface (noise of a traced glossy lobe) is no edge, bright
+        // or not; on a mirror it may be one.
+        let mut img = flat(w, h, 0.1);
+        img[6] = px(16.0, 0);
+        img[7] = px(0.4, 0);
+        assert_eq!(resampling(&img, w, 1, 1, &p, 0.1), None);
+        assert_eq!(resampling(&img, w, 2, 2, &p, 0.1), None);
+        img[12].seen = Seen::Mixed;
+        assert_eq!(resampling(&img, w, 2, 2, &p, 0.1), bright(256));
         // NaN samples trigger nothing.
         let mut img = flat(w, h, 0.1);
+        img[6] = px(0.1, 1);
         img[6].lo = f32::NAN;
         img[6].hi = f32::NAN;
         assert_eq!(resampling(&img, w, 1, 1, &p, 0.1), None);
@@ -560,7 +659,7 @@ mod tests {
             ..p.clone()
         };
         let mut img = flat(w, h, 0.5);
-        img[0].hi = 100.0;
+        img[0] = px(100.0, 1);
         assert_eq!(resampling(&img, w, 1, 1, &off, 0.5), None);
     }
 
