@@ -371,6 +371,51 @@ fn bright_errors(shape: &Shape, g: &Grid, truth: impl Fn(DVec3) -> f64) -> (f64,
 }
 
 #[test]
+#[ignore = "measurement: the small lamp's error per region against the photon count"]
+fn measure_lamp_photons() {
+    // The configuration of small_square_lamp_over_a_plane_matches_lamberts_formula, where
+    // E at the plane's corners is 1% of the peak: how the error of each region falls with
+    // the photon count, with C1 fixed (formula 6) and growing (the default).
+    let (scene, truth) = lamp_over_plane(0.1, 0.5, 1.0);
+    let s = &scene.surfaces[0].shape;
+    println!(
+        "photons       C1  rms corner  rms edge  rms inner  bias corner  bias edge  bright rms"
+    );
+    for (photons, growth) in [
+        (1_000_000u64, false),
+        (4_000_000, false),
+        (16_000_000, false),
+        (4_000_000, true),
+        (16_000_000, true),
+    ] {
+        let (hits, ppp) = trace(&scene, photons, 6);
+        // C1 fixed (formula 6), or growing beyond 1e6 hits (the default).
+        let p = ReconstructParams {
+            c1_growth_hits: if growth { 1e6 } else { f64::INFINITY },
+            ..ReconstructParams::default()
+        };
+        let c1 = if growth {
+            p.c1 * (hits[&0].len() as f64 / 1e6).max(1.0).cbrt()
+        } else {
+            p.c1
+        };
+        let r = reconstruct_irradiance(s, &hits[&0], true, &ppp, &p);
+        let g = grid_of(&r);
+        let e = Errors::of(s, g, r.h, &truth);
+        let (bright, _) = bright_errors(s, g, &truth);
+        println!(
+            "{photons:>9} {c1:>6.1} {} {} {} {} {} {}",
+            pct(e.rms[0]),
+            pct(e.rms[1]),
+            pct(e.rms[2]),
+            pct(e.bias[0]),
+            pct(e.bias[1]),
+            pct(bright)
+        );
+    }
+}
+
+#[test]
 #[ignore = "measurement: prints the border-correction table"]
 fn measure_border() {
     // Uniform E = 1 on the unit square from synthetic hits (4 seeds), and the traced point
@@ -640,6 +685,38 @@ fn uniformly_lit_square_is_flat_up_to_its_edges_and_corners() {
         println!("{what}: {e:?}");
         assert_regions(&e, rms, 0.02, what);
     }
+}
+
+#[test]
+fn noise_falls_with_more_hits_only_because_c1_grows() {
+    // Synthetic E = 1 on the unit square. With C1 fixed (formula 6) a kernel holds about
+    // pi C1^2 hits whatever their number, so 8 times the hits leave the relative noise where
+    // it was; the default's growth of C1 beyond 1e6 hits (8^(1/3) = 2 here) halves it.
+    let shape = unit_square_shape();
+    let fixed = ReconstructParams {
+        c1_growth_hits: f64::INFINITY,
+        ..ReconstructParams::default()
+    };
+    let inner = |n: usize, p: &ReconstructParams| {
+        // Power 1/n per hit on 1 m^2: E = 1.
+        let ppp = [DVec3::splat(1.0 / n as f64)];
+        let r = reconstruct_irradiance(&shape, &uniform_hits(n, 21), true, &ppp, p);
+        Errors::of(&shape, grid_of(&r), r.h, |_| 1.0).rms[2]
+    };
+    let one = inner(1_000_000, &ReconstructParams::default());
+    let eight_fixed = inner(8_000_000, &fixed);
+    let eight = inner(8_000_000, &ReconstructParams::default());
+    println!(
+        "interior rms: 1e6 {}, 8e6 fixed {}, 8e6 grown {}",
+        pct(one),
+        pct(eight_fixed),
+        pct(eight)
+    );
+    assert!(
+        (eight_fixed / one - 1.0).abs() < 0.25,
+        "{eight_fixed} vs {one}"
+    );
+    assert!(eight < 0.6 * one, "{eight} vs {one}");
 }
 
 #[test]

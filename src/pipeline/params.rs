@@ -222,6 +222,17 @@ pub struct ReconstructParams {
     /// Default 0.5 (not measured): a kernel never spans more than the surface's width, so a
     /// small surface with few hits keeps a variation across it instead of one blurred level.
     pub max_h_fraction: f64,
+    /// Hits on a side beyond which C1 grows as `(n / c1_growth_hits)^(1/3)`, so that h
+    /// falls as `n^(-1/6)` (the MSE-optimal rate of a second-order kernel in two
+    /// dimensions) instead of formula 6's `n^(-1/2)`. With C1 fixed, a kernel holds about
+    /// `pi C1^2` hits whatever n is, so the relative noise never falls however many photons
+    /// a refinement adds; only the bias does. Measured on a small lamp over a plane
+    /// (`measure_lamp_photons`): RMS error at the plane's corners 11.3%, 10.0%, 12.0% at
+    /// 1e6, 4e6, 1.6e7 photons with C1 fixed; 11.3%, 5.6%, 4.3% with the growth (edges
+    /// 6.9%, 7.7%, 7.6% against 6.9%, 4.5%, 2.7%; interior 1.6%, 2.3%, 2.7% against 1.6%,
+    /// 1.1%, 0.64%). Default 1e6 (not tuned: sides below
+    /// it keep formula 6 exactly, as every default above was measured there).
+    pub c1_growth_hits: f64,
     /// Fewest hits on the side for a grid; below it [`crate::pipeline::reconstruct`]
     /// returns no grid and a note (and the mean irradiance). Default 100: the mean of 100
     /// hits is already 10% noisy, so any spatial variation would be noise.
@@ -299,6 +310,7 @@ impl Default for ReconstructParams {
             border: crate::pipeline::reconstruct::border::BorderCorrection::LocalLinear,
             border_variance_cap: 2.0,
             max_h_fraction: 0.5,
+            c1_growth_hits: 1e6,
             min_hits: 100,
             max_grid_points: 1 << 18,
             min_grid_points: 3,

@@ -1,6 +1,7 @@
 //! Kernel width and grid size of one surface (PAPER-NOTES.md formula 6).
 //!
-//! `h = C1 sqrt(A / n)`, capped at [`ReconstructParams::max_h_fraction`] of the surface's
+//! `h = C1 sqrt(A / n)` (C1 growing as `(n / c1_growth_hits)^(1/3)` beyond
+//! [`ReconstructParams::c1_growth_hits`] hits), capped at [`ReconstructParams::max_h_fraction`] of the surface's
 //! size (and at a quarter of a periodic chart's period, so that the nearest image of a hit
 //! is the only one within reach); `d = h C2 / C1` (formula 6's `C2 sqrt(A / n)` when h is
 //! not capped). The grid covers the chart rectangle with `ceil(extent / d) + 1` points per
@@ -56,7 +57,15 @@ pub fn plan_grid(
         return Err(format!("chart rectangle {bounds:?} is empty or not finite"));
     }
     let base = (area / hits as f64).sqrt();
-    let mut h = params.c1 * base;
+    // C1's growth beyond c1_growth_hits hits (see the parameter). Guard: the ratio is at
+    // least 1 and finite for a positive finite threshold; otherwise no growth.
+    let growth = if params.c1_growth_hits.is_finite() && params.c1_growth_hits > 0.0 {
+        (hits as f64 / params.c1_growth_hits).max(1.0).cbrt()
+    } else {
+        1.0
+    };
+    let c1 = params.c1 * growth;
+    let mut h = c1 * base;
     let mut cap = f64::INFINITY;
     if size.is_finite() && size > 0.0 {
         cap = params.max_h_fraction * size;
@@ -137,6 +146,36 @@ mod tests {
         };
         let g = plan_grid(1e-9, 1000, &sliver, 1e-9, (None, None), &p).unwrap();
         assert_eq!(g.nv, 3);
+    }
+
+    #[test]
+    fn c1_grows_as_the_cube_root_beyond_the_threshold() {
+        let p = ReconstructParams {
+            c1: 20.0,
+            c2: 10.0,
+            c1_growth_hits: 1e6,
+            ..ReconstructParams::default()
+        };
+        let h = |n: usize, p: &ReconstructParams| {
+            plan_grid(1.0, n, &unit(), 1e9, (None, None), p).unwrap().h
+        };
+        // At and below the threshold, formula 6 exactly.
+        assert!((h(1_000_000, &p) - 20.0 * (1e-6f64).sqrt()).abs() < 1e-12);
+        assert!((h(10_000, &p) - 20.0 * (1e-4f64).sqrt()).abs() < 1e-12);
+        // 8 times the hits: C1 doubles, so h falls by 2 / sqrt(8) (as n^(-1/6) overall).
+        let r = h(8_000_000, &p) / h(1_000_000, &p);
+        assert!((r - 2.0 / 8f64.sqrt()).abs() < 1e-12, "{r}");
+        // The grid spacing keeps its ratio to h.
+        let g = plan_grid(1.0, 8_000_000, &unit(), 1e9, (None, None), &p).unwrap();
+        assert!(!g.coarsened && (g.d / g.h - 0.5).abs() < 1e-12);
+        // A zero, negative or non-finite threshold means no growth, never NaN.
+        for t in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let q = ReconstructParams {
+                c1_growth_hits: t,
+                ..p.clone()
+            };
+            assert!((h(8_000_000, &q) - 20.0 * (1.0f64 / 8e6).sqrt()).abs() < 1e-12);
+        }
     }
 
     #[test]
