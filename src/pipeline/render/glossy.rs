@@ -376,6 +376,19 @@ mod tests {
         DirectionalSide::new(hemi, slices)
     }
 
+    /// `side` as seen by a member whose chart is the group's.
+    fn whole_chart(side: &DirectionalSide) -> DirectionalRef<'_> {
+        DirectionalRef {
+            side,
+            map: MemberMap {
+                surface: 0,
+                origin: DVec2::ZERO,
+                x: DVec2::X,
+                y: DVec2::Y,
+            },
+        }
+    }
+
     fn albedo(ward: &Ward, wo: DVec3) -> f64 {
         let (nt, np) = (400, 800);
         let mut s = 0.0;
@@ -398,15 +411,7 @@ mod tests {
     fn uniform_radiance_gives_the_directional_albedo_with_and_without_densification() {
         let hemi = HemisphereGrid::with_spacing(0.06);
         let side = uniform_side(hemi);
-        let dref = DirectionalRef {
-            side: &side,
-            map: MemberMap {
-                surface: 0,
-                origin: DVec2::ZERO,
-                x: DVec2::X,
-                y: DVec2::Y,
-            },
-        };
+        let dref = whole_chart(&side);
         // Uniform L = 1: E = pi.
         let e = DVec3::splat(PI);
         for (alpha, theta_o, min) in [
@@ -448,15 +453,7 @@ mod tests {
             })
             .collect();
         let side = DirectionalSide::new(hemi, slices);
-        let dref = DirectionalRef {
-            side: &side,
-            map: MemberMap {
-                surface: 0,
-                origin: DVec2::ZERO,
-                x: DVec2::X,
-                y: DVec2::Y,
-            },
-        };
+        let dref = whole_chart(&side);
         for (alpha, theta_o, phi_o) in [(0.08, 0.5, 0.3), (0.2, 1.2, 2.0), (0.5, 0.1, 4.0)] {
             let ward = Ward::isotropic(alpha).unwrap();
             let wo = dir(theta_o, phi_o);
@@ -488,15 +485,7 @@ mod tests {
     fn zero_irradiance_and_empty_slices_give_zero() {
         let hemi = HemisphereGrid::with_spacing(0.3);
         let side = DirectionalSide::new(hemi, vec![]);
-        let dref = DirectionalRef {
-            side: &side,
-            map: MemberMap {
-                surface: 0,
-                origin: DVec2::ZERO,
-                x: DVec2::X,
-                y: DVec2::Y,
-            },
-        };
+        let dref = whole_chart(&side);
         let ward = Ward::isotropic(0.01).unwrap();
         for e in [DVec3::ZERO, DVec3::ONE, DVec3::splat(f64::NAN)] {
             let v = from_directional(&dref, DVec2::ZERO, DVec3::Z, e, &ward, DVec3::ONE, 100);

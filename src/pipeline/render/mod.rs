@@ -145,7 +145,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     /// Renders the image seen by `camera`, in two passes. The first estimates every pixel
     /// from `spp` samples and keeps its largest and smallest sample. The second resamples
     /// every pixel near an edge, the more where the edge is that of something bright (see
-    /// [`resampling_count`]).
+    /// [`resampling`]).
     pub fn render(&self, camera: &PinholeCamera) -> Image {
         let w = camera.width() as usize;
         let p = &self.params;

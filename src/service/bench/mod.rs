@@ -376,18 +376,7 @@ pub fn run_pipeline(
         if spp == 16 && !render.spp16 {
             continue;
         }
-        let ctx = RenderContext::new(
-            &sol.scene,
-            &accel,
-            &sol,
-            RenderParams {
-                spp,
-                ..RenderParams::default()
-            },
-        );
-        let t = Instant::now();
-        let img = ctx.render(&cam);
-        let s = t.elapsed().as_secs_f64();
+        let (img, s) = timed_render(&sol, &accel, &cam, spp);
         if spp == 1 {
             run.render_1spp_s = s;
         } else {
@@ -399,18 +388,7 @@ pub fn run_pipeline(
     if let Some(r) = &render.reference {
         let cam = PinholeCamera::new(&r.camera).map_err(BenchError::Invalid)?;
         for spp in NEW_VIEW_SPP {
-            let ctx = RenderContext::new(
-                &sol.scene,
-                &accel,
-                &sol,
-                RenderParams {
-                    spp,
-                    ..RenderParams::default()
-                },
-            );
-            let t = Instant::now();
-            let img = ctx.render(&cam);
-            let s = t.elapsed().as_secs_f64();
+            let (img, s) = timed_render(&sol, &accel, &cam, spp);
             let rel =
                 crate::pipeline::render::image::relative_rmse(&img, &r.image).unwrap_or(f64::NAN);
             run.new_view.push((spp, s, rel));
@@ -424,6 +402,24 @@ pub fn run_pipeline(
             .map_err(|e| BenchError::Invalid(format!("writing {}: {e}", p.display())))?;
     }
     Ok(run)
+}
+
+/// Renders `cam` from the loaded solution at `spp` with the default parameters: the
+/// image and the render's wall seconds.
+fn timed_render(
+    sol: &Solution,
+    accel: &SceneAccel,
+    cam: &PinholeCamera,
+    spp: u32,
+) -> (crate::pipeline::render::Image, f64) {
+    let params = RenderParams {
+        spp,
+        ..RenderParams::default()
+    };
+    let ctx = RenderContext::new(&sol.scene, accel, sol, params);
+    let t = Instant::now();
+    let img = ctx.render(cam);
+    (img, t.elapsed().as_secs_f64())
 }
 
 /// Peak resident memory of the phases, bytes, and how it was measured.
