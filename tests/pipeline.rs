@@ -98,18 +98,20 @@ fn cornell_box_matches_the_independent_reference() {
             r[c]
         );
     }
-    // The bound of ../shared/refs/README.md is 0.05 and its aim 0.03. Measured 0.0279 (it was
-    // 0.0474 while the pixels along the light's edge kept 16 samples: one pixel at the
-    // light's corner, whose 16 samples all hit the light, held 75% of the squared error).
+    // The bound of ../shared/refs/README.md is 0.05 and its aim 0.03. Measured 0.0246 with
+    // the adaptive kernel width (0.0279 with formula 6's single width; it was 0.0474 while
+    // the pixels along the light's edge kept 16 samples: one pixel at the light's corner,
+    // whose 16 samples all hit the light, held 75% of the squared error).
     assert!(rel <= 0.03, "relative RMSE {rel} exceeds the aim of 0.03");
 
     // One sample per pixel, as the viewer asks while the camera moves: the second pass
-    // resamples only the pixels along edges. Measured 0.0320 (1.12 when no pixel was
-    // resampled at 1 spp, 0.114 with the light's edges alone resampled at 16 samples).
+    // resamples only the pixels along edges. Measured 0.0292 (0.0320 with the single width;
+    // 1.12 when no pixel was resampled at 1 spp, 0.114 with the light's edges alone
+    // resampled at 16 samples).
     let one = render(&dir, &cornell_camera(), 1);
     let rel1 = relative_rmse(&one, &reference).unwrap();
     eprintln!("cornell_cam1 at 1e6 photons, 1 spp: relative RMSE {rel1:.4}");
-    assert!(rel1 <= 0.04, "1 spp: relative RMSE {rel1} above 0.04");
+    assert!(rel1 <= 0.035, "1 spp: relative RMSE {rel1} above 0.035");
     // Without the second pass the same image is far off: the test measures the pass.
     let dir_params = RenderParams {
         spp: 1,

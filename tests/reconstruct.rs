@@ -416,6 +416,67 @@ fn measure_lamp_photons() {
 }
 
 #[test]
+#[ignore = "measurement: the adaptive kernel width against formula 6's single h"]
+fn measure_adaptive() {
+    // The lamp (E at the corners 1% of the peak), the point light (1/27), the flat spot, all
+    // at 1e6 photons: RMS per region, the bright region's RMS and bias.
+    let (lamp, lamp_truth) = lamp_over_plane(0.1, 0.5, 1.0);
+    let (point, point_truth) = point_over_plane(1.0, 2.0);
+    let (spot, spot_truth) = spot_over_square();
+    type Truth<'a> = &'a dyn Fn(DVec3) -> f64;
+    let cases: [(&str, &Scene, Truth<'_>, u64); 3] = [
+        ("lamp", &lamp, &lamp_truth, 6),
+        ("point", &point, &point_truth, 4),
+        ("spot", &spot, &spot_truth, 2),
+    ];
+    let single = |c1: f64| ReconstructParams {
+        c1,
+        c2: c1 / 3.0,
+        adaptive_scales: 1,
+        ..ReconstructParams::default()
+    };
+    let settings = [
+        ("one width, C1 = 28", single(28.0)),
+        ("one width, C1 = 10", single(10.0)),
+        ("default", ReconstructParams::default()),
+        (
+            "4 scales",
+            ReconstructParams {
+                adaptive_scales: 4,
+                ..ReconstructParams::default()
+            },
+        ),
+    ];
+    for (name, scene, truth, seed) in cases {
+        let (hits, ppp) = trace(scene, 1_000_000, seed);
+        let s = &scene.surfaces[0].shape;
+        println!(
+            "{name}: setting  rms corner  edge  inner  all  bright rms  bright bias  mean scale"
+        );
+        for (label, p) in &settings {
+            let t = std::time::Instant::now();
+            let r = reconstruct_irradiance(s, &hits[&0], true, &ppp, p);
+            let secs = t.elapsed().as_secs_f64();
+            let g = grid_of(&r);
+            let e = Errors::of(s, g, r.h, truth);
+            let (bright, bias) = bright_errors(s, g, truth);
+            println!(
+                "{name}: {label:<20} {} {} {} {} {} {} {:.2} {secs:.2}s bias c/e {} {}",
+                pct(e.rms[0]),
+                pct(e.rms[1]),
+                pct(e.rms[2]),
+                pct(e.all_rms()),
+                pct(bright),
+                pct(bias),
+                r.adaptive.map_or(0.0, |a| a.mean_scale),
+                pct(e.bias[0]),
+                pct(e.bias[1])
+            );
+        }
+    }
+}
+
+#[test]
 #[ignore = "measurement: prints the border-correction table"]
 fn measure_border() {
     // Uniform E = 1 on the unit square from synthetic hits (4 seeds), and the traced point
@@ -639,8 +700,15 @@ fn uniformly_lit_square_is_flat_up_to_its_edges_and_corners() {
     let r = reconstruct_irradiance(&shape, &hits, true, &ppp, &p);
     let g = grid_of(&r);
     let e = Errors::of(&shape, g, r.h, |_| 1.0);
-    println!("synthetic, defaults: {e:?}");
-    assert_regions(&e, [0.05, 0.04, 0.03], 0.02, "synthetic uniform, defaults");
+    println!("synthetic, defaults, bands of h: {e:?}");
+    // The defaults' h is the narrowest of the adaptive ladder (C1 = 10): the bands within
+    // h of a corner hold 16 points. Held to the bands of C1 = 28 (formula 6's single width
+    // before E's became adaptive, 2.8 h), as then. The corners' mean error is noise: over
+    // seeds 11..16 it was +2.2%, -0.6%, +1.2%, +1.4%, -1.0%, 0.0% (rms 3.1% to 3.9%), so
+    // the mean level is held to 3% (2.5 sd).
+    let e = Errors::of(&shape, g, 2.8 * r.h, |_| 1.0);
+    println!("synthetic, defaults, bands of 2.8 h: {e:?}");
+    assert_regions(&e, [0.05, 0.04, 0.03], 0.03, "synthetic uniform, defaults");
     assert!(
         g.values
             .iter()
@@ -717,6 +785,61 @@ fn noise_falls_with_more_hits_only_because_c1_grows() {
         "{eight_fixed} vs {one}"
     );
     assert!(eight < 0.6 * one, "{eight} vs {one}");
+}
+
+#[test]
+fn a_shadow_edge_stays_sharp_where_the_flat_parts_get_the_wide_kernel() {
+    // Synthetic E = 1 for x < 0.5 and 0.2 beyond (a shadow edge) on the unit square. The
+    // adaptive width should average the flat parts like the widest kernel and keep the
+    // edge like the narrowest. Measured (flat RMS, edge band mean error): C1 = 10 8.7%,
+    // 14.4%; C1 = 40 2.2%, 38.8%; adaptive 2.4%, 17.7%.
+    let shape = unit_square_shape();
+    let mut keep = photonstore::geom::rng::Rng::new(5, 1, 0);
+    let hits: Vec<Hit> = uniform_hits(1_000_000, 31)
+        .into_iter()
+        .filter(|h| h.uv.x < 0.5 || keep.next_f64() < 0.2)
+        .collect();
+    let ppp = [DVec3::splat(1e-6)];
+    let truth = |x: f64| if x < 0.5 { 1.0 } else { 0.2 };
+    let single = |c1: f64| ReconstructParams {
+        c1,
+        c2: c1 / 2.0,
+        adaptive_scales: 1,
+        ..ReconstructParams::default()
+    };
+    // (flat parts' RMS relative error, the edge band's mean absolute relative error)
+    let measure = |p: &ReconstructParams| {
+        let r = reconstruct_irradiance(&shape, &hits, true, &ppp, p);
+        let g = grid_of(&r);
+        let (mut flat, mut nf, mut band, mut nb) = (0.0, 0, 0.0, 0);
+        for j in 0..g.nv {
+            for i in 0..g.nu {
+                let uv = g.point(i, j);
+                let rel = g.at(i, j).x / truth(uv.x) - 1.0;
+                let inner_y = (0.1..0.9).contains(&uv.y);
+                if inner_y && ((0.1..0.35).contains(&uv.x) || (0.65..0.9).contains(&uv.x)) {
+                    flat += rel * rel;
+                    nf += 1;
+                }
+                if inner_y && (uv.x - 0.5).abs() < 0.05 {
+                    band += rel.abs();
+                    nb += 1;
+                }
+            }
+        }
+        ((flat / nf as f64).sqrt(), band / nb as f64)
+    };
+    let narrow = measure(&single(10.0));
+    let wide = measure(&single(40.0));
+    let adaptive = measure(&ReconstructParams::default());
+    println!(
+        "flat rms / edge band error: C1 = 10 {narrow:?}, C1 = 40 {wide:?}, adaptive {adaptive:?}"
+    );
+    assert!(
+        adaptive.0 < 0.5 * narrow.0,
+        "flat: {adaptive:?} vs {narrow:?}"
+    );
+    assert!(adaptive.1 < 0.5 * wide.1, "edge: {adaptive:?} vs {wide:?}");
 }
 
 #[test]

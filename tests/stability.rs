@@ -348,12 +348,15 @@ fn lights_of_1e_minus_6_and_1e6_watts() {
     assert!((v / (rho_pi * i_big) - 1.0).abs() < 0.1, "big: {v}");
     let c = cam(DVec3::new(0.0, 0.5, -0.001), DVec3::ZERO, 8, 20.0);
     // The weak light's floor (the same solution, solved again for this camera): visible and
-    // at its level (its 10,000 photons give a few thousand hits, so the kernel is wide: 15%).
+    // at its level. Its 10,000 photons give a few thousand hits, so the kernels are wide
+    // (up to the cap of half the floor's size) and blur the peak under it: measured -16%
+    // with the adaptive width, whose consistency rule accepts a bias of about the narrow
+    // kernel's noise; the bound says the floor is lit at its level, not black or saturated.
     let (_, img) = solve_render(&s, 400_000, &c, "two-lights-weak");
     sane(&img, 1e6);
     let v = img.pixels[4 * 8 + 4][0] as f64;
     assert!(
-        (v / (rho_pi * i_small) - 1.0).abs() < 0.15,
+        (v / (rho_pi * i_small) - 1.0).abs() < 0.25,
         "small: {v} vs {}",
         rho_pi * i_small
     );

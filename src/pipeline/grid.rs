@@ -57,6 +57,16 @@ impl Grid {
     /// Bilinear interpolation at chart point `uv` (clamped onto the rectangle): the simple
     /// reference the meshed representation is held to.
     pub fn bilinear(&self, uv: DVec2) -> DVec3 {
+        let (k, w) = self.bilinear_weights(uv);
+        (0..4)
+            .map(|c| self.at(k[c] % self.nu, k[c] / self.nu) * w[c])
+            .sum()
+    }
+
+    /// The four point indices (`j * nu + i`) and weights of bilinear interpolation at chart
+    /// point `uv` (clamped onto the rectangle), for interpolating values kept beside the
+    /// grid.
+    pub fn bilinear_weights(&self, uv: DVec2) -> ([usize; 4], [f64; 4]) {
         let s = self.spacing();
         // Guard: a zero-width rectangle has spacing 0; map everything to the first column.
         let fx = if s.x > 0.0 {
@@ -76,9 +86,16 @@ impl Grid {
             (fy as usize).min(self.nv - 2),
         );
         let (tx, ty) = (fx - i as f64, fy - j as f64);
-        let a = self.at(i, j) * (1.0 - tx) + self.at(i + 1, j) * tx;
-        let b = self.at(i, j + 1) * (1.0 - tx) + self.at(i + 1, j + 1) * tx;
-        a * (1.0 - ty) + b * ty
+        let k = j * self.nu + i;
+        (
+            [k, k + 1, k + self.nu, k + self.nu + 1],
+            [
+                (1.0 - tx) * (1.0 - ty),
+                tx * (1.0 - ty),
+                (1.0 - tx) * ty,
+                tx * ty,
+            ],
+        )
     }
 
     /// Largest channel value over the grid (0 for an all-zero grid).

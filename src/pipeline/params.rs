@@ -198,12 +198,16 @@ pub struct ReconstructParams {
     /// C1 of formula 6: kernel width `h = C1 sqrt(A / n)` on a surface (or coplanar group)
     /// of area A with n hits on the side reconstructed. The kernel then holds about
     /// `pi C1^2` hits and the interior relative noise is about `sqrt(R(k)) / C1`
-    /// (0.65 / C1 for Epanechnikov). Default 28, measured (table above; the paper's range is
-    /// 30..50).
+    /// (0.65 / C1 for Epanechnikov). With one width (`adaptive_scales` = 1) 28 is the
+    /// measured best (table above; the paper's range is 30..50). Default 10: the narrowest
+    /// width of the adaptive ladder (10, 20, 40), which uses it only where E has structure
+    /// ([`ADAPTIVE_MEASUREMENTS`]).
     pub c1: f64,
     /// C2 of formula 6: grid spacing `d = C2 sqrt(A / n)`. Applied as `d = h C2 / C1`, so
-    /// that the grid resolves the kernel by the same ratio when h is capped. Default C1/3
-    /// (within the paper's C1/5..C1/2; measured above).
+    /// that the grid resolves the kernel by the same ratio when h is capped. With one
+    /// width, C1/3 was measured best (above); default C1/2 (the paper's ratio) for the
+    /// narrow C1 = 10: `d = 5 sqrt(A / n)`, finer than C1 = 28's 9.3 (h/3 was better by 0.0002
+    /// in the Cornell image for 2.25 times the points, [`ADAPTIVE_MEASUREMENTS`]).
     pub c2: f64,
     /// The kernel k (default Epanechnikov, the paper's; the biweight at C1 = 32 renders the
     /// Cornell box equally, 0.0486).
@@ -233,6 +237,28 @@ pub struct ReconstructParams {
     /// 1.1%, 0.64%). Default 1e6 (not tuned: sides below
     /// it keep formula 6 exactly, as every default above was measured there).
     pub c1_growth_hits: f64,
+    /// Kernel widths per side, combined point by point ([`crate::pipeline::reconstruct`]'s
+    /// `adaptive.rs`): formula 6's h and `adaptive_ratio^k h` for k up to
+    /// `adaptive_scales - 1`. Where a point's estimate at h is noisier than
+    /// `adaptive_target` (dim parts, corners), a wider one is used, unless the wider
+    /// estimate disagrees with the narrower ones (a shadow edge, a peak: the
+    /// intersection-of-confidence-intervals rule, `adaptive_gamma`). 1 turns it off.
+    /// See [`ADAPTIVE_MEASUREMENTS`] for the defaults.
+    pub adaptive_scales: u32,
+    /// Ratio of successive kernel widths (default 2).
+    pub adaptive_ratio: f64,
+    /// Grid spacing of the wider scales as a fraction of their h (default 0.5: a wider
+    /// estimate is smooth, and its grid costs about 13 points per hit instead of 28).
+    pub adaptive_spacing: f64,
+    /// Relative standard deviation a point's estimate should reach: wider kernels are tried
+    /// until one does. Beyond `c1_growth_hits` hits it falls as C1 grows, `(n /
+    /// c1_growth_hits)^(-1/3)`, so that more photons keep lowering the noise. See
+    /// [`ADAPTIVE_MEASUREMENTS`].
+    pub adaptive_target: f64,
+    /// Half-width of each scale's confidence interval, in standard deviations: a scale whose
+    /// interval misses the intersection of the narrower scales' is refused. See
+    /// [`ADAPTIVE_MEASUREMENTS`].
+    pub adaptive_gamma: f64,
     /// Fewest hits on the side for a grid; below it [`crate::pipeline::reconstruct`]
     /// returns no grid and a note (and the mean irradiance). Default 100: the mean of 100
     /// hits is already 10% noisy, so any spatial variation would be noise.
@@ -263,7 +289,11 @@ pub struct ReconstructParams {
     /// C4 of formula 7: hemisphere grid spacing `d = C4 sqrt(2 pi / n)`, radians. See
     /// [`GLOSSY_MEASUREMENTS`] for the default.
     pub c4: f64,
-    /// Spatial spacing of the D lattice as a fraction of E's kernel width h. Default 0.5
+    /// C1 of D's spatial kernel: D uses E's h scaled by `d_spatial_c1 / c1`. Default 28 (the
+    /// single C1 the glossy defaults below were measured with, before E's width became
+    /// adaptive: E's C1 is the narrowest of its ladder).
+    pub d_spatial_c1: f64,
+    /// Spatial spacing of the D lattice as a fraction of D's spatial kernel width. Default 0.5
     /// (the paper's C2 = C1/2): D = L_i / E varies slowly over the surface (paper §2.2).
     pub d_spatial_ratio: f64,
     /// Most points (spatial x hemisphere) of one side's D before meshing; the spatial
@@ -300,18 +330,60 @@ pub struct ReconstructParams {
 /// 0.9956 of the analytic albedo at C3 = 25 (1.0045 at C3 = 50).
 pub const GLOSSY_MEASUREMENTS: &str = "tests/glossy.rs measure_glossy_defaults";
 
+/// How the adaptive-width defaults were chosen, at 1e6 photons. The Cornell box image
+/// (256x256 against `../shared/refs/cornell_cam1.exr`, relative RMSE, trace seeds 1, 2, 3;
+/// a scratch driver of `solve` and `render`), C1 the narrowest width, spacing `d = h / 2`
+/// unless said:
+///
+/// | setting | 16 spp | 1 spp | reconstruct (s, no error estimate) |
+/// |---|---|---|---|
+/// | one width, C1 = 28, d = h/3 (the former default) | 0.0279 / 0.0275 / 0.0275 | 0.0320 / 0.0320 / 0.0315 | 0.54 / 0.68 / 0.56 |
+/// | one width, C1 = 20 | 0.0287 / 0.0283 / 0.0284 | 0.0329 / 0.0329 / 0.0328 | |
+/// | one width, C1 = 10 | 0.0448 / 0.0440 / 0.0445 | 0.0504 / 0.0495 / 0.0500 | |
+/// | C1 = 10, 3 scales, target 0.02, gamma 1.5 (**default**) | 0.0246 / 0.0237 / 0.0236 | 0.0292 / 0.0285 / 0.0283 | 0.82 / 0.80 / 0.90 |
+/// | the same, gamma 2, d = h/3 | 0.0256 / 0.0245 / 0.0245 | 0.0302 / 0.0292 / 0.0290 | |
+/// | the same, 4 scales | 0.0247 / 0.0238 / 0.0237 | 0.0292 / 0.0286 / 0.0284 | 1.12 / 1.08 / 1.11 |
+/// | the same, wider scales at spacing 0.75 h | 0.0253 / 0.0243 / 0.0244 | | |
+///
+/// The ladder keeps the narrow kernel where E has structure (shadows, the corners of the
+/// room) and the wide one where it is flat: better than any single width. The closed-form
+/// scenes of `tests/reconstruct.rs` (`measure_adaptive`; RMS error at corners / edges /
+/// interior / all, the bands within each setting's h of the sides, so the default's bands
+/// are 2.8 times narrower than C1 = 28's):
+///
+/// | scene | one width, C1 = 28 | one width, C1 = 10 | default | 4 scales |
+/// |---|---|---|---|---|
+/// | 0.2 m lamp over 2x2 m (corners at 1% of the peak) | 11.3 / 6.9 / 1.6 / 3.2% | 42.6 / 22.8 / 8.4 / 9.9% | 21.5 / 8.6 / 1.3 / 2.6% | 10.3 / 4.4 / 1.5 / 1.9% |
+/// | point light 1 m over 4x4 m | 2.9 / 2.1 / 0.56 / 1.2% | 12.1 / 5.8 / 1.2 / 2.2% | 1.5 / 1.2 / 0.90 / 0.94% | 3.5 / 3.0 / 1.3 / 1.6% |
+/// | flat spot on 1 m square | 0.55 / 0.50 / 0.08 / 0.22% | 2.8 / 2.2 / 0.52 / 0.75% | 1.1 / 0.59 / 0.07 / 0.18% | 0.45 / 0.27 / 0.07 / 0.10% |
+///
+/// Capping the wider scales' local linear variance as the narrowest's (`border_variance_cap`
+/// 2) left a first-order bias at corners that grows with h: +6.9% at the point light's
+/// corners and +8.1% at the lamp's, against -0.9% and +0.7% uncapped; so the wider scales
+/// are uncapped. Four scales halve the lamp's corner error but double the point light's
+/// (the widest kernel's curvature bias at its corners, -3.4%) and cost 0.3 s more on the
+/// Cornell box for the same image, so the default is three. The corners of the lamp (1% of
+/// its peak, a quarter kernel of hits) stay the worst place: about 20 hits per narrowest
+/// kernel there.
+pub const ADAPTIVE_MEASUREMENTS: &str = "tests/reconstruct.rs measure_adaptive";
+
 impl Default for ReconstructParams {
     /// The measured defaults of the table above.
     fn default() -> Self {
         ReconstructParams {
-            c1: 28.0,
-            c2: 28.0 / 3.0,
+            c1: 10.0,
+            c2: 5.0,
             kernel: crate::pipeline::reconstruct::kernel::KernelKind::Epanechnikov,
             border: crate::pipeline::reconstruct::border::BorderCorrection::LocalLinear,
             border_variance_cap: 2.0,
             max_h_fraction: 0.5,
             c1_growth_hits: 1e6,
             min_hits: 100,
+            adaptive_scales: 3,
+            adaptive_ratio: 2.0,
+            adaptive_spacing: 0.5,
+            adaptive_target: 0.02,
+            adaptive_gamma: 1.5,
             max_grid_points: 1 << 18,
             min_grid_points: 3,
             quadrature: 16,
@@ -320,6 +392,7 @@ impl Default for ReconstructParams {
             directional: true,
             c3: 25.0,
             c4: 12.5,
+            d_spatial_c1: 28.0,
             d_spatial_ratio: 0.5,
             max_directional_points: 1 << 22,
             glossy_trace_alpha: 0.02,
@@ -344,6 +417,21 @@ impl ReconstructParams {
         positive("c1", self.c1)?;
         positive("c2", self.c2)?;
         positive("max_h_fraction", self.max_h_fraction)?;
+        if !(1..=6).contains(&self.adaptive_scales) {
+            return Err(format!(
+                "adaptive_scales = {} must be 1 (off) to 6",
+                self.adaptive_scales
+            ));
+        }
+        if !(self.adaptive_ratio.is_finite() && self.adaptive_ratio > 1.0) {
+            return Err(format!(
+                "adaptive_ratio = {} must be finite and > 1",
+                self.adaptive_ratio
+            ));
+        }
+        positive("adaptive_spacing", self.adaptive_spacing)?;
+        positive("adaptive_target", self.adaptive_target)?;
+        positive("adaptive_gamma", self.adaptive_gamma)?;
         // Finite, so that the parameters round-trip through JSON (use 1e9 for no cap).
         if !self.border_variance_cap.is_finite() || self.border_variance_cap < 1.0 {
             return Err("border_variance_cap must be finite and >= 1 (1e9: no cap)".into());
@@ -363,6 +451,7 @@ impl ReconstructParams {
         positive("c3", self.c3)?;
         positive("c4", self.c4)?;
         positive("d_spatial_ratio", self.d_spatial_ratio)?;
+        positive("d_spatial_c1", self.d_spatial_c1)?;
         if !(self.glossy_trace_ratio.is_finite() && self.glossy_trace_ratio >= 0.0) {
             return Err("glossy_trace_ratio must be finite and >= 0".into());
         }

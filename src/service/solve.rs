@@ -417,7 +417,10 @@ pub fn solve_with(
                     au.min(av)
                 })
                 .reduce(f64::min)?;
-            (r.entry.h > 0.0).then(|| (*g, *front, r.entry.h, alpha, r.ppp.clone()))
+            // D's spatial kernel: `d_spatial_c1` in place of C1 (E's own h is the narrowest
+            // of the adaptive ladder; D = L_i / E needs the wider one it was tuned with).
+            let h = r.entry.h * params.reconstruct.d_spatial_c1 / params.reconstruct.c1;
+            (r.entry.h > 0.0).then(|| (*g, *front, h, alpha, r.ppp.clone()))
         })
         .collect();
     let read_err = std::sync::Mutex::new(None);

@@ -176,7 +176,7 @@ impl Moments {
     /// Variance of the estimate with linear weight `c`, relative units:
     /// `int k^2 (1 - c.delta)^2 / (M0 - c.M1)^2` (infinite when the denominator is not
     /// positive).
-    fn variance(&self, c: DVec2) -> f64 {
+    pub(crate) fn variance(&self, c: DVec2) -> f64 {
         let den = self.m0 - c.dot(self.m1);
         if den.is_nan() || den <= 0.0 {
             return f64::INFINITY;

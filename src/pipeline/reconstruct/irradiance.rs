@@ -99,13 +99,30 @@ pub fn reconstruct_irradiance(
     r
 }
 
-/// The estimator over a prepared domain.
+/// The estimator over a prepared domain: one kernel width (formula 6's), or several
+/// combined point by point where [`ReconstructParams::adaptive_scales`] asks
+/// ([`super::adaptive`]).
 pub(crate) fn reconstruct_domain(
     domain: &Domain,
     samples: Vec<Sample>,
     params: &ReconstructParams,
 ) -> Reconstruction {
-    let n = samples.len();
+    super::adaptive::reconstruct_adaptive(domain, &samples, params)
+}
+
+/// The fixed-width estimate over a prepared domain, with each grid point's variance
+/// factor `V = int k^2 (1 - c.delta)^2 / (M0 - c.M1)^2` (kernel units; the full kernel's
+/// roughness R(k) inside): the estimate's variance is `q E V / h^2` for hits of mean
+/// power-weighted power q. Points off the surface carry their nearest valid point's V. The
+/// factor is empty when there is no grid. `hits` is the number of hits the samples stand
+/// for (more than `samples.len()` where hits were merged per bin): formula 6 counts hits.
+pub(crate) fn estimate_fixed(
+    domain: &Domain,
+    samples: &[Sample],
+    hits: usize,
+    params: &ReconstructParams,
+) -> (Reconstruction, Vec<f64>) {
+    let n = hits;
     let total: DVec3 = samples.iter().map(|s| s.phi).sum();
     // Guard: every domain has positive area (validated shapes); if not, no mean.
     let mean = if domain.area > 0.0 {
@@ -120,20 +137,21 @@ pub(crate) fn reconstruct_domain(
         d: 0.0,
         mean_irradiance: mean,
         note: None,
+        adaptive: None,
     };
     if n < params.min_hits.max(1) {
         out.note = Some(format!(
             "{n} hits, fewer than min_hits = {}: no grid",
             params.min_hits.max(1)
         ));
-        return out;
+        return (out, Vec::new());
     }
     let periods = (domain.period_u, domain.period_v);
     let plan = match plan_grid(domain.area, n, &domain.bounds, domain.size, periods, params) {
         Ok(p) => p,
         Err(e) => {
             out.note = Some(format!("no grid: {e}"));
-            return out;
+            return (out, Vec::new());
         }
     };
     out.h = plan.h;
@@ -149,7 +167,7 @@ pub(crate) fn reconstruct_domain(
     // Guard: every later index computation divides by du and dv.
     if !(lat.du > 0.0 && lat.dv > 0.0) {
         out.note = Some("no grid: the chart rectangle has zero width".into());
-        return out;
+        return (out, Vec::new());
     }
     let (h, kernel, npts) = (plan.h, params.kernel, lat.nu * lat.nv);
     let inside = inside_flags(domain, &lat);
@@ -222,19 +240,22 @@ pub(crate) fn reconstruct_domain(
     }
 
     // The paper's correction scales each hit by its lattice points' ratio.
-    let mut samples = samples;
-    if params.border == BorderCorrection::PaperHitScaling {
-        let f: Vec<f64> = samples
+    let scaled: Vec<Sample>;
+    let samples = if params.border == BorderCorrection::PaperHitScaling {
+        scaled = samples
             .par_iter()
-            .map(|s| paper_factor(domain, &lat, &inside, s.uv, h))
+            .map(|s| Sample {
+                uv: s.uv,
+                phi: s.phi * paper_factor(domain, &lat, &inside, s.uv, h),
+            })
             .collect();
-        for (s, f) in samples.iter_mut().zip(f) {
-            s.phi *= f;
-        }
-    }
+        &scaled[..]
+    } else {
+        samples
+    };
 
     // Splat, band by band: each band owns its rows of both accumulators.
-    let buckets = RowBuckets::new(&samples, &lat, domain.period_v.is_some());
+    let buckets = RowBuckets::new(samples, &lat, domain.period_v.is_some());
     let su_rows: Vec<f64> = (0..lat.nv).map(|j| domain.su(lat.point(0, j).y)).collect();
     let mut acc0 = vec![[0.0f64; 3]; npts];
     let mut acc1 = vec![[0.0f64; 6]; s1_count as usize];
@@ -281,11 +302,13 @@ pub(crate) fn reconstruct_domain(
     // The estimate at every point on the surface.
     let inv_h2 = 1.0 / (h * h);
     let mut values = vec![DVec3::ZERO; npts];
+    let mut variance = vec![DVec3::ZERO; npts];
     let mut valid = vec![false; npts];
     for k in 0..npts {
         let Some((c, denom)) = coef[k] else {
             continue;
         };
+        variance[k] = DVec3::splat(moments[k].unwrap_or(full).variance(c));
         let s0 = DVec3::from_array(acc0[k]);
         let mut e = s0;
         if s1_index[k] != NO_S1 {
@@ -300,15 +323,18 @@ pub(crate) fn reconstruct_domain(
     if domain.period_u.is_some() {
         for j in 0..lat.nv {
             values[j * lat.nu + lat.nu - 1] = values[j * lat.nu];
+            variance[j * lat.nu + lat.nu - 1] = variance[j * lat.nu];
             valid[j * lat.nu + lat.nu - 1] = valid[j * lat.nu];
         }
     }
     if domain.period_v.is_some() {
         for i in 0..lat.nu {
             values[(lat.nv - 1) * lat.nu + i] = values[i];
+            variance[(lat.nv - 1) * lat.nu + i] = variance[i];
             valid[(lat.nv - 1) * lat.nu + i] = valid[i];
         }
     }
+    extrapolate(&mut variance, &valid, lat.nu, lat.nv);
     if !extrapolate(&mut values, &valid, lat.nu, lat.nv) {
         values.fill(mean);
         out.add_note(
@@ -338,7 +364,7 @@ pub(crate) fn reconstruct_domain(
             .collect(),
         inside,
     });
-    out
+    (out, variance.iter().map(|v| v.x).collect())
 }
 
 /// One band's rows: first row, the S0 sums of its points, the S1 sums of those that have
@@ -787,6 +813,7 @@ mod tests {
                     c2: 2.0,
                     kernel,
                     border: BorderCorrection::None,
+                    adaptive_scales: 1,
                     ..ReconstructParams::default()
                 };
                 let r = reconstruct_domain(&domain, samples.clone(), &params);

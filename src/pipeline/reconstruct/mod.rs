@@ -7,6 +7,7 @@
 //! | `bandwidth.rs` | kernel width h and grid spacing d from formula 6, with the caps |
 //! | `domain.rs` | the chart domain: rectangle, periods, metric, the region on the surface |
 //! | `border.rs` | border correction (the paper's, renormalisation, local linear) and extrapolation off the surface |
+//! | `adaptive.rs` | adaptive kernel width: wider kernels where formula 6's h is too noisy, refused across features |
 //! | `irradiance.rs` | the splatting estimator and [`reconstruct_irradiance`] |
 //! | `directional.rs` | the hemisphere grid and the directional irradiance D = L_i / E of glossy sides (formulas 3, 4, 7) |
 //! | `groups.rs` | grouping adjacent coplanar polygons into one chart ([`chart_groups`], [`reconstruct_group`]) |
@@ -14,6 +15,7 @@
 //! Parameters are in [`crate::pipeline::params::ReconstructParams`]; their defaults were
 //! measured with the closed-form scenes of `tests/reconstruct.rs`.
 
+mod adaptive;
 pub mod bandwidth;
 pub mod border;
 pub mod directional;
@@ -24,6 +26,7 @@ pub mod kernel;
 
 use glam::DVec3;
 
+pub use adaptive::AdaptiveSummary;
 pub use border::BorderCorrection;
 pub use groups::{ChartGroup, chart_groups, reconstruct_group};
 pub use irradiance::reconstruct_irradiance;
@@ -48,6 +51,8 @@ pub struct Reconstruction {
     pub mean_irradiance: DVec3,
     /// Why there is no grid, or what was adjusted (h capped, grid coarsened, hits dropped).
     pub note: Option<String>,
+    /// What the adaptive kernel width did (`None`: formula 6's h alone).
+    pub adaptive: Option<AdaptiveSummary>,
 }
 
 impl Reconstruction {
