@@ -322,6 +322,7 @@ fn measure_c1() {
         );
         for c1 in [10.0, 14.0, 20.0, 28.0, 32.0, 40.0, 48.0, 56.0, 80.0] {
             let p = ReconstructParams {
+                adaptive_scales: 1,
                 c1,
                 c2: c1 / 2.0,
                 ..ReconstructParams::default()
@@ -390,8 +391,12 @@ fn measure_lamp_photons() {
     ] {
         let (hits, ppp) = trace(&scene, photons, 6);
         // C1 fixed (formula 6), or growing beyond 1e6 hits (the default).
+        // One kernel width, C1 = 28 (the default before the adaptive width).
         let p = ReconstructParams {
             c1_growth_hits: if growth { 1e6 } else { f64::INFINITY },
+            adaptive_scales: 1,
+            c1: 28.0,
+            c2: 28.0 / 3.0,
             ..ReconstructParams::default()
         };
         let c1 = if growth {
@@ -503,6 +508,7 @@ fn measure_border() {
             let p = ReconstructParams {
                 c1,
                 c2: c1 / 2.0,
+                adaptive_scales: 1,
                 border,
                 border_variance_cap: cap,
                 ..ReconstructParams::default()
@@ -555,6 +561,7 @@ fn measure_c2() {
         let p = ReconstructParams {
             c1: 40.0,
             c2,
+            adaptive_scales: 1,
             ..ReconstructParams::default()
         };
         let r = reconstruct_irradiance(shape, &hits[&0], true, &ppp, &p);
@@ -719,6 +726,7 @@ fn uniformly_lit_square_is_flat_up_to_its_edges_and_corners() {
     let wide = ReconstructParams {
         c1: 40.0,
         c2: 40.0 / 3.0,
+        adaptive_scales: 1,
         ..p.clone()
     };
     let r = reconstruct_irradiance(&shape, &hits, true, &ppp, &wide);
@@ -1518,6 +1526,8 @@ fn measure_cornell_c1() {
         let mut params = SolveParams::default();
         params.reconstruct.c1 = c1;
         params.reconstruct.c2 = c2;
+        // One kernel width (the table of ReconstructParams predates the adaptive width).
+        params.reconstruct.adaptive_scales = 1;
         params.reconstruct.border_variance_cap = cap;
         params.reconstruct.kernel = kernel;
         params.reconstruct.border = border;
