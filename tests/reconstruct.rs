@@ -901,8 +901,11 @@ fn small_square_lamp_over_a_plane_matches_lamberts_formula() {
     );
     let e = Errors::of(s, g, r.h, &truth);
     println!("lamp: bright rms {} bias {}; {e:?}", pct(bright), pct(bias));
-    assert!(e.rms[2] < 0.04, "interior rms {}", pct(e.rms[2]));
-    assert!(e.all_rms() < 0.07, "rms {}", pct(e.all_rms()));
+    // Over the whole plane within 3% RMS (measured 2.6% with the adaptive width, 3.2% with
+    // one C1 = 28; the corners, at 1% of the peak, stay the worst: 21.6% within one narrow
+    // kernel width of them).
+    assert!(e.rms[2] < 0.03, "interior rms {}", pct(e.rms[2]));
+    assert!(e.all_rms() < 0.03, "rms {}", pct(e.all_rms()));
     // The lamp itself is black: no grid, and a note.
     let lamp_hits = hits.get(&1).map_or(0, Vec::len);
     let r = reconstruct_irradiance(
