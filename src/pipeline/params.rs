@@ -243,7 +243,9 @@ pub struct ReconstructParams {
     /// `adaptive_target` (dim parts, corners), a wider one is used, unless the wider
     /// estimate disagrees with the narrower ones (a shadow edge, a peak: the
     /// intersection-of-confidence-intervals rule, `adaptive_gamma`). 1 turns it off.
-    /// See [`ADAPTIVE_MEASUREMENTS`] for the defaults.
+    /// See [`ADAPTIVE_MEASUREMENTS`] for the defaults. Parameters stored before this field
+    /// existed read as 1, so that those solutions refine exactly as they were made.
+    #[serde(default = "single_scale")]
     pub adaptive_scales: u32,
     /// Ratio of successive kernel widths (default 2).
     pub adaptive_ratio: f64,
@@ -367,6 +369,11 @@ pub const GLOSSY_MEASUREMENTS: &str = "tests/glossy.rs measure_glossy_defaults";
 /// kernel there.
 pub const ADAPTIVE_MEASUREMENTS: &str = "tests/reconstruct.rs measure_adaptive";
 
+/// `adaptive_scales` of parameters stored without it (formula 6's single width).
+fn single_scale() -> u32 {
+    1
+}
+
 impl Default for ReconstructParams {
     /// The measured defaults of the table above.
     fn default() -> Self {
@@ -465,5 +472,40 @@ impl ReconstructParams {
             return Err("quadrature must be at least 2".into());
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parameters_stored_before_the_adaptive_width_keep_one_width() {
+        // The parameters as a solution stored them before the adaptive fields existed.
+        let mut old = serde_json::to_value(ReconstructParams {
+            c1: 28.0,
+            c2: 28.0 / 3.0,
+            ..ReconstructParams::default()
+        })
+        .unwrap();
+        for f in [
+            "adaptive_scales",
+            "adaptive_ratio",
+            "adaptive_spacing",
+            "adaptive_target",
+            "adaptive_gamma",
+            "d_spatial_c1",
+        ] {
+            old.as_object_mut().unwrap().remove(f);
+        }
+        let p: ReconstructParams = serde_json::from_value(old).unwrap();
+        assert_eq!((p.adaptive_scales, p.c1, p.d_spatial_c1), (1, 28.0, 28.0));
+        assert!(p.validate().is_ok());
+        // New parameters round-trip with the ladder on.
+        let d = ReconstructParams::default();
+        let back: ReconstructParams =
+            serde_json::from_value(serde_json::to_value(&d).unwrap()).unwrap();
+        assert_eq!(back, d);
+        assert_eq!(back.adaptive_scales, 3);
     }
 }
