@@ -98,7 +98,7 @@ fn cornell_box_matches_the_independent_reference() {
             r[c]
         );
     }
-    // The bound of ../shared/refs/README.md is 0.05 and its aim 0.03. Measured 0.0246 with
+    // The bound of ../shared/refs/README.md is 0.05 and its aim 0.03. Measured 0.0247 with
     // the adaptive kernel width (0.0279 with formula 6's single width; it was 0.0474 while
     // the pixels along the light's edge kept 16 samples: one pixel at the light's corner,
     // whose 16 samples all hit the light, held 75% of the squared error).

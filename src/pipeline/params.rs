@@ -424,9 +424,10 @@ impl ReconstructParams {
         positive("c1", self.c1)?;
         positive("c2", self.c2)?;
         positive("max_h_fraction", self.max_h_fraction)?;
-        if !(1..=6).contains(&self.adaptive_scales) {
+        let most = crate::pipeline::reconstruct::MAX_SCALES;
+        if !(1..=most as u32).contains(&self.adaptive_scales) {
             return Err(format!(
-                "adaptive_scales = {} must be 1 (off) to 6",
+                "adaptive_scales = {} must be 1 (off) to {most}",
                 self.adaptive_scales
             ));
         }

@@ -36,6 +36,8 @@ use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 
 use super::Reconstruction;
+use super::bandwidth::c1_growth;
+use super::border::copy_seams;
 use super::domain::{Domain, Metric};
 use super::irradiance::{Sample, estimate_fixed};
 use crate::pipeline::grid::Grid;
@@ -68,7 +70,7 @@ impl Scale {
 const NO_VARIANCE_CAP: f64 = 1e9;
 
 /// Most scales (the validated range of [`ReconstructParams::adaptive_scales`]).
-const MAX_SCALES: usize = 6;
+pub(crate) const MAX_SCALES: usize = 6;
 
 /// The estimate of [`super::irradiance::reconstruct_domain`]: fixed-width where
 /// `adaptive_scales` is 1 or the surface cannot hold a wider scale, adaptive otherwise.
@@ -79,7 +81,8 @@ pub(crate) fn reconstruct_adaptive(
 ) -> Reconstruction {
     let (mut base, v0) = estimate_fixed(domain, samples, samples.len(), params);
     let wanted = (params.adaptive_scales as usize).clamp(1, MAX_SCALES);
-    if wanted == 1 || base.grid.is_none() || v0.is_empty() {
+    // (v0 is empty exactly when there is no grid.)
+    if wanted == 1 || v0.is_empty() {
         return base;
     }
     // q = sum phi^2 / sum phi over channel sums (the variance of a sum of hits of unequal
@@ -128,7 +131,7 @@ pub(crate) fn reconstruct_adaptive(
         let Some(grid) = r.grid else { break };
         // A width held by the size cap (max_h_fraction) ends the ladder: a scale no wider
         // than the last adds nothing.
-        if r.h <= last_h * 1.001 || variance.is_empty() {
+        if r.h <= last_h * 1.001 {
             break;
         }
         last_h = r.h;
@@ -149,15 +152,8 @@ pub(crate) fn reconstruct_adaptive(
     let h0 = base.h;
     // The target falls as C1 grows beyond c1_growth_hits (bandwidth.rs), as n^(-1/3), the
     // MSE-optimal rate: a fixed target would pin the noise however many photons are added.
-    let growth = if params.c1_growth_hits.is_finite() && params.c1_growth_hits > 0.0 {
-        (samples.len() as f64 / params.c1_growth_hits)
-            .max(1.0)
-            .cbrt()
-    } else {
-        1.0
-    };
+    let growth = c1_growth(samples.len(), params);
     let (target, gamma) = (params.adaptive_target / growth, params.adaptive_gamma);
-    // Per point: the estimates of every scale there, and the chosen scale.
     // The estimate of scale k (RGB) at fine point p.
     let value = |fine: &Grid, p: usize, k: usize| -> DVec3 {
         if k == 0 {
@@ -167,6 +163,7 @@ pub(crate) fn reconstruct_adaptive(
             wide[k - 1].at(fine.point(p % nu, p / nu)).0
         }
     };
+    // The chosen scale per point, then smoothed over a kernel width, then the blend.
     let raw: Vec<f64> = (0..nu * nv)
         .into_par_iter()
         .map(|p| {
@@ -197,16 +194,7 @@ pub(crate) fn reconstruct_adaptive(
         .collect();
     fine.values = blended;
     // A wrapping chart's last column (row) is its first, bit for bit.
-    if domain.period_u.is_some() {
-        for j in 0..nv {
-            fine.values[j * nu + nu - 1] = fine.values[j * nu];
-        }
-    }
-    if domain.period_v.is_some() {
-        for i in 0..nu {
-            fine.values[(nv - 1) * nu + i] = fine.values[i];
-        }
-    }
+    copy_seams(&mut fine.values, nu, nv, (domain.period_u, domain.period_v));
     let widened = t.iter().filter(|&&x| x > 0.05).count();
     let mean_t = t.iter().sum::<f64>() / t.len() as f64;
     base.adaptive = Some(AdaptiveSummary {

@@ -30,6 +30,17 @@ pub struct GridPlan {
     pub coarsened: bool,
 }
 
+/// C1's growth factor beyond [`ReconstructParams::c1_growth_hits`] hits on a side,
+/// `(hits / c1_growth_hits)^(1/3)`, at least 1. Guard: 1 (no growth) unless the threshold is
+/// positive and finite.
+pub fn c1_growth(hits: usize, params: &ReconstructParams) -> f64 {
+    if params.c1_growth_hits.is_finite() && params.c1_growth_hits > 0.0 {
+        (hits as f64 / params.c1_growth_hits).max(1.0).cbrt()
+    } else {
+        1.0
+    }
+}
+
 /// Plans the grid of a chart of area `area` (m^2) with `hits` hits, chart rectangle
 /// `bounds`, characteristic size `size` (metres; the h cap is `max_h_fraction * size`) and
 /// the chart's periods (u, v) where it wraps.
@@ -57,14 +68,7 @@ pub fn plan_grid(
         return Err(format!("chart rectangle {bounds:?} is empty or not finite"));
     }
     let base = (area / hits as f64).sqrt();
-    // C1's growth beyond c1_growth_hits hits (see the parameter). Guard: the ratio is at
-    // least 1 and finite for a positive finite threshold; otherwise no growth.
-    let growth = if params.c1_growth_hits.is_finite() && params.c1_growth_hits > 0.0 {
-        (hits as f64 / params.c1_growth_hits).max(1.0).cbrt()
-    } else {
-        1.0
-    };
-    let c1 = params.c1 * growth;
+    let c1 = params.c1 * c1_growth(hits, params);
     let mut h = c1 * base;
     let mut cap = f64::INFINITY;
     if size.is_finite() && size > 0.0 {

@@ -42,7 +42,7 @@
 
 use std::collections::VecDeque;
 
-use glam::{DVec2, DVec3};
+use glam::DVec2;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -611,10 +611,30 @@ pub(crate) fn row_moments(
     m
 }
 
+/// Copies a wrapping chart's first column (row) onto its last, which is the same place:
+/// `period_u` (`period_v`) says whether the chart wraps in u (v).
+pub(crate) fn copy_seams<T: Copy>(
+    values: &mut [T],
+    nu: usize,
+    nv: usize,
+    (period_u, period_v): (Option<f64>, Option<f64>),
+) {
+    if period_u.is_some() {
+        for j in 0..nv {
+            values[j * nu + nu - 1] = values[j * nu];
+        }
+    }
+    if period_v.is_some() {
+        for i in 0..nu {
+            values[(nv - 1) * nu + i] = values[i];
+        }
+    }
+}
+
 /// Fills every point not marked `valid` with the value of the nearest valid point (breadth
 /// first over the 8-neighbourhood, in index order, so the result is deterministic).
 /// Returns `false` when no point is valid (values untouched).
-pub(crate) fn extrapolate(values: &mut [DVec3], valid: &[bool], nu: usize, nv: usize) -> bool {
+pub(crate) fn extrapolate<T: Copy>(values: &mut [T], valid: &[bool], nu: usize, nv: usize) -> bool {
     let mut done = valid.to_vec();
     let mut queue: VecDeque<usize> = (0..values.len()).filter(|&k| valid[k]).collect();
     if queue.is_empty() {
@@ -644,6 +664,7 @@ pub(crate) fn extrapolate(values: &mut [DVec3], valid: &[bool], nu: usize, nv: u
 mod tests {
     use super::*;
     use crate::scene::surface::ChartBounds;
+    use glam::DVec3;
 
     fn square_domain() -> (Domain, Lattice) {
         let b = ChartBounds {

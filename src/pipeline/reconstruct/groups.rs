@@ -570,7 +570,7 @@ pub fn reconstruct_group(
                 );
             }
         }
-        let mut r = reconstruct_domain(&domain, samples, params);
+        let mut r = reconstruct_domain(&domain, &samples, params);
         if dropped > 0 {
             r.add_note(format!(
                 "{dropped} hits dropped (light index without power, or non-finite values)"

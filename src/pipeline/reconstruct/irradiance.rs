@@ -20,8 +20,8 @@ use rayon::prelude::*;
 use super::Reconstruction;
 use super::bandwidth::plan_grid;
 use super::border::{
-    BorderCorrection, CellMask, Lattice, MomentTable, Moments, extrapolate, flat_moments,
-    row_moments, support_cells,
+    BorderCorrection, CellMask, Lattice, MomentTable, Moments, copy_seams, extrapolate,
+    flat_moments, row_moments, support_cells,
 };
 use super::domain::{Domain, Region, in_spans};
 use crate::pipeline::grid::Grid;
@@ -90,7 +90,7 @@ pub fn reconstruct_irradiance(
     let mut samples = Vec::new();
     let dropped = side_samples(hits, front, power_per_photon, |uv| uv, &mut samples);
     let domain = Domain::of_shape(shape);
-    let mut r = reconstruct_domain(&domain, samples, params);
+    let mut r = reconstruct_domain(&domain, &samples, params);
     if dropped > 0 {
         r.add_note(format!(
             "{dropped} hits dropped (light index without power, or non-finite values)"
@@ -104,10 +104,10 @@ pub fn reconstruct_irradiance(
 /// ([`super::adaptive`]).
 pub(crate) fn reconstruct_domain(
     domain: &Domain,
-    samples: Vec<Sample>,
+    samples: &[Sample],
     params: &ReconstructParams,
 ) -> Reconstruction {
-    super::adaptive::reconstruct_adaptive(domain, &samples, params)
+    super::adaptive::reconstruct_adaptive(domain, samples, params)
 }
 
 /// The fixed-width estimate over a prepared domain, with each grid point's variance
@@ -302,13 +302,13 @@ pub(crate) fn estimate_fixed(
     // The estimate at every point on the surface.
     let inv_h2 = 1.0 / (h * h);
     let mut values = vec![DVec3::ZERO; npts];
-    let mut variance = vec![DVec3::ZERO; npts];
+    let mut variance = vec![0.0f64; npts];
     let mut valid = vec![false; npts];
     for k in 0..npts {
         let Some((c, denom)) = coef[k] else {
             continue;
         };
-        variance[k] = DVec3::splat(moments[k].unwrap_or(full).variance(c));
+        variance[k] = moments[k].unwrap_or(full).variance(c);
         let s0 = DVec3::from_array(acc0[k]);
         let mut e = s0;
         if s1_index[k] != NO_S1 {
@@ -320,20 +320,10 @@ pub(crate) fn estimate_fixed(
         valid[k] = true;
     }
     // A wrapping chart's last column (row) is its first.
-    if domain.period_u.is_some() {
-        for j in 0..lat.nv {
-            values[j * lat.nu + lat.nu - 1] = values[j * lat.nu];
-            variance[j * lat.nu + lat.nu - 1] = variance[j * lat.nu];
-            valid[j * lat.nu + lat.nu - 1] = valid[j * lat.nu];
-        }
-    }
-    if domain.period_v.is_some() {
-        for i in 0..lat.nu {
-            values[(lat.nv - 1) * lat.nu + i] = values[i];
-            variance[(lat.nv - 1) * lat.nu + i] = variance[i];
-            valid[(lat.nv - 1) * lat.nu + i] = valid[i];
-        }
-    }
+    let periods = (domain.period_u, domain.period_v);
+    copy_seams(&mut values, lat.nu, lat.nv, periods);
+    copy_seams(&mut variance, lat.nu, lat.nv, periods);
+    copy_seams(&mut valid, lat.nu, lat.nv, periods);
     extrapolate(&mut variance, &valid, lat.nu, lat.nv);
     if !extrapolate(&mut values, &valid, lat.nu, lat.nv) {
         values.fill(mean);
@@ -364,7 +354,7 @@ pub(crate) fn estimate_fixed(
             .collect(),
         inside,
     });
-    (out, variance.iter().map(|v| v.x).collect())
+    (out, variance)
 }
 
 /// One band's rows: first row, the S0 sums of its points, the S1 sums of those that have
@@ -816,7 +806,7 @@ mod tests {
                     adaptive_scales: 1,
                     ..ReconstructParams::default()
                 };
-                let r = reconstruct_domain(&domain, samples.clone(), &params);
+                let r = reconstruct_domain(&domain, &samples, &params);
                 let g = r.grid.as_ref().unwrap();
                 let want = brute_force(&domain, &samples, g, r.h, kernel);
                 let scale = want.iter().map(|v| v.max_element()).fold(0.0, f64::max);

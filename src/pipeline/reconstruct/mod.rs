@@ -27,6 +27,7 @@ pub mod kernel;
 use glam::DVec3;
 
 pub use adaptive::AdaptiveSummary;
+pub(crate) use adaptive::MAX_SCALES;
 pub use border::BorderCorrection;
 pub use groups::{ChartGroup, chart_groups, reconstruct_group};
 pub use irradiance::reconstruct_irradiance;
