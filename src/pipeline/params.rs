@@ -342,9 +342,10 @@ pub const GLOSSY_MEASUREMENTS: &str = "tests/glossy.rs measure_glossy_defaults";
 /// | one width, C1 = 28, d = h/3 (the former default) | 0.0279 / 0.0275 / 0.0275 | 0.0320 / 0.0320 / 0.0315 | 0.54 / 0.68 / 0.56 |
 /// | one width, C1 = 20 | 0.0287 / 0.0283 / 0.0284 | 0.0329 / 0.0329 / 0.0328 | |
 /// | one width, C1 = 10 | 0.0448 / 0.0440 / 0.0445 | 0.0504 / 0.0495 / 0.0500 | |
-/// | C1 = 10, 3 scales, target 0.02, gamma 1.5 (**default**) | 0.0246 / 0.0237 / 0.0236 | 0.0292 / 0.0285 / 0.0283 | 0.82 / 0.80 / 0.90 |
+/// | C1 = 10, 3 scales, target 0.02, gamma 1.5 (**default**) | 0.0247 / 0.0238 / 0.0236 | 0.0292 / 0.0286 / 0.0283 | 0.75 / 0.65 / 0.59 |
+/// | the same, every hit splatted at every scale (no merging per bin) | 0.0246 / 0.0237 / 0.0236 | 0.0292 / 0.0285 / 0.0283 | 0.82 / 0.80 / 0.90 |
 /// | the same, gamma 2, d = h/3 | 0.0256 / 0.0245 / 0.0245 | 0.0302 / 0.0292 / 0.0290 | |
-/// | the same, 4 scales | 0.0247 / 0.0238 / 0.0237 | 0.0292 / 0.0286 / 0.0284 | 1.12 / 1.08 / 1.11 |
+/// | the same, 4 scales | 0.0248 / 0.0237 / 0.0237 | 0.0294 / 0.0286 / 0.0284 | 0.73 / 0.59 / 0.62 |
 /// | the same, wider scales at spacing 0.75 h | 0.0253 / 0.0243 / 0.0244 | | |
 ///
 /// The ladder keeps the narrow kernel where E has structure (shadows, the corners of the
@@ -355,16 +356,19 @@ pub const GLOSSY_MEASUREMENTS: &str = "tests/glossy.rs measure_glossy_defaults";
 ///
 /// | scene | one width, C1 = 28 | one width, C1 = 10 | default | 4 scales |
 /// |---|---|---|---|---|
-/// | 0.2 m lamp over 2x2 m (corners at 1% of the peak) | 11.3 / 6.9 / 1.6 / 3.2% | 42.6 / 22.8 / 8.4 / 9.9% | 21.5 / 8.6 / 1.3 / 2.6% | 10.3 / 4.4 / 1.5 / 1.9% |
-/// | point light 1 m over 4x4 m | 2.9 / 2.1 / 0.56 / 1.2% | 12.1 / 5.8 / 1.2 / 2.2% | 1.5 / 1.2 / 0.90 / 0.94% | 3.5 / 3.0 / 1.3 / 1.6% |
-/// | flat spot on 1 m square | 0.55 / 0.50 / 0.08 / 0.22% | 2.8 / 2.2 / 0.52 / 0.75% | 1.1 / 0.59 / 0.07 / 0.18% | 0.45 / 0.27 / 0.07 / 0.10% |
+/// | 0.2 m lamp over 2x2 m (corners at 1% of the peak) | 11.3 / 6.9 / 1.6 / 3.2% | 42.6 / 22.8 / 8.4 / 9.9% | 21.6 / 8.6 / 1.3 / 2.6% | 10.4 / 4.5 / 1.5 / 1.9% |
+/// | point light 1 m over 4x4 m | 2.9 / 2.1 / 0.56 / 1.2% | 12.1 / 5.8 / 1.2 / 2.2% | 2.0 / 1.3 / 0.90 / 0.94% | 4.3 / 3.2 / 1.3 / 1.6% |
+/// | flat spot on 1 m square | 0.55 / 0.50 / 0.08 / 0.22% | 2.8 / 2.2 / 0.52 / 0.75% | 1.3 / 0.68 / 0.07 / 0.20% | 0.72 / 0.36 / 0.07 / 0.12% |
 ///
 /// Capping the wider scales' local linear variance as the narrowest's (`border_variance_cap`
 /// 2) left a first-order bias at corners that grows with h: +6.9% at the point light's
 /// corners and +8.1% at the lamp's, against -0.9% and +0.7% uncapped; so the wider scales
-/// are uncapped. Four scales halve the lamp's corner error but double the point light's
-/// (the widest kernel's curvature bias at its corners, -3.4%) and cost 0.3 s more on the
-/// Cornell box for the same image, so the default is three. The corners of the lamp (1% of
+/// are uncapped (measured before hits were merged per bin for the wider scales). Four
+/// scales halve the lamp's corner error but double the point light's (the widest kernel's
+/// curvature bias at its corners, -4.1%) for the same Cornell image, so the default is
+/// three. Merging per bin (h_k / 12) made the wider scales nearly free; near borders it
+/// moves the wide estimate by a few tenths of a percent (the spot's edges -0.31% against
+/// -0.03%). The corners of the lamp (1% of
 /// its peak, a quarter kernel of hits) stay the worst place: about 20 hits per narrowest
 /// kernel there.
 pub const ADAPTIVE_MEASUREMENTS: &str = "tests/reconstruct.rs measure_adaptive";
