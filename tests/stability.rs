@@ -634,6 +634,10 @@ fn split_half_error_estimate_predicts_the_noise_of_e() {
     }
     let actual = (se / n as f64).sqrt();
     let ratio = eb.rel_std_error / actual;
+    eprintln!(
+        "split-half estimate {} vs actual {actual} (ratio {ratio})",
+        eb.rel_std_error
+    );
     assert!(
         ratio > 0.5 && ratio < 2.0,
         "estimate {} vs actual {actual}",

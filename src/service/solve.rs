@@ -396,10 +396,6 @@ pub fn solve_with(
         return Err(TraceJobError::Cancelled.into());
     }
     let reconstruct_s = t1.elapsed().as_secs_f64();
-    let (recon_thread_s, estimate_thread_s) = recon
-        .iter()
-        .filter_map(|(_, _, r)| r.as_ref().map(|r| r.seconds))
-        .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
 
     // Phase 2b: directional irradiance of the glossy sides among them, from E's h.
     let t1b = Instant::now();
@@ -662,11 +658,7 @@ pub fn solve_with(
                     })
             })
             .collect();
-        stats.error_estimate = Some(super::error_estimate::combine(
-            &sides,
-            estimate_thread_s,
-            recon_thread_s,
-        ));
+        stats.error_estimate = Some(super::error_estimate::combine(&sides));
     }
     let mut history: Vec<SolveStats> = previous
         .as_ref()
@@ -758,8 +750,6 @@ type MeshedSide = Result<(usize, bool, Option<SideEntry>), StoreError>;
 struct Reconstructed {
     grid: Option<crate::pipeline::grid::Grid>,
     entry: SideEntry,
-    /// Thread-seconds of the full reconstruction and of the error estimate.
-    seconds: (f64, f64),
     /// The power per photon the side was reconstructed with (D reuses it).
     ppp: Vec<DVec3>,
 }
@@ -839,19 +829,13 @@ fn reconstruct_side(
             }
         })
         .collect();
-    let t = Instant::now();
     let r = reconstruct_group(scene, group, hits, front, &ppp, &params.reconstruct);
-    let full_s = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let rel_std_error = (!params.no_error_estimate && r.grid.is_some())
-        .then(|| {
-            super::error_estimate::side_error(scene, group, hits, front, &ppp, &params.reconstruct)
-        })
+    // The split-half estimate comes with the reconstruction (same pass).
+    let rel_std_error = (!params.no_error_estimate)
+        .then_some(r.split_half)
         .flatten()
         .map(|e| e.rel_std_error);
-    let estimate_s = t.elapsed().as_secs_f64();
     Some(Reconstructed {
-        seconds: (full_s + estimate_s, estimate_s),
         entry: SideEntry {
             file: None,
             mean: r.mean_irradiance.to_array(),

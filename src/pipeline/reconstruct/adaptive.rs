@@ -39,30 +39,34 @@ use super::Reconstruction;
 use super::bandwidth::c1_growth;
 use super::border::copy_seams;
 use super::domain::{Domain, Metric};
-use super::irradiance::{Sample, estimate_fixed};
+use super::irradiance::{FixedEstimate, Sample, estimate_fixed, hits_per_half, split_half_of};
 use crate::pipeline::grid::Grid;
 use crate::pipeline::params::ReconstructParams;
 use crate::scene::surface::ChartBounds;
 
-/// One wider scale: its grid, its variance factor per grid point, its h.
+/// One wider scale: its grid, its variance factor and split-half difference per grid
+/// point, its h.
 struct Scale {
     grid: Grid,
     variance: Vec<f64>,
+    diff: Vec<f64>,
     h: f64,
 }
 
 impl Scale {
-    /// The scale's estimate (RGB) and variance factor at chart point `uv`.
-    fn at(&self, uv: DVec2) -> (DVec3, f64) {
+    /// The scale's estimate (RGB), variance factor and split-half difference at chart
+    /// point `uv`.
+    fn at(&self, uv: DVec2) -> (DVec3, f64, f64) {
         let (k, w) = self.grid.bilinear_weights(uv);
         let mut e = DVec3::ZERO;
-        let mut v = 0.0;
+        let (mut v, mut d) = (0.0, 0.0);
         for c in 0..4 {
             let x = self.grid.values[k[c]];
             e += DVec3::new(x[0] as f64, x[1] as f64, x[2] as f64) * w[c];
             v += self.variance[k[c]] * w[c];
+            d += self.diff[k[c]] * w[c];
         }
-        (e, v)
+        (e, v, d)
     }
 }
 
@@ -73,17 +77,28 @@ const NO_VARIANCE_CAP: f64 = 1e9;
 pub(crate) const MAX_SCALES: usize = 6;
 
 /// The estimate of [`super::irradiance::reconstruct_domain`]: fixed-width where
-/// `adaptive_scales` is 1 or the surface cannot hold a wider scale, adaptive otherwise.
+/// `adaptive_scales` is 1 or the surface cannot hold a wider scale, adaptive otherwise;
+/// with its split-half error estimate ([`super::irradiance::SplitHalf`]) at the width used
+/// at each point.
 pub(crate) fn reconstruct_adaptive(
     domain: &Domain,
     samples: &[Sample],
     params: &ReconstructParams,
 ) -> Reconstruction {
-    let (mut base, v0) = estimate_fixed(domain, samples, samples.len(), params);
+    let halves = hits_per_half(samples);
+    let with_split = |mut r: Reconstruction, diff: &[f64]| {
+        r.split_half = r.grid.as_ref().and_then(|g| split_half_of(g, diff, halves));
+        r
+    };
+    let FixedEstimate {
+        rec: mut base,
+        variance: v0,
+        diff: d0,
+    } = estimate_fixed(domain, samples, samples.len(), params);
     let wanted = (params.adaptive_scales as usize).clamp(1, MAX_SCALES);
     // (v0 is empty exactly when there is no grid.)
     if wanted == 1 || v0.is_empty() {
-        return base;
+        return with_split(base, &d0);
     }
     // q = sum phi^2 / sum phi over channel sums (the variance of a sum of hits of unequal
     // power). Guard: no power, nothing to widen (and no division by zero).
@@ -92,7 +107,7 @@ pub(crate) fn reconstruct_adaptive(
         (a + p, b + p * p)
     });
     if !(s1 > 0.0 && s2.is_finite()) {
-        return base;
+        return with_split(base, &d0);
     }
     let q = s2 / s1;
     let mut wide: Vec<Scale> = Vec::new();
@@ -122,7 +137,11 @@ pub(crate) fn reconstruct_adaptive(
         } else {
             None
         };
-        let (r, variance) = estimate_fixed(
+        let FixedEstimate {
+            rec: r,
+            variance,
+            diff,
+        } = estimate_fixed(
             domain,
             merged.as_deref().unwrap_or(samples),
             samples.len(),
@@ -138,14 +157,15 @@ pub(crate) fn reconstruct_adaptive(
         wide.push(Scale {
             grid,
             variance,
+            diff,
             h: r.h,
         });
     }
     if wide.is_empty() {
-        return base;
+        return with_split(base, &d0);
     }
     let Some(fine) = base.grid.as_mut() else {
-        return base;
+        return with_split(base, &d0);
     };
     let (nu, nv) = (fine.nu, fine.nv);
     let m = wide.len() + 1;
@@ -154,13 +174,14 @@ pub(crate) fn reconstruct_adaptive(
     // MSE-optimal rate: a fixed target would pin the noise however many photons are added.
     let growth = c1_growth(samples.len(), params);
     let (target, gamma) = (params.adaptive_target / growth, params.adaptive_gamma);
-    // The estimate of scale k (RGB) at fine point p.
-    let value = |fine: &Grid, p: usize, k: usize| -> DVec3 {
+    // The estimate of scale k (RGB) and its split-half difference at fine point p.
+    let value = |fine: &Grid, p: usize, k: usize| -> (DVec3, f64) {
         if k == 0 {
             let x = fine.values[p];
-            DVec3::new(x[0] as f64, x[1] as f64, x[2] as f64)
+            (DVec3::new(x[0] as f64, x[1] as f64, x[2] as f64), d0[p])
         } else {
-            wide[k - 1].at(fine.point(p % nu, p / nu)).0
+            let (e, _, d) = wide[k - 1].at(fine.point(p % nu, p / nu));
+            (e, d)
         }
     };
     // The chosen scale per point, then smoothed over a kernel width, then the blend.
@@ -169,9 +190,9 @@ pub(crate) fn reconstruct_adaptive(
         .map(|p| {
             let uv = fine.point(p % nu, p / nu);
             let (mut e, mut v, mut h) = ([0.0; MAX_SCALES], [0.0; MAX_SCALES], [0.0; MAX_SCALES]);
-            (e[0], v[0], h[0]) = (value(fine, p, 0).element_sum(), v0[p], h0);
+            (e[0], v[0], h[0]) = (value(fine, p, 0).0.element_sum(), v0[p], h0);
             for (k, s) in wide.iter().enumerate() {
-                let (ek, vk) = s.at(uv);
+                let (ek, vk, _) = s.at(uv);
                 (e[k + 1], v[k + 1], h[k + 1]) = (ek.element_sum(), vk, s.h);
             }
             choose_scale(&e[..m], &v[..m], &h[..m], q, target, gamma)
@@ -181,20 +202,28 @@ pub(crate) fn reconstruct_adaptive(
     // Guard: spacing > 0 (estimate_fixed refuses a zero-width lattice); radius at least 1.
     let radius = ((h0 / sp.x.min(sp.y)).round() as usize).max(1);
     let t = box_blur(&raw, nu, nv, radius);
-    let blended: Vec<[f32; 3]> = (0..nu * nv)
+    // The blend is linear in each scale's estimate, so the same blend of the scales'
+    // split-half differences is the blended estimate's own difference.
+    let (blended, mut diff): (Vec<[f32; 3]>, Vec<f64>) = (0..nu * nv)
         .into_par_iter()
         .map(|p| {
             let tp = t[p].clamp(0.0, (m - 1) as f64);
             let k0 = (tp.floor() as usize).min(m - 2);
             let f = tp - k0 as f64;
-            let v = value(fine, p, k0) * (1.0 - f) + value(fine, p, k0 + 1) * f;
+            let ((v0, d0), (v1, d1)) = (value(fine, p, k0), value(fine, p, k0 + 1));
+            let v = v0 * (1.0 - f) + v1 * f;
             // Each scale's values are finite and >= 0, so their blend is.
-            [v.x as f32, v.y as f32, v.z as f32]
+            (
+                [v.x as f32, v.y as f32, v.z as f32],
+                d0 * (1.0 - f) + d1 * f,
+            )
         })
-        .collect();
+        .unzip();
     fine.values = blended;
     // A wrapping chart's last column (row) is its first, bit for bit.
-    copy_seams(&mut fine.values, nu, nv, (domain.period_u, domain.period_v));
+    let periods = (domain.period_u, domain.period_v);
+    copy_seams(&mut fine.values, nu, nv, periods);
+    copy_seams(&mut diff, nu, nv, periods);
     let widened = t.iter().filter(|&&x| x > 0.05).count();
     let mean_t = t.iter().sum::<f64>() / t.len() as f64;
     base.adaptive = Some(AdaptiveSummary {
@@ -202,7 +231,7 @@ pub(crate) fn reconstruct_adaptive(
         widened_fraction: widened as f64 / t.len() as f64,
         mean_scale: mean_t,
     });
-    base
+    with_split(base, &diff)
 }
 
 /// Bin side of the wider scales as a fraction of their h (see [`binned`]).
@@ -225,8 +254,8 @@ fn binned(samples: &[Sample], bounds: &ChartBounds, bin: f64) -> Option<Vec<Samp
     if nx.saturating_mul(ny) > samples.len() {
         return None;
     }
-    // Power, power weight and weighted position per bin.
-    let mut acc = vec![(DVec3::ZERO, 0.0f64, DVec2::ZERO); nx * ny];
+    // Power, power weight, weighted position and signed power per bin.
+    let mut acc = vec![(DVec3::ZERO, 0.0f64, DVec2::ZERO, 0.0f64); nx * ny];
     let inv = 1.0 / bin;
     for s in samples {
         let d = (s.uv - bounds.min) * inv;
@@ -239,12 +268,17 @@ fn binned(samples: &[Sample], bounds: &ChartBounds, bin: f64) -> Option<Vec<Samp
         a.0 += s.phi;
         a.1 += w;
         a.2 += s.uv * w;
+        a.3 += s.split;
     }
     Some(
         acc.into_iter()
             // Guard: a bin without power adds nothing (and has no centroid).
             .filter(|a| a.1 > 0.0)
-            .map(|(phi, w, uvw)| Sample { uv: uvw / w, phi })
+            .map(|(phi, w, uvw, split)| Sample {
+                uv: uvw / w,
+                phi,
+                split,
+            })
             .collect(),
     )
 }

@@ -33,11 +33,106 @@ use crate::scene::surface::Shape;
 /// thread count).
 pub const BAND_ROWS: usize = 8;
 
-/// One hit as the estimator sees it: chart position and power (W per channel).
+/// One hit as the estimator sees it: chart position and power (W per channel), and its
+/// signed channel-summed power for the split-half error estimate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Sample {
     pub uv: DVec2,
     pub phi: DVec3,
+    /// `+-(phi.x + phi.y + phi.z)`, the sign by the hit's half ([`half_of`]): splatted like
+    /// `phi`, it sums to `(A - B) / 2` of the two half estimates (see [`SplitHalf`]).
+    pub split: f64,
+}
+
+impl Sample {
+    /// A sample with its split sign: `+` for half A.
+    pub(crate) fn new(uv: DVec2, phi: DVec3, half_a: bool) -> Sample {
+        let w = phi.element_sum();
+        Sample {
+            uv,
+            phi,
+            split: if half_a { w } else { -w },
+        }
+    }
+}
+
+/// Which half of the split-half error estimate a stored hit belongs to: a fixed hash of its
+/// record's fields (the same in every version, so that a hit stays in its half across
+/// refinements).
+pub fn half_of(h: &Hit) -> bool {
+    // SplitMix64 finaliser over the bits of the record's fields.
+    let mut x = h.uv.x.to_bits()
+        ^ h.uv.y.to_bits().rotate_left(21)
+        ^ h.dir.x.to_bits().rotate_left(42)
+        ^ h.dir.y.to_bits().rotate_left(7)
+        ^ h.dir.z.to_bits().rotate_left(13)
+        ^ h.rho.x.to_bits().rotate_left(29)
+        ^ (h.light as u64).rotate_left(55);
+    x ^= x >> 30;
+    x = x.wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    x ^= x >> 27;
+    x = x.wrapping_mul(0x94d0_49bb_1331_11eb);
+    x ^= x >> 31;
+    x & 1 == 1
+}
+
+/// The split-half estimate of one side's noise, made in the same pass as the estimate.
+///
+/// Each hit's half is [`half_of`]. Let A and B be the estimates from one half each, with
+/// twice the power per hit, the same kernel width at every point (for the adaptive width:
+/// the scale the full estimate chose there) and the same border correction. The estimator
+/// is linear in the hits, so `F = (A + B) / 2` and `(A - B) / 2` is the same estimator
+/// applied to the signed powers [`Sample::split`]: it costs two more accumulators in the
+/// splat, not two more reconstructions. Hits being independent, `Var(F) ~= E[(A - B)^2] / 4`
+/// per point; over the side, channels summed,
+/// `rel_std_error = sqrt(mean_inside(((A - B) / 2)^2)) / mean_inside(F)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SplitHalf {
+    /// Relative standard error of E over the side (dimensionless).
+    pub rel_std_error: f64,
+    /// Grid points compared (those on the surface).
+    pub points: usize,
+}
+
+/// The [`SplitHalf`] of a grid from its channel-summed values and signed differences per
+/// point: `None` with no point on the surface, a black grid, or one half without hits
+/// (`hits_per_half`).
+pub(crate) fn split_half_of(
+    grid: &Grid,
+    diff: &[f64],
+    hits_per_half: [usize; 2],
+) -> Option<SplitHalf> {
+    if hits_per_half.contains(&0) {
+        return None;
+    }
+    let (mut se, mut sum, mut n) = (0.0, 0.0, 0usize);
+    for ((x, d), _) in grid
+        .values
+        .iter()
+        .zip(diff)
+        .zip(&grid.inside)
+        .filter(|(_, inside)| **inside)
+    {
+        se += d * d;
+        sum += (x[0] + x[1] + x[2]) as f64;
+        n += 1;
+    }
+    // Guard: an empty or black grid has no relative error (n > 0 and sum > 0 before the
+    // divisions; `sum <= 0.0` is false for NaN, so NaN is refused by name).
+    if n == 0 || sum <= 0.0 || sum.is_nan() {
+        return None;
+    }
+    let r = (se / n as f64).sqrt() / (sum / n as f64);
+    r.is_finite().then_some(SplitHalf {
+        rel_std_error: r,
+        points: n,
+    })
+}
+
+/// Hits per half of unmerged samples (`split >= 0`: half A; a black hit counts in A).
+pub(crate) fn hits_per_half(samples: &[Sample]) -> [usize; 2] {
+    let a = samples.iter().filter(|s| s.split >= 0.0).count();
+    [a, samples.len() - a]
 }
 
 /// Turns the hits of one side into samples: `phi = power_per_photon[light] * rho`
@@ -65,7 +160,7 @@ pub(crate) fn side_samples(
             dropped += 1;
             continue;
         }
-        out.push(Sample { uv, phi });
+        out.push(Sample::new(uv, phi, half_of(h)));
     }
     dropped
 }
@@ -110,18 +205,34 @@ pub(crate) fn reconstruct_domain(
     super::adaptive::reconstruct_adaptive(domain, samples, params)
 }
 
-/// The fixed-width estimate over a prepared domain, with each grid point's variance
-/// factor `V = int k^2 (1 - c.delta)^2 / (M0 - c.M1)^2` (kernel units; the full kernel's
-/// roughness R(k) inside): the estimate's variance is `q E V / h^2` for hits of mean
-/// power-weighted power q. Points off the surface carry their nearest valid point's V. The
-/// factor is empty when there is no grid. `hits` is the number of hits the samples stand
-/// for (more than `samples.len()` where hits were merged per bin): formula 6 counts hits.
+/// A fixed-width estimate ([`estimate_fixed`]) with what the adaptive width and the
+/// split-half error estimate need per grid point.
+pub(crate) struct FixedEstimate {
+    pub rec: Reconstruction,
+    /// The variance factor `V = int k^2 (1 - c.delta)^2 / (M0 - c.M1)^2` (kernel units; the
+    /// full kernel's roughness R(k) inside): the estimate's variance is `q E V / h^2` for
+    /// hits of mean power-weighted power q. Empty when there is no grid.
+    pub variance: Vec<f64>,
+    /// The estimator applied to the signed powers [`Sample::split`]: `(A - B) / 2`,
+    /// channels summed (see [`SplitHalf`]). Empty when there is no grid.
+    pub diff: Vec<f64>,
+}
+
+/// The fixed-width estimate over a prepared domain. Points off the surface carry their
+/// nearest valid point's variance factor and difference. `hits` is the number of hits the
+/// samples stand for (more than `samples.len()` where hits were merged per bin): formula 6
+/// counts hits.
 pub(crate) fn estimate_fixed(
     domain: &Domain,
     samples: &[Sample],
     hits: usize,
     params: &ReconstructParams,
-) -> (Reconstruction, Vec<f64>) {
+) -> FixedEstimate {
+    let empty = |rec| FixedEstimate {
+        rec,
+        variance: Vec::new(),
+        diff: Vec::new(),
+    };
     let n = hits;
     let total: DVec3 = samples.iter().map(|s| s.phi).sum();
     // Guard: every domain has positive area (validated shapes); if not, no mean.
@@ -138,20 +249,21 @@ pub(crate) fn estimate_fixed(
         mean_irradiance: mean,
         note: None,
         adaptive: None,
+        split_half: None,
     };
     if n < params.min_hits.max(1) {
         out.note = Some(format!(
             "{n} hits, fewer than min_hits = {}: no grid",
             params.min_hits.max(1)
         ));
-        return (out, Vec::new());
+        return empty(out);
     }
     let periods = (domain.period_u, domain.period_v);
     let plan = match plan_grid(domain.area, n, &domain.bounds, domain.size, periods, params) {
         Ok(p) => p,
         Err(e) => {
             out.note = Some(format!("no grid: {e}"));
-            return (out, Vec::new());
+            return empty(out);
         }
     };
     out.h = plan.h;
@@ -167,7 +279,7 @@ pub(crate) fn estimate_fixed(
     // Guard: every later index computation divides by du and dv.
     if !(lat.du > 0.0 && lat.dv > 0.0) {
         out.note = Some("no grid: the chart rectangle has zero width".into());
-        return (out, Vec::new());
+        return empty(out);
     }
     let (h, kernel, npts) = (plan.h, params.kernel, lat.nu * lat.nv);
     let inside = inside_flags(domain, &lat);
@@ -244,9 +356,13 @@ pub(crate) fn estimate_fixed(
     let samples = if params.border == BorderCorrection::PaperHitScaling {
         scaled = samples
             .par_iter()
-            .map(|s| Sample {
-                uv: s.uv,
-                phi: s.phi * paper_factor(domain, &lat, &inside, s.uv, h),
+            .map(|s| {
+                let f = paper_factor(domain, &lat, &inside, s.uv, h);
+                Sample {
+                    uv: s.uv,
+                    phi: s.phi * f,
+                    split: s.split * f,
+                }
             })
             .collect();
         &scaled[..]
@@ -257,8 +373,8 @@ pub(crate) fn estimate_fixed(
     // Splat, band by band: each band owns its rows of both accumulators.
     let buckets = RowBuckets::new(samples, &lat, domain.period_v.is_some());
     let su_rows: Vec<f64> = (0..lat.nv).map(|j| domain.su(lat.point(0, j).y)).collect();
-    let mut acc0 = vec![[0.0f64; 3]; npts];
-    let mut acc1 = vec![[0.0f64; 6]; s1_count as usize];
+    let mut acc0 = vec![[0.0f64; 4]; npts];
+    let mut acc1 = vec![[0.0f64; 8]; s1_count as usize];
     // Guard: a zero su (pole, apex) has an infinite reciprocal: the whole row is in reach.
     let inv_su_rows: Vec<f64> = su_rows
         .iter()
@@ -278,8 +394,8 @@ pub(crate) fn estimate_fixed(
     };
     {
         let mut bands: Vec<Band<'_>> = Vec::new();
-        let mut rest0: &mut [[f64; 3]] = &mut acc0;
-        let mut rest1: &mut [[f64; 6]] = &mut acc1;
+        let mut rest0: &mut [[f64; 4]] = &mut acc0;
+        let mut rest1: &mut [[f64; 8]] = &mut acc1;
         let mut j0 = 0;
         while j0 < lat.nv {
             let j1 = (j0 + BAND_ROWS).min(lat.nv);
@@ -303,28 +419,36 @@ pub(crate) fn estimate_fixed(
     let inv_h2 = 1.0 / (h * h);
     let mut values = vec![DVec3::ZERO; npts];
     let mut variance = vec![0.0f64; npts];
+    let mut diff = vec![0.0f64; npts];
     let mut valid = vec![false; npts];
     for k in 0..npts {
         let Some((c, denom)) = coef[k] else {
             continue;
         };
         variance[k] = moments[k].unwrap_or(full).variance(c);
-        let s0 = DVec3::from_array(acc0[k]);
-        let mut e = s0;
+        let a0 = &acc0[k];
+        let mut e = DVec3::new(a0[0], a0[1], a0[2]);
+        let mut d = a0[3];
         if s1_index[k] != NO_S1 {
             let a = &acc1[s1_index[k] as usize];
             e -= DVec3::new(a[0], a[1], a[2]) * c.x + DVec3::new(a[3], a[4], a[5]) * c.y;
+            d -= a[6] * c.x + a[7] * c.y;
         }
         // Guard: denom >= 0.1 M0 >= 0.002 (or 1) by `coefficients`.
-        values[k] = (e * (inv_h2 / denom)).max(DVec3::ZERO);
+        let scale = inv_h2 / denom;
+        values[k] = (e * scale).max(DVec3::ZERO);
+        // The difference is signed: no clamp.
+        diff[k] = d * scale;
         valid[k] = true;
     }
     // A wrapping chart's last column (row) is its first.
     let periods = (domain.period_u, domain.period_v);
     copy_seams(&mut values, lat.nu, lat.nv, periods);
     copy_seams(&mut variance, lat.nu, lat.nv, periods);
+    copy_seams(&mut diff, lat.nu, lat.nv, periods);
     copy_seams(&mut valid, lat.nu, lat.nv, periods);
     extrapolate(&mut variance, &valid, lat.nu, lat.nv);
+    extrapolate(&mut diff, &valid, lat.nu, lat.nv);
     if !extrapolate(&mut values, &valid, lat.nu, lat.nv) {
         values.fill(mean);
         out.add_note(
@@ -354,12 +478,16 @@ pub(crate) fn estimate_fixed(
             .collect(),
         inside,
     });
-    (out, variance)
+    FixedEstimate {
+        rec: out,
+        variance,
+        diff,
+    }
 }
 
 /// One band's rows: first row, the S0 sums of its points, the S1 sums of those that have
 /// them.
-type Band<'a> = (usize, &'a mut [[f64; 3]], &'a mut [[f64; 6]]);
+type Band<'a> = (usize, &'a mut [[f64; 4]], &'a mut [[f64; 8]]);
 
 /// No first-moment accumulator for this point.
 const NO_S1: u32 = u32::MAX;
@@ -398,7 +526,8 @@ impl RowBuckets {
         let mut samples = vec![
             Sample {
                 uv: DVec2::ZERO,
-                phi: DVec3::ZERO
+                phi: DVec3::ZERO,
+                split: 0.0,
             };
             input.len()
         ];
@@ -545,7 +674,7 @@ struct Splat<'a> {
 impl Splat<'_> {
     /// Splats every sample that reaches rows `j0..` (as many as `acc0` holds) into them;
     /// `acc1` holds the first-moment sums of those rows' points that have one, in order.
-    fn band(&self, acc0: &mut [[f64; 3]], acc1: &mut [[f64; 6]], j0: usize, buckets: &RowBuckets) {
+    fn band(&self, acc0: &mut [[f64; 4]], acc1: &mut [[f64; 8]], j0: usize, buckets: &RowBuckets) {
         // One monomorphised loop per kernel: no dispatch per grid point.
         match self.kernel {
             super::kernel::KernelKind::Epanechnikov => {
@@ -566,8 +695,8 @@ impl Splat<'_> {
     /// clamped at 0).
     fn band_with(
         &self,
-        acc0: &mut [[f64; 3]],
-        acc1: &mut [[f64; 6]],
+        acc0: &mut [[f64; 4]],
+        acc1: &mut [[f64; 8]],
         j0: usize,
         buckets: &RowBuckets,
         k: impl Fn(f64) -> f64 + Copy,
@@ -625,8 +754,8 @@ impl Splat<'_> {
     #[inline(always)]
     fn row(
         &self,
-        row0: &mut [[f64; 3]],
-        acc1: &mut [[f64; 6]],
+        row0: &mut [[f64; 4]],
+        acc1: &mut [[f64; 8]],
         idx: &[u32],
         s1_base: u32,
         (su, inv_su): (f64, f64),
@@ -646,17 +775,19 @@ impl Splat<'_> {
         // Half-width of the support in chart u; a zero su (pole, apex) has an infinite
         // reciprocal and reaches the whole row.
         let w = rem.sqrt() * inv_su;
-        let phi = s.phi;
+        let (phi, split) = (s.phi, s.split);
         let mut add = |i: usize, du: f64| {
             let a = sa * du;
             // The column range is the support's chord, so r2 < 1 up to rounding; the clamp
             // (not a branch) zeroes what rounding lets through.
             let kv = k(a * a + b2).max(0.0);
             let p = phi * kv;
+            let ps = split * kv;
             let acc = &mut row0[i];
             acc[0] += p.x;
             acc[1] += p.y;
             acc[2] += p.z;
+            acc[3] += ps;
             let x = idx[i];
             if x != NO_S1 {
                 let m = &mut acc1[(x - s1_base) as usize];
@@ -666,6 +797,8 @@ impl Splat<'_> {
                 m[3] += p.x * b;
                 m[4] += p.y * b;
                 m[5] += p.z * b;
+                m[6] += ps * a;
+                m[7] += ps * b;
             }
         };
         let inv_du = self.inv_du;
@@ -754,9 +887,12 @@ mod tests {
         let b = shape.chart_bounds();
         let mut rng = Rng::new(seed, 0, 0);
         (0..n)
-            .map(|_| Sample {
-                uv: b.min + (b.max - b.min) * rng.next_2d_f64(),
-                phi: DVec3::new(rng.next_f64(), rng.next_f64(), 1.0) * 1e-3,
+            .map(|k| {
+                Sample::new(
+                    b.min + (b.max - b.min) * rng.next_2d_f64(),
+                    DVec3::new(rng.next_f64(), rng.next_f64(), 1.0) * 1e-3,
+                    k % 2 == 0,
+                )
             })
             .collect()
     }
@@ -823,6 +959,114 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The split-half difference accumulated in the estimate's own splat is `(A - B) / 2`
+    /// of the two halves reconstructed apart (twice the power, the same kernel width and
+    /// lattice: `estimate_fixed` plans both from the full hit count), border correction
+    /// included; and the estimate is their mean.
+    #[test]
+    fn the_split_half_difference_is_the_two_halves_reconstructed_apart() {
+        let shapes = [
+            Shape::Polygon(crate::scene::Polygon {
+                vertices: vec![
+                    glam::DVec3::ZERO,
+                    glam::DVec3::new(1.3, 0.0, 0.0),
+                    glam::DVec3::new(1.0, 0.8, 0.0),
+                    glam::DVec3::new(0.1, 0.6, 0.0),
+                ],
+                holes: vec![],
+                normals: None,
+            }),
+            Shape::Torus {
+                center: glam::DVec3::ZERO,
+                normal: glam::DVec3::Z,
+                r_inner: 0.3,
+                r_outer: 0.7,
+                inward: false,
+            },
+        ];
+        for shape in &shapes {
+            let domain = Domain::of_shape(shape);
+            let samples = random_samples(shape, 4000, 9);
+            let n = samples.len();
+            let params = ReconstructParams::default();
+            let half = |a: bool| -> Vec<Sample> {
+                samples
+                    .iter()
+                    .filter(|s| (s.split >= 0.0) == a)
+                    .map(|s| Sample::new(s.uv, s.phi * 2.0, a))
+                    .collect()
+            };
+            let f = estimate_fixed(&domain, &samples, n, &params);
+            let a = estimate_fixed(&domain, &half(true), n, &params);
+            let b = estimate_fixed(&domain, &half(false), n, &params);
+            let (gf, ga, gb) = (
+                f.rec.grid.as_ref().unwrap(),
+                a.rec.grid.as_ref().unwrap(),
+                b.rec.grid.as_ref().unwrap(),
+            );
+            assert_eq!((ga.nu, ga.nv), (gf.nu, gf.nv));
+            let sum = |g: &Grid, k: usize| g.values[k].iter().map(|&x| x as f64).sum::<f64>();
+            let scale = (0..gf.values.len()).map(|k| sum(gf, k)).fold(0.0, f64::max);
+            let mut checked = 0;
+            for k in 0..gf.values.len() {
+                // Off the surface the values are extrapolated, and a negative estimate is
+                // clamped to 0 in each grid but not in the difference.
+                let clamped = gf.values[k]
+                    .iter()
+                    .chain(&ga.values[k])
+                    .chain(&gb.values[k])
+                    .any(|&x| x <= 0.0);
+                if !gf.inside[k] || clamped {
+                    continue;
+                }
+                let (sa, sb) = (sum(ga, k), sum(gb, k));
+                assert!(
+                    (f.diff[k] - (sa - sb) / 2.0).abs() <= 1e-5 * scale,
+                    "{} point {k}: {} vs {}",
+                    shape.kind(),
+                    f.diff[k],
+                    (sa - sb) / 2.0
+                );
+                assert!((sum(gf, k) - (sa + sb) / 2.0).abs() <= 1e-5 * scale);
+                checked += 1;
+            }
+            assert!(checked > gf.values.len() / 2, "{checked}");
+            // The side's figure: the noise of 4000 hits, a few percent.
+            let [na, nb] = hits_per_half(&samples);
+            let e = split_half_of(gf, &f.diff, [na, nb]).unwrap();
+            assert!(e.rel_std_error > 0.005 && e.rel_std_error < 0.3, "{e:?}");
+        }
+    }
+
+    /// No estimate from a side whose hits all fell in one half, or from a black grid.
+    #[test]
+    fn the_split_half_figure_needs_both_halves_and_power() {
+        let grid = Grid {
+            bounds: crate::scene::surface::ChartBounds {
+                min: DVec2::ZERO,
+                max: DVec2::ONE,
+            },
+            nu: 2,
+            nv: 2,
+            values: vec![[1.0; 3]; 4],
+            inside: vec![true; 4],
+        };
+        let diff = [0.1, -0.1, 0.1, -0.1];
+        let e = split_half_of(&grid, &diff, [5, 5]).unwrap();
+        assert!((e.rel_std_error - 0.1 / 3.0).abs() < 1e-9, "{e:?}");
+        assert_eq!(split_half_of(&grid, &diff, [10, 0]), None);
+        let black = Grid {
+            values: vec![[0.0; 3]; 4],
+            ..grid.clone()
+        };
+        assert_eq!(split_half_of(&black, &diff, [5, 5]), None);
+        let outside = Grid {
+            inside: vec![false; 4],
+            ..grid
+        };
+        assert_eq!(split_half_of(&outside, &diff, [5, 5]), None);
     }
 
     #[test]

@@ -30,7 +30,7 @@ pub use adaptive::AdaptiveSummary;
 pub(crate) use adaptive::MAX_SCALES;
 pub use border::BorderCorrection;
 pub use groups::{ChartGroup, chart_groups, reconstruct_group};
-pub use irradiance::reconstruct_irradiance;
+pub use irradiance::{SplitHalf, half_of, reconstruct_irradiance};
 pub use kernel::KernelKind;
 
 use crate::pipeline::grid::Grid;
@@ -54,6 +54,9 @@ pub struct Reconstruction {
     pub note: Option<String>,
     /// What the adaptive kernel width did (`None`: formula 6's h alone).
     pub adaptive: Option<AdaptiveSummary>,
+    /// The split-half estimate of the grid's noise, made in the same pass (`None` without a
+    /// grid, or with a half without hits).
+    pub split_half: Option<SplitHalf>,
 }
 
 impl Reconstruction {
