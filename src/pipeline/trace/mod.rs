@@ -170,30 +170,108 @@ pub fn run_batch<E>(
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<TraceStats, E> {
     let total: u64 = units.iter().map(|u| u.end - u.start).sum();
+    let waves: Vec<&[WorkUnit]> = units.chunks(ctx.params.wave_units.max(1)).collect();
     let mut done = 0;
     let mut stats = TraceStats::default();
     let mut bytes = Vec::new();
-    for wave in units.chunks(ctx.params.wave_units.max(1)) {
-        let results: Vec<(Vec<SurfaceRecord>, TraceStats)> =
-            wave.par_iter().map(|u| trace_unit(ctx, *u)).collect();
-        let mut records: Vec<SurfaceRecord> = Vec::new();
-        for (r, s) in results {
-            records.extend(r);
-            stats.add(&s);
-        }
-        // Stable: within a surface, records stay in photon order.
-        records.sort_by_key(|r| r.0);
-        for run in records.chunk_by(|a, b| a.0 == b.0) {
-            bytes.clear();
-            for r in run {
-                bytes.extend_from_slice(&r.1);
+    // Two sets of per-unit buffers: the pool traces wave i + 1 into one while this thread
+    // hands wave i to the sink from the other, so that the (serial) grouping and writing
+    // does not leave a core idle. Buffers are reused, so that pages are not faulted in
+    // again for every wave.
+    let mut spare: Vec<Vec<SurfaceRecord>> = Vec::new();
+    let mut ready = waves.first().map(|w| trace_wave(ctx, w, Vec::new()));
+    for i in 0..waves.len() {
+        let Some(current) = ready.take() else { break };
+        let next = waves.get(i + 1).copied();
+        let buffers = std::mem::take(&mut spare);
+        let mut traced = None;
+        // In the caller's rayon pool (its size is the caller's choice): the spawned wave runs
+        // on the pool while this thread writes, and this thread helps once it is done.
+        let written = rayon::in_place_scope(|scope| {
+            if let Some(w) = next {
+                let slot = &mut traced;
+                scope.spawn(move |_| *slot = Some(trace_wave(ctx, w, buffers)));
             }
-            sink(run[0].0, &bytes)?;
-        }
-        done += wave.iter().map(|u| u.end - u.start).sum::<u64>();
+            write_wave(&current.records, sink, &mut bytes)
+        });
+        // On a sink error the wave traced meanwhile is dropped: the batch is incomplete.
+        written?;
+        stats.add(&current.stats);
+        done += waves[i].iter().map(|u| u.end - u.start).sum::<u64>();
         progress(done, total);
+        spare = current.records;
+        ready = traced;
     }
     Ok(stats)
+}
+
+/// One traced wave: per unit its records, sorted by surface (stable: photon order kept
+/// within a surface), and the wave's counts.
+struct WaveOutput {
+    records: Vec<Vec<SurfaceRecord>>,
+    stats: TraceStats,
+}
+
+/// Traces the units of one wave in parallel into `buffers` (reused; one per unit) and
+/// sorts each unit's records by surface in the same parallel task.
+fn trace_wave(
+    ctx: &TraceContext,
+    wave: &[WorkUnit],
+    mut buffers: Vec<Vec<SurfaceRecord>>,
+) -> WaveOutput {
+    buffers.resize_with(wave.len(), Vec::new);
+    buffers.truncate(wave.len());
+    let per_unit: Vec<TraceStats> = wave
+        .par_iter()
+        .zip(buffers.par_iter_mut())
+        .map(|(u, out)| {
+            out.clear();
+            let mut stats = TraceStats::default();
+            for k in u.start..u.end {
+                trace_photon(ctx, u.light, k, out, &mut stats);
+            }
+            out.sort_by_key(|r| r.0);
+            stats
+        })
+        .collect();
+    let mut stats = TraceStats::default();
+    for s in &per_unit {
+        stats.add(s);
+    }
+    WaveOutput {
+        records: buffers,
+        stats,
+    }
+}
+
+/// Hands a wave's records to the sink surface by surface, ascending; within a surface unit
+/// by unit, in order. That is the stable sort by surface of all units' records in unit
+/// order (the hit files do not depend on how the work was cut among threads), made as a
+/// merge of the per-unit sorted runs.
+fn write_wave<E>(
+    units: &[Vec<SurfaceRecord>],
+    sink: &mut Sink<'_, E>,
+    bytes: &mut Vec<u8>,
+) -> Result<(), E> {
+    let mut cursor = vec![0usize; units.len()];
+    loop {
+        let next = units
+            .iter()
+            .zip(&cursor)
+            .filter_map(|(u, &c)| u.get(c).map(|r| r.0))
+            .min();
+        let Some(surface) = next else {
+            return Ok(());
+        };
+        bytes.clear();
+        for (u, c) in units.iter().zip(cursor.iter_mut()) {
+            while let Some(r) = u.get(*c).filter(|r| r.0 == surface) {
+                bytes.extend_from_slice(&r.1);
+                *c += 1;
+            }
+        }
+        sink(surface, bytes)?;
+    }
 }
 
 #[cfg(test)]
@@ -210,6 +288,50 @@ mod tests {
         }
         // Uniform shares split evenly.
         assert_eq!(target_counts(&[0.25; 4], 10), vec![3, 3, 2, 2]);
+    }
+
+    /// The merge of per-unit sorted runs hands the sink exactly what the stable sort by
+    /// surface of all records in unit order gives, and a sink error stops it.
+    #[test]
+    fn a_wave_is_written_as_its_stable_sort_by_surface() {
+        let mut rng = crate::geom::rng::Rng::new(3, 0, 0);
+        let units: Vec<Vec<SurfaceRecord>> = (0..7)
+            .map(|u| {
+                let mut v: Vec<SurfaceRecord> = (0..(u * 13) % 40)
+                    .map(|i| ((rng.next_f64() * 9.0) as u32, [(u * 40 + i) as u8; 16]))
+                    .collect();
+                v.sort_by_key(|r| r.0);
+                v
+            })
+            .collect();
+        let mut want: Vec<SurfaceRecord> = units.concat();
+        want.sort_by_key(|r| r.0);
+        let mut got: Vec<(u32, Vec<u8>)> = Vec::new();
+        let mut bytes = Vec::new();
+        write_wave::<()>(
+            &units,
+            &mut |s, b| {
+                got.push((s, b.to_vec()));
+                Ok(())
+            },
+            &mut bytes,
+        )
+        .unwrap();
+        let mut expect: Vec<(u32, Vec<u8>)> = Vec::new();
+        for run in want.chunk_by(|a, b| a.0 == b.0) {
+            expect.push((run[0].0, run.iter().flat_map(|r| r.1).collect()));
+        }
+        assert_eq!(got, expect);
+        let mut calls = 0;
+        let r = write_wave(
+            &units,
+            &mut |_, _| {
+                calls += 1;
+                Err("disk full")
+            },
+            &mut bytes,
+        );
+        assert_eq!((r, calls), (Err("disk full"), 1));
     }
 
     #[test]
