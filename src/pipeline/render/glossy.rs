@@ -65,6 +65,146 @@ pub struct DirectionalSide {
     pub slices: Vec<Option<IrradianceMesh>>,
     dirs: Vec<DVec3>,
     omegas: Vec<f64>,
+    /// Per cell, whether its slice is non-empty: the weight loop reads this instead of the
+    /// large `Option<IrradianceMesh>` (a cache miss per cell).
+    present: Vec<bool>,
+    /// The slices resampled on their shared lattice, point-major (`None` when they do not
+    /// share one, or the table would pass [`MAX_DENSE_BYTES`]).
+    dense: Option<DenseSlices>,
+}
+
+/// Largest table [`DenseSlices`] builds for one side (bytes).
+pub const MAX_DENSE_BYTES: usize = 256 << 20;
+
+/// Every cell's D at every point of the slices' shared lattice, the cells of one point
+/// contiguous: `values[(j nu + i) cells + c]`.
+///
+/// Why: a shading point of a glossy side with D reads D in each cell of the lobe's core
+/// (about 150 cells on the Graz office's desk, 14,400 cells at alpha 0.08). With one mesh
+/// per cell every read was a point location in another mesh, and the reads missed the
+/// cache: `TriangleIndex::lookup` was 36% and `from_directional` 27% of a Graz render (1 spp
+/// at 512x512: 25.3 s). Here the four lattice corners around the point are found once and
+/// the core's cells are read from four runs of contiguous memory. D is sampled on the
+/// lattice its grid was reconstructed on (the slices are meshes of those grids), so at the
+/// lattice points the table holds the meshes' values exactly; between them it interpolates
+/// bilinearly where the mesh interpolates linearly per triangle (both within the meshing
+/// threshold of the grid).
+struct DenseSlices {
+    min: DVec2,
+    /// Lattice units per chart unit, per axis.
+    to_lattice: DVec2,
+    nu: usize,
+    nv: usize,
+    cells: usize,
+    values: Vec<[f32; 3]>,
+}
+
+impl DenseSlices {
+    /// The table of `slices` (one per cell), or `None` without a non-empty slice, when the
+    /// non-empty slices differ in lattice or rectangle, or beyond [`MAX_DENSE_BYTES`].
+    fn build(slices: &[Option<IrradianceMesh>]) -> Option<DenseSlices> {
+        use rayon::prelude::*;
+        let first = slices.iter().flatten().next()?;
+        let (bounds, (nu, nv)) = (first.bounds(), first.lattice());
+        if slices
+            .iter()
+            .flatten()
+            .any(|m| m.bounds() != bounds || m.lattice() != (nu, nv))
+        {
+            return None;
+        }
+        let (nu, nv, cells) = (nu as usize, nv as usize, slices.len());
+        let ext = bounds.max - bounds.min;
+        // Guard: a lattice of at least 2 x 2 over a rectangle of positive extent, so the
+        // spacing below is finite and positive.
+        if nu < 2 || nv < 2 || !(ext.x > 0.0 && ext.y > 0.0) {
+            return None;
+        }
+        if nu.saturating_mul(nv).saturating_mul(cells) > MAX_DENSE_BYTES / 12 {
+            return None;
+        }
+        let step = ext / DVec2::new((nu - 1) as f64, (nv - 1) as f64);
+        // Per cell its column over the lattice (one mesh at a time: its index stays in
+        // cache), then transposed to point-major.
+        let columns: Vec<Vec<[f32; 3]>> = slices
+            .par_iter()
+            .map(|m| match m {
+                Some(m) => (0..nu * nv)
+                    .map(|p| {
+                        let uv = bounds.min + step * DVec2::new((p % nu) as f64, (p / nu) as f64);
+                        let v = m.lookup(uv);
+                        // Never negative or NaN in the table (as `DirectionalSide::d`).
+                        let v = if v.is_finite() {
+                            v.max(DVec3::ZERO)
+                        } else {
+                            DVec3::ZERO
+                        };
+                        [v.x as f32, v.y as f32, v.z as f32]
+                    })
+                    .collect(),
+                None => Vec::new(),
+            })
+            .collect();
+        let mut values = vec![[0.0f32; 3]; nu * nv * cells];
+        for (c, col) in columns.iter().enumerate() {
+            for (p, v) in col.iter().enumerate() {
+                values[p * cells + c] = *v;
+            }
+        }
+        Some(DenseSlices {
+            min: bounds.min,
+            to_lattice: DVec2::ONE / step,
+            nu,
+            nv,
+            cells,
+            values,
+        })
+    }
+
+    /// The four lattice corners around chart point `uv` (offsets of their cell runs) and
+    /// their bilinear weights; `uv` is clamped onto the rectangle (NaN to its corner).
+    fn corners(&self, uv: DVec2) -> ([usize; 4], [f64; 4]) {
+        let x = ((uv.x - self.min.x) * self.to_lattice.x)
+            .max(0.0)
+            .min((self.nu - 1) as f64);
+        let y = ((uv.y - self.min.y) * self.to_lattice.y)
+            .max(0.0)
+            .min((self.nv - 1) as f64);
+        let (i, j) = ((x as usize).min(self.nu - 2), (y as usize).min(self.nv - 2));
+        let (fx, fy) = (x - i as f64, y - j as f64);
+        let p = j * self.nu + i;
+        let c = self.cells;
+        (
+            [p * c, (p + 1) * c, (p + self.nu) * c, (p + self.nu + 1) * c],
+            [
+                (1.0 - fx) * (1.0 - fy),
+                fx * (1.0 - fy),
+                (1.0 - fx) * fy,
+                fx * fy,
+            ],
+        )
+    }
+
+    /// D of `cell` at the corners of [`DenseSlices::corners`].
+    #[inline]
+    fn at(&self, (k, w): &([usize; 4], [f64; 4]), cell: usize) -> DVec3 {
+        let mut v = DVec3::ZERO;
+        for n in 0..4 {
+            let x = self.values[k[n] + cell];
+            v += DVec3::new(x[0] as f64, x[1] as f64, x[2] as f64) * w[n];
+        }
+        v
+    }
+
+    fn memory_bytes(&self) -> usize {
+        self.values.len() * 12
+    }
+}
+
+/// Where a shading point reads D: the dense table's corners, or the slices at a chart point.
+enum DPoint {
+    Dense([usize; 4], [f64; 4]),
+    Mesh(DVec2),
 }
 
 impl DirectionalSide {
@@ -78,17 +218,49 @@ impl DirectionalSide {
         let omegas = (0..hemisphere.cells())
             .map(|c| hemisphere.solid_angle(c))
             .collect();
+        let dense = DenseSlices::build(&slices);
+        let present = slices.iter().map(Option::is_some).collect();
         DirectionalSide {
             hemisphere,
             slices,
             dirs,
             omegas,
+            present,
+            dense,
         }
     }
 
-    /// Bytes held in memory by the slices.
+    /// Where D is read at group chart point `uv`.
+    fn locate(&self, uv: DVec2) -> DPoint {
+        match &self.dense {
+            Some(d) => {
+                let (k, w) = d.corners(uv);
+                DPoint::Dense(k, w)
+            }
+            None => DPoint::Mesh(uv),
+        }
+    }
+
+    /// D of `cell` at a located point (0 for an empty slice; never negative).
+    #[inline]
+    fn d_at(&self, at: &DPoint, cell: usize) -> DVec3 {
+        match (at, &self.dense) {
+            (DPoint::Dense(k, w), Some(d)) => d.at(&(*k, *w), cell),
+            (DPoint::Mesh(uv), _) => self.d(cell, *uv),
+            // (A dense point comes only from a side with a table.)
+            (DPoint::Dense(..), None) => DVec3::ZERO,
+        }
+    }
+
+    /// Bytes held in memory by the slices and the dense table.
     pub fn memory_bytes(&self) -> usize {
-        self.slices.iter().flatten().map(|m| m.memory_bytes()).sum()
+        self.dense.as_ref().map_or(0, |d| d.memory_bytes())
+            + self
+                .slices
+                .iter()
+                .flatten()
+                .map(|m| m.memory_bytes())
+                .sum::<usize>()
     }
 
     /// D of `cell` at group chart point `uv` (0 for an empty slice; never negative).
@@ -144,6 +316,7 @@ pub fn from_directional(
     let mut sum = DVec3::ZERO;
     let (dt, dp) = (hemi.d_theta(), hemi.d_phi());
     let window = LobeWindow::new(&hemi, wo, alpha);
+    let at = side.locate(g_uv);
     if in_lobe >= need {
         // Formula 5 over the grid cells within the lobe's reach (f below e^-9 of its peak
         // beyond). Every cell of the hemisphere was summed before: a fine grid (the Graz
@@ -161,7 +334,9 @@ pub fn from_directional(
             let (j_lo, j_hi) = window.sectors(i as f64 * dt);
             for jj in j_lo..=j_hi {
                 let c = hemi.index(i, jj.rem_euclid(hemi.n_phi as i64) as usize);
-                if side.slices[c].is_none() {
+                // The cap test first: one dot product instead of a lobe evaluation (exp and
+                // two divisions) for the rectangle's cells beyond the reach.
+                if side.dirs[c].dot(window.r) < window.cos_reach || !side.present[c] {
                     continue;
                 }
                 let w = ward.eval(side.dirs[c], wo) * side.omegas[c];
@@ -176,7 +351,7 @@ pub fn from_directional(
             w_all += w;
             if w >= LOBE_WEIGHT_CUTOFF * w_max {
                 w_core += w;
-                sum += side.d(c, g_uv) * w;
+                sum += side.d_at(&at, c) * w;
             }
         }
         // Guard: w_core >= w_max > 0 whenever a weight was kept, and w_all >= w_core.
@@ -192,7 +367,7 @@ pub fn from_directional(
             if let Some(v) = cache[c] {
                 return v;
             }
-            let v = side.d(c, g_uv);
+            let v = side.d_at(&at, c);
             cache[c] = Some(v);
             v
         };
@@ -255,6 +430,12 @@ struct LobeWindow {
     reach: f64,
     dp: f64,
     n_phi: usize,
+    /// The mirror direction, and the cosine of `reach`: a cell whose centre is farther from
+    /// the mirror direction than `reach` (`dir . r < cos_reach`) is outside the lobe's
+    /// reach. The (theta, phi) rectangle of `i0..=i1` and `sectors` holds the cap of that
+    /// radius with room to spare (about twice its cells at the Graz desk's angles).
+    r: DVec3,
+    cos_reach: f64,
 }
 
 impl LobeWindow {
@@ -273,6 +454,8 @@ impl LobeWindow {
             reach,
             dp,
             n_phi: hemi.n_phi,
+            r,
+            cos_reach: reach.min(PI).cos(),
         }
     }
 
@@ -479,6 +662,68 @@ mod tests {
                 "alpha {alpha}: core sum {got} vs full sum {want}"
             );
         }
+    }
+
+    /// The dense table holds the slices' meshes exactly at the lattice points, interpolates
+    /// them between (bilinear against linear per triangle), clamps outside the rectangle,
+    /// and is left out (the meshes read instead) when the slices do not share a lattice.
+    #[test]
+    fn the_dense_table_holds_the_slices_at_their_lattice_points_and_between() {
+        let hemi = HemisphereGrid::with_spacing(0.3);
+        let bounds = ChartBounds {
+            min: DVec2::new(-1.0, 0.5),
+            max: DVec2::new(2.0, 1.5),
+        };
+        let slice = |c: usize, nu: usize, nv: usize| {
+            let mut g = Grid::zeros(bounds, nu, nv);
+            for j in 0..nv {
+                for i in 0..nu {
+                    let v = (1.0 + 0.1 * c as f64 + (0.3 * i as f64).sin() + 0.3 * j as f64) as f32;
+                    g.values[j * nu + i] = [v, 0.5 * v, 2.0 * v];
+                }
+            }
+            simplify(&g, &MeshParams::default()).0
+        };
+        let (nu, nv) = (7, 5);
+        let slices = (0..hemi.cells())
+            .map(|c| (c % 5 != 3).then(|| slice(c, nu, nv)))
+            .collect();
+        let side = DirectionalSide::new(hemi, slices);
+        assert!(side.dense.is_some());
+        let step = (bounds.max - bounds.min) / DVec2::new((nu - 1) as f64, (nv - 1) as f64);
+        let mut rng = Rng::new(5, 0, 0);
+        for c in 0..hemi.cells() {
+            for j in 0..nv {
+                for i in 0..nu {
+                    let uv = bounds.min + step * DVec2::new(i as f64, j as f64);
+                    let got = side.d_at(&side.locate(uv), c);
+                    let want = side.d(c, uv);
+                    assert!((got - want).abs().max_element() <= 1e-5 * want.max_element().max(1.0));
+                }
+            }
+            for _ in 0..20 {
+                let uv = bounds.min + (bounds.max - bounds.min) * rng.next_2d_f64();
+                let (got, want) = (side.d_at(&side.locate(uv), c), side.d(c, uv));
+                // Two interpolations of one smooth function (a grid spacing is 0.3 rad of
+                // its sine): within 2%.
+                assert!(
+                    (got - want).abs().max_element() <= 0.02 * want.max_element(),
+                    "{c} {uv}: {got} vs {want}"
+                );
+                assert_eq!(got == DVec3::ZERO, c % 5 == 3);
+            }
+            // Outside the rectangle: the nearest edge's value, finite.
+            let far = side.d_at(&side.locate(DVec2::new(50.0, f64::NAN)), c);
+            assert!(far.is_finite() && far.min_element() >= 0.0);
+        }
+        // Slices on different lattices: no table, the meshes are read.
+        let mixed = (0..hemi.cells())
+            .map(|c| Some(slice(c, if c == 0 { 9 } else { nu }, nv)))
+            .collect();
+        let side = DirectionalSide::new(hemi, mixed);
+        assert!(side.dense.is_none());
+        let uv = DVec2::new(0.3, 0.9);
+        assert_eq!(side.d_at(&side.locate(uv), 2), side.d(2, uv));
     }
 
     #[test]
