@@ -72,6 +72,12 @@ pub const ALPHA_MIN: f64 = 1e-4;
 pub struct Ward {
     alpha_x: f64,
     alpha_y: f64,
+    /// `1 / alpha_x^2`, `1 / alpha_y^2` and `1 / (pi alpha_x alpha_y)`, computed once:
+    /// [`Ward::eval`] is the inner loop of glossy shading (about 2,000 cells per shading
+    /// point on the Graz office's desk), and its six divisions per call were most of it.
+    inv_ax2: f64,
+    inv_ay2: f64,
+    norm: f64,
 }
 
 impl Ward {
@@ -86,7 +92,14 @@ impl Ward {
     /// finite.
     pub fn anisotropic(alpha_x: f64, alpha_y: f64) -> Option<Ward> {
         let ok = |a: f64| a.is_finite() && a >= ALPHA_MIN;
-        (ok(alpha_x) && ok(alpha_y)).then_some(Ward { alpha_x, alpha_y })
+        // Guard: alpha >= ALPHA_MIN > 0 and finite, so the reciprocals are finite.
+        (ok(alpha_x) && ok(alpha_y)).then(|| Ward {
+            alpha_x,
+            alpha_y,
+            inv_ax2: 1.0 / (alpha_x * alpha_x),
+            inv_ay2: 1.0 / (alpha_y * alpha_y),
+            norm: FRAC_1_PI / (alpha_x * alpha_y),
+        })
     }
 
     /// The reflected lobe of `m` (anisotropic where the native JSON asks, with local `+x`
@@ -130,12 +143,14 @@ impl Ward {
         if !(h.z > 0.0) {
             return 0.0;
         }
-        let e = self.exponent(h).exp();
+        // One division: 1 / h_z^2 (h.z > 0 checked; an h_z^2 that underflows gives an
+        // infinite reciprocal, then a NaN or zero exponential, and 0 below).
+        let inv_hz2 = 1.0 / (h.z * h.z);
+        let e = (-(h.x * h.x * self.inv_ax2 + h.y * h.y * self.inv_ay2) * inv_hz2).exp();
         if e == 0.0 {
             return 0.0;
         }
-        let hz2 = h.z * h.z;
-        let f = e * (h.length_squared() / hz2) / hz2 * FRAC_1_PI / (self.alpha_x * self.alpha_y);
+        let f = e * (h.length_squared() * inv_hz2) * inv_hz2 * self.norm;
         if f.is_finite() { f } else { 0.0 }
     }
 
