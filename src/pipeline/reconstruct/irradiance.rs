@@ -897,9 +897,10 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn splatting_equals_the_brute_force_sum() {
-        let shapes = [
+    /// A quadrilateral, a sphere, a torus and a cone: every chart kind (flat, poles,
+    /// wrapping in u and v, an apex).
+    fn chart_kinds() -> [Shape; 4] {
+        [
             Shape::Polygon(crate::scene::Polygon {
                 vertices: vec![
                     glam::DVec3::ZERO,
@@ -929,7 +930,12 @@ mod tests {
                 top_radius: 0.0,
                 inward: false,
             },
-        ];
+        ]
+    }
+
+    #[test]
+    fn splatting_equals_the_brute_force_sum() {
+        let shapes = chart_kinds();
         for kernel in [KernelKind::Epanechnikov, KernelKind::Biweight] {
             for shape in &shapes {
                 let domain = Domain::of_shape(shape);
@@ -967,25 +973,9 @@ mod tests {
     /// included; and the estimate is their mean.
     #[test]
     fn the_split_half_difference_is_the_two_halves_reconstructed_apart() {
-        let shapes = [
-            Shape::Polygon(crate::scene::Polygon {
-                vertices: vec![
-                    glam::DVec3::ZERO,
-                    glam::DVec3::new(1.3, 0.0, 0.0),
-                    glam::DVec3::new(1.0, 0.8, 0.0),
-                    glam::DVec3::new(0.1, 0.6, 0.0),
-                ],
-                holes: vec![],
-                normals: None,
-            }),
-            Shape::Torus {
-                center: glam::DVec3::ZERO,
-                normal: glam::DVec3::Z,
-                r_inner: 0.3,
-                r_outer: 0.7,
-                inward: false,
-            },
-        ];
+        // The polygon and the torus (a flat chart with borders, one wrapping both ways).
+        let [polygon, _, torus, _] = chart_kinds();
+        let shapes = [polygon, torus];
         for shape in &shapes {
             let domain = Domain::of_shape(shape);
             let samples = random_samples(shape, 4000, 9);

@@ -185,9 +185,9 @@ impl DenseSlices {
         )
     }
 
-    /// D of `cell` at the corners of [`DenseSlices::corners`].
+    /// D of `cell` at the corners `k` with weights `w` of [`DenseSlices::corners`].
     #[inline]
-    fn at(&self, (k, w): &([usize; 4], [f64; 4]), cell: usize) -> DVec3 {
+    fn at(&self, k: &[usize; 4], w: &[f64; 4], cell: usize) -> DVec3 {
         let mut v = DVec3::ZERO;
         for n in 0..4 {
             let x = self.values[k[n] + cell];
@@ -201,9 +201,10 @@ impl DenseSlices {
     }
 }
 
-/// Where a shading point reads D: the dense table's corners, or the slices at a chart point.
-enum DPoint {
-    Dense([usize; 4], [f64; 4]),
+/// Where a shading point reads D: the dense table at its corners, or the slices at a chart
+/// point.
+enum DPoint<'a> {
+    Dense(&'a DenseSlices, [usize; 4], [f64; 4]),
     Mesh(DVec2),
 }
 
@@ -231,11 +232,11 @@ impl DirectionalSide {
     }
 
     /// Where D is read at group chart point `uv`.
-    fn locate(&self, uv: DVec2) -> DPoint {
+    fn locate(&self, uv: DVec2) -> DPoint<'_> {
         match &self.dense {
             Some(d) => {
                 let (k, w) = d.corners(uv);
-                DPoint::Dense(k, w)
+                DPoint::Dense(d, k, w)
             }
             None => DPoint::Mesh(uv),
         }
@@ -243,12 +244,10 @@ impl DirectionalSide {
 
     /// D of `cell` at a located point (0 for an empty slice; never negative).
     #[inline]
-    fn d_at(&self, at: &DPoint, cell: usize) -> DVec3 {
-        match (at, &self.dense) {
-            (DPoint::Dense(k, w), Some(d)) => d.at(&(*k, *w), cell),
-            (DPoint::Mesh(uv), _) => self.d(cell, *uv),
-            // (A dense point comes only from a side with a table.)
-            (DPoint::Dense(..), None) => DVec3::ZERO,
+    fn d_at(&self, at: &DPoint<'_>, cell: usize) -> DVec3 {
+        match at {
+            DPoint::Dense(d, k, w) => d.at(k, w, cell),
+            DPoint::Mesh(uv) => self.d(cell, *uv),
         }
     }
 

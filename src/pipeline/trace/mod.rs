@@ -144,14 +144,13 @@ pub fn work_units(emitted: &[u64], add: &[u64], params: &TraceParams) -> Vec<Wor
     units
 }
 
-/// Traces one unit.
-pub fn trace_unit(ctx: &TraceContext, unit: WorkUnit) -> (Vec<SurfaceRecord>, TraceStats) {
-    let mut out = Vec::new();
+/// Traces one unit, appending its records to `out`.
+pub fn trace_unit(ctx: &TraceContext, unit: WorkUnit, out: &mut Vec<SurfaceRecord>) -> TraceStats {
     let mut stats = TraceStats::default();
     for k in unit.start..unit.end {
-        trace_photon(ctx, unit.light, k, &mut out, &mut stats);
+        trace_photon(ctx, unit.light, k, out, &mut stats);
     }
-    (out, stats)
+    stats
 }
 
 /// Receives a wave's records of one surface: `(surface, records)`.
@@ -220,16 +219,12 @@ fn trace_wave(
     mut buffers: Vec<Vec<SurfaceRecord>>,
 ) -> WaveOutput {
     buffers.resize_with(wave.len(), Vec::new);
-    buffers.truncate(wave.len());
     let per_unit: Vec<TraceStats> = wave
         .par_iter()
         .zip(buffers.par_iter_mut())
         .map(|(u, out)| {
             out.clear();
-            let mut stats = TraceStats::default();
-            for k in u.start..u.end {
-                trace_photon(ctx, u.light, k, out, &mut stats);
-            }
+            let stats = trace_unit(ctx, *u, out);
             out.sort_by_key(|r| r.0);
             stats
         })
