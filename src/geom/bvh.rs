@@ -1,39 +1,37 @@
-//! A triangle BVH: obvhs' compressed wide BVH (CWBVH) for culling, the watertight
-//! intersector of [`crate::geom::intersect`] for the triangles.
+//! A triangle BVH: a binary tree from obvhs' PLOC builder, traversed by
+//! [`bvh4::Bvh4`], with the watertight intersector of [`crate::geom::intersect`] for
+//! the triangles.
 //!
-//! obvhs' node test is not conservative on its own, so this wrapper adds:
+//! What makes the node test conservative:
 //! - **Padded boxes.** Each triangle's box grows by 1.5 to 2.5 times `p = 2^-18 D + 2^-24` m
 //!   on every side, where `D` is the largest absolute vertex coordinate. That covers the
 //!   rounding of the f32 slab test for ray origins within a few `D` of the world origin (a
 //!   hit point is never culled), at no measurable traversal cost. The box is also shifted by
 //!   a deterministic amount below `p / 2` per triangle: coincident triangles otherwise tie in
 //!   PLOC's merge cost and build a chain as deep as the number of copies, which overflowed
-//!   the thread stack in the build and obvhs' 32-entry traversal stack (which then silently
-//!   drops unrelated nodes).
-//! - **Its own traversal ray.** `obvhs::ray::Ray::new` takes the octant from `d < 0` but the
-//!   inverse direction from the sign bit, so a `-0.0` component (e.g. `-Vec3::Z`) made every
-//!   slab interval empty and the ray missed everything. Here `-0.0` becomes `+0.0`, and
-//!   near-zero components get an inverse of `2^40` (relative to the largest component)
-//!   instead of `1 / f32::EPSILON`.
-//! - **A scaled traversal parameter.** obvhs skips nodes the ray leaves before `t = 1e-4`;
-//!   the traversal runs with `t` multiplied by `2^16 * 2^floor(log2 max|d_i|)`, which moves
-//!   that cut-off from 1e-4 m (for unit `d`) to 1.5e-9 to 5e-9 m along the ray. The factor is
-//!   a power of two, so the intersector's `t` and the traversal's agree bit for bit.
+//!   the thread stack in the build (and obvhs' own 32-entry traversal stack, which silently
+//!   dropped unrelated nodes; [`bvh4`]'s stack spills to the heap instead).
+//! - **Its own traversal ray.** `-0.0` direction components become `+0.0`, and near-zero
+//!   components get an inverse of `2^40` (relative to the largest component) instead of
+//!   infinity, so no `0 * inf` NaN reaches the slab test. (`obvhs::ray::Ray::new` took the
+//!   octant from `d < 0` but the inverse from the sign bit, and a `-0.0` component made
+//!   every slab interval empty.)
+//! - **A scaled traversal parameter.** The traversal runs with `t` multiplied by
+//!   `2^floor(log2 max|d_i|)`, so the inverse direction has the range above whatever the
+//!   length of `d`; the factor is a power of two, so the intersector's `t` and the
+//!   traversal's agree bit for bit.
 //!
 //! With these, rays aimed exactly at the vertices and edges of a closed mesh do not escape
 //! (`rays_at_vertices_and_edges_never_escape_a_closed_mesh`). Limits: triangles and ray
 //! origins beyond [`MAX_COORDINATE`] (1e18 m) are ignored, and the padding argument holds
 //! for ray origins within a few `D` of the world origin.
 
-use std::time::Duration;
+mod bvh4;
 
 use glam::{DVec3, Vec3, Vec3A};
-use obvhs::{
-    BvhBuildParams,
-    aabb::Aabb,
-    cwbvh::{CwBvh, builder::build_cwbvh},
-    ray::{Ray as ObvhsRay, RayHit},
-};
+use obvhs::{BvhBuildParams, aabb::Aabb};
+
+use bvh4::{Bvh4, TraversalRay};
 
 use crate::geom::intersect::{TriangleHit, WatertightRay};
 use crate::geom::rng::Rng;
@@ -64,7 +62,7 @@ pub struct TriHit {
 #[derive(Clone, Debug)]
 pub struct TriangleBvh {
     /// `None` when no triangle can be hit.
-    bvh: Option<CwBvh>,
+    bvh: Option<Bvh4>,
     /// Triangles in leaf order (`bvh.primitive_indices` applied once), for traversal.
     leaf_tris: Vec<[Vec3; 3]>,
     /// Caller index of each leaf slot.
@@ -105,28 +103,23 @@ fn unit_normal(v: &[Vec3; 3]) -> Option<Vec3> {
     normal_f64(v).try_normalize().map(|n| n.as_vec3())
 }
 
-/// The traversal's `t` is ours times `2^(16 + e)`, where `2^e <= max|d_i| < 2^(e + 1)`;
-/// see the module documentation.
-const TRAVERSAL_T_SCALE_LOG2: i32 = 16;
+/// The traversal's `t` is ours times `2^e`, where `2^e <= max|d_i| < 2^(e + 1)`; see the
+/// module documentation.
 /// Largest inverse direction component used by the traversal (relative to max|d_i| = 1).
 const MAX_INV_DIR_LOG2: i32 = 40;
 /// Directions whose largest component lies outside `[2^-60, 2^60]` are rejected.
 const DIR_EXPONENT_LIMIT: i32 = 60;
-/// obvhs' node test culls every box when its ray's `tmax` is below this (its private
-/// `cwbvh::node::EPSILON`), so the traversal's `tmax` is never set lower; the exact range
-/// is enforced by the intersector.
-const OBVHS_NODE_TMIN: f32 = 1e-4;
 
 /// `2^k` as f32 for `k` in the normal range.
 fn pow2(k: i32) -> f32 {
     f32::from_bits(((k + 127) as u32) << 23)
 }
 
-/// A prepared query: the exact intersector ray plus obvhs' traversal ray, whose parameter is
+/// A prepared query: the exact intersector ray plus the traversal ray, whose parameter is
 /// `f` times ours (`f` a power of two).
 struct Query {
     wr: WatertightRay,
-    ray: ObvhsRay,
+    ray: TraversalRay,
     f: f32,
 }
 
@@ -135,7 +128,7 @@ impl Query {
     /// coordinate beyond [`MAX_COORDINATE`], or a direction whose largest component is
     /// outside `[2^-60, 2^60]`.
     fn new(o: Vec3, d: Vec3, tmin: f32, tmax: f32) -> Option<Query> {
-        // Hits behind the origin are never reported: obvhs skips nodes behind it anyway.
+        // Hits behind the origin are never reported.
         let tmin = tmin.max(0.0);
         let wr = WatertightRay::new(o, d, tmin, tmax)?;
         if o.abs().max_element() > MAX_COORDINATE {
@@ -148,31 +141,25 @@ impl Query {
         }
         let e = ((m.to_bits() >> 23) as i32) - 127;
         // Our t times f is the traversal's t: d_s = d 2^-e has its largest component in
-        // [1, 2), and the traversal's inverse direction is 2^16 / d_s = f / d. f is a power
-        // of two, so t * f is exact.
-        let f = pow2(TRAVERSAL_T_SCALE_LOG2 + e);
-        let k = pow2(TRAVERSAL_T_SCALE_LOG2);
-        let tiny = pow2(-MAX_INV_DIR_LOG2);
-        let inv = |di: f32| {
-            let ds = di * pow2(-e);
-            // Guard: no division by a (near-)zero component; the sign follows `di < 0`, the
-            // same test obvhs uses for the octant.
-            if ds.abs() >= tiny {
-                k / ds
-            } else if di < 0.0 {
-                -k / tiny
-            } else {
-                k / tiny
-            }
-        };
-        // -0.0 + 0.0 = +0.0: the octant and the inverse agree on every component.
-        let dir = Vec3A::from(d) + Vec3A::ZERO;
-        let ray = ObvhsRay {
+        // [1, 2), and the traversal's inverse direction is 1 / d_s = f / d. f is a power of
+        // two, so t * f is exact.
+        let f = pow2(e);
+        // Guard: no division result from a (near-)zero component is used: where
+        // |d_s| < 2^-40 the inverse is capped at 2^40 with the sign of `d_s < 0` (so -0.0
+        // gets +2^40, like +0.0).
+        let ds = Vec3A::from(d) * pow2(-e);
+        let cap = pow2(MAX_INV_DIR_LOG2);
+        let capped = Vec3A::select(ds.cmplt(Vec3A::ZERO), Vec3A::splat(-cap), Vec3A::splat(cap));
+        let inv = Vec3A::select(
+            ds.abs().cmplt(Vec3A::splat(1.0 / cap)),
+            capped,
+            Vec3A::ONE / ds,
+        );
+        let ray = TraversalRay {
             origin: Vec3A::from(o),
-            direction: dir,
-            inv_direction: Vec3A::new(inv(d.x), inv(d.y), inv(d.z)),
+            inv_direction: inv,
             tmin: tmin * f,
-            tmax: (tmax * f).max(OBVHS_NODE_TMIN),
+            tmax: tmax * f,
         };
         Some(Query { wr, ray, f })
     }
@@ -182,7 +169,8 @@ impl TriangleBvh {
     /// Builds the BVH over `tris` (f32 world-space vertices, m; the winding defines the
     /// front side, see [`TriHit::ng`]) with one caller tag per triangle.
     ///
-    /// Uses `BvhBuildParams::medium_build()`. Empty input is fine: every query misses.
+    /// Uses obvhs' `medium_build()` preset with leaves of at most two triangles. Empty
+    /// input is fine: every query misses.
     ///
     /// # Panics
     /// If `tags.len() != tris.len()`, or if there are more than `u32::MAX` triangles.
@@ -232,11 +220,13 @@ impl TriangleBvh {
         let (bvh, leaf_tris, leaf_index) = if boxes.is_empty() {
             (None, Vec::new(), Vec::new())
         } else {
-            let bvh = build_cwbvh(
-                &boxes,
-                BvhBuildParams::medium_build(),
-                &mut Duration::default(),
-            );
+            // Leaves of at most two triangles: of 1, 2, 4 and 8, two gave the fastest
+            // random rays in the Cornell box and the Graz office (examples A/B, 2026-12-13).
+            let params = BvhBuildParams {
+                max_prims_per_leaf: 2,
+                ..BvhBuildParams::medium_build()
+            };
+            let bvh = Bvh4::build(&boxes, params);
             let leaf_index: Vec<u32> = bvh
                 .primitive_indices
                 .iter()
@@ -316,17 +306,14 @@ impl TriangleBvh {
         let q = Query::new(o, d, tmin, tmax)?;
         let mut best: Option<(u32, TriangleHit)> = None;
         let mut t_best = q.wr.tmax;
-        let mut rh = RayHit::none();
-        bvh.ray_traverse(q.ray, &mut rh, |_, slot| {
-            match q.wr.intersect_before(&self.leaf_tris[slot], t_best) {
-                Some(h) => {
+        bvh.traverse(&q.ray, |first, count, tmax| {
+            for slot in first as usize..(first + count) as usize {
+                if let Some(h) = q.wr.intersect_before(&self.leaf_tris[slot], t_best) {
                     t_best = h.t;
                     best = Some((self.leaf_index[slot], h));
-                    // Exact (power-of-two scale), so obvhs shrinks its tmax to exactly ours,
-                    // but not below its node cut-off (see OBVHS_NODE_TMIN).
-                    (h.t * q.f).max(OBVHS_NODE_TMIN)
+                    // Exact (power-of-two scale): the traversal's tmax is exactly ours.
+                    *tmax = h.t * q.f;
                 }
-                None => f32::INFINITY,
             }
         });
         best.map(|(i, h)| self.make_hit(i, h, d))
@@ -345,13 +332,12 @@ impl TriangleBvh {
             return false;
         };
         let mut hit = false;
-        bvh.ray_traverse_miss(q.ray, |_, slot| {
-            if q.wr.intersect(&self.leaf_tris[slot]).is_some() {
+        bvh.traverse(&q.ray, |first, count, tmax| {
+            let tris = &self.leaf_tris[first as usize..(first + count) as usize];
+            if tris.iter().any(|t| q.wr.intersect(t).is_some()) {
                 hit = true;
-                // Below any tmax: ends the traversal.
-                f32::NEG_INFINITY
-            } else {
-                f32::INFINITY
+                // Below tmin: ends the traversal.
+                *tmax = f32::NEG_INFINITY;
             }
         });
         hit
@@ -390,23 +376,6 @@ impl TriangleBvh {
             .iter()
             .zip(&self.traceable)
             .any(|(tri, &ok)| ok && q.wr.intersect(tri).is_some())
-    }
-
-    /// Traversal ray as `obvhs::ray::Ray::new` would build it (for tests that show why
-    /// [`Query`] builds its own).
-    #[cfg(test)]
-    fn closest_hit_plain_obvhs(&self, o: Vec3, d: Vec3) -> bool {
-        let Some(bvh) = self.bvh.as_ref() else {
-            return false;
-        };
-        let Some(wr) = WatertightRay::new(o, d, 0.0, f32::INFINITY) else {
-            return false;
-        };
-        let mut rh = RayHit::none();
-        bvh.ray_traverse(ObvhsRay::new_inf(o.into(), d.into()), &mut rh, |r, slot| {
-            wr.intersect_before(&self.leaf_tris[slot], r.tmax)
-                .map_or(f32::INFINITY, |h| h.t)
-        })
     }
 }
 

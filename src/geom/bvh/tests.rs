@@ -275,7 +275,8 @@ fn rays_at_vertices_and_edges_never_escape_a_closed_mesh() {
 #[test]
 fn axis_aligned_and_negative_zero_directions_hit() {
     // A unit cube's faces, seen from inside along the axes: d = -Vec3::Z has -0.0 x and y
-    // components, which obvhs::ray::Ray::new turns into an empty slab interval.
+    // components, which obvhs::ray::Ray::new turned into an empty slab interval (the
+    // traversal this crate used before its own).
     let c = |x: f32, y: f32, z: f32| Vec3::new(x, y, z);
     let mut tris = Vec::new();
     for axis in 0..3 {
@@ -292,7 +293,6 @@ fn axis_aligned_and_negative_zero_directions_hit() {
         }
     }
     let bvh = TriangleBvh::new(&tris, &vec![0; tris.len()]);
-    let mut plain_misses = 0;
     let mut r = Rng::new(11, 0, 0);
     for _ in 0..2000 {
         let o = rand_in_box(&mut r, 0.99);
@@ -314,19 +314,14 @@ fn axis_aligned_and_negative_zero_directions_hit() {
                 "{h:?} from {o} along {d}"
             );
             assert!(bvh.any_hit(o, d, 0.0, f32::INFINITY));
-            plain_misses += !bvh.closest_hit_plain_obvhs(o, d) as u32;
         }
     }
-    assert!(
-        plain_misses > 0,
-        "obvhs::ray::Ray::new no longer loses -0.0 rays: simplify Query"
-    );
 }
 
 #[test]
-fn hits_closer_than_obvhs_node_epsilon_are_found() {
-    // obvhs skips nodes that the ray leaves before t = 1e-4; an axis-aligned triangle has a
-    // flat box, so a hit at t = 1e-6 would be lost without the parameter scaling.
+fn hits_very_close_to_the_origin_are_found() {
+    // obvhs' traversal skipped nodes that the ray leaves before t = 1e-4; an axis-aligned
+    // triangle has a flat box, so a hit at t = 1e-6 was lost without a parameter scaling.
     let tri = [
         Vec3::new(-1.0, -1.0, 0.0),
         Vec3::new(1.0, -1.0, 0.0),
@@ -353,7 +348,8 @@ fn hits_closer_than_obvhs_node_epsilon_are_found() {
 fn coincident_copies_neither_break_the_build_nor_hide_other_geometry() {
     // 20k copies of one triangle plus a soup: exact ties in PLOC's merge cost used to build a
     // chain 20k/7 deep, which overflowed the thread stack during the build and obvhs'
-    // 32-entry traversal stack (silently dropping unrelated nodes).
+    // 32-entry traversal stack (silently dropping unrelated nodes). Depth is counted in
+    // four-wide nodes.
     let tri = [
         Vec3::new(0.0, 0.0, 1.0),
         Vec3::new(1.0, 0.0, 1.0),
@@ -363,16 +359,10 @@ fn coincident_copies_neither_break_the_build_nor_hide_other_geometry() {
     tris.extend(soup(300, 12));
     let tags: Vec<u32> = (0..tris.len() as u32).collect();
     let bvh = TriangleBvh::new(&tris, &tags);
-    let ot: Vec<obvhs::triangle::Triangle> = tris
-        .iter()
-        .map(|t| obvhs::triangle::Triangle {
-            v0: t[0].into(),
-            v1: t[1].into(),
-            v2: t[2].into(),
-        })
-        .collect();
-    let depth = bvh.bvh.as_ref().unwrap().validate(&ot, false).max_depth;
-    assert!(depth < 16, "depth {depth}");
+    let depth = bvh.bvh.as_ref().unwrap().depth();
+    // About 7 for a balanced tree of 10k two-triangle leaves (16 measured); a chain of
+    // copies would be thousands deep.
+    assert!(depth < 32, "depth {depth}");
     let h = bvh
         .closest_hit(Vec3::new(0.2, 0.2, 0.0), Vec3::Z, 0.0, f32::INFINITY)
         .unwrap();
