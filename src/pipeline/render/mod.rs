@@ -156,10 +156,11 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             .par_chunks_mut(stripe.max(1))
             .enumerate()
             .for_each(|(s, rows)| {
+                let mut offsets = Vec::new();
                 for (k, px) in rows.iter_mut().enumerate() {
                     let index = s * stripe + k;
                     let mut rng = Rng::new(p.seed, index as u64, 0);
-                    *px = self.estimate(camera, index % w, index / w, spp, &mut rng);
+                    *px = self.estimate(camera, index % w, index / w, spp, &mut rng, &mut offsets);
                 }
             });
         // The image's mean, for the edge test's floor (f64: a sum over all pixels).
@@ -170,6 +171,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             .par_chunks_mut(stripe.max(1))
             .enumerate()
             .for_each(|(s, rows)| {
+                let mut offsets = Vec::new();
                 for (k, px) in rows.iter_mut().enumerate() {
                     let index = s * stripe + k;
                     let (x, y) = (index % w, index / w);
@@ -177,7 +179,9 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                     if let Some(edge) = resampling(&first, w, x, y, p, mean) {
                         let mut rng = Rng::new(p.seed, index as u64, 1);
                         if self.edge_inside(camera, x, y, &first[index], edge.contrast, &mut rng) {
-                            l = self.estimate(camera, x, y, edge.samples, &mut rng).mean;
+                            l = self
+                                .estimate(camera, x, y, edge.samples, &mut rng, &mut offsets)
+                                .mean;
                         }
                     }
                     // No NaN or Inf may reach a pixel: a non-finite sample means a defect
@@ -205,6 +209,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         y: usize,
         count: usize,
         rng: &mut Rng,
+        offsets: &mut Vec<DVec2>,
     ) -> PixelEstimate {
         // Lobe samples per camera sample of a traced glossy side: glossy_trace_samples at
         // `spp` camera samples, fewer (at least one) at more, so that a resampled pixel keeps
@@ -217,7 +222,10 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         let mut sum = DVec3::ZERO;
         let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
         let mut seen = Seen::Nothing;
-        for offset in multi_jitter(count, rng) {
+        // The positions go into the stripe's buffer: a Vec per pixel cost 6% of a 1 spp
+        // render in allocation.
+        multi_jitter_into(count, rng, offsets);
+        for &offset in offsets.iter() {
             let (o, d) = camera.ray(DVec2::new(x as f64, y as f64) + offset);
             let (l, first) = match self.first_visible(o, d) {
                 Some(h) => {
@@ -516,10 +524,18 @@ fn resampling(
 /// `count` < m*n, a random m*n - `count` of them are dropped (then both stratifications
 /// hold up to the dropped samples' cells).
 pub fn multi_jitter(count: usize, rng: &mut Rng) -> Vec<DVec2> {
+    let mut p = Vec::new();
+    multi_jitter_into(count, rng, &mut p);
+    p
+}
+
+/// [`multi_jitter`] into `p` (cleared first), for callers that reuse one buffer.
+pub fn multi_jitter_into(count: usize, rng: &mut Rng, p: &mut Vec<DVec2>) {
     let count = count.max(1);
     let m = ((count as f64).sqrt().floor() as usize).max(1);
     let n = count.div_ceil(m);
-    let mut p = vec![DVec2::ZERO; m * n];
+    p.clear();
+    p.resize(m * n, DVec2::ZERO);
     // Canonical arrangement: cell (i, j) with i < m along x, j < n along y.
     for j in 0..n {
         for i in 0..m {
@@ -560,7 +576,6 @@ pub fn multi_jitter(count: usize, rng: &mut Rng) -> Vec<DVec2> {
         p.swap(j, last);
     }
     p.truncate(count);
-    p
 }
 
 #[cfg(test)]
