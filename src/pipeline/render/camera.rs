@@ -13,6 +13,11 @@ pub struct PinholeCamera {
     up: DVec3,
     /// tan(fov/2): half the image plane's height at distance 1.
     tan_half: f64,
+    /// Half the image plane's width at distance 1: `tan_half * width / height`.
+    half_width: f64,
+    /// Image-plane units per pixel at distance 1 (square pixels: `2 tan_half / height`),
+    /// computed once rather than divided out for every ray.
+    per_pixel: f64,
     width: u32,
     height: u32,
 }
@@ -26,6 +31,7 @@ impl PinholeCamera {
     pub fn new(camera: &Camera) -> Result<PinholeCamera, String> {
         camera.validate()?;
         let forward = (camera.look - camera.eye).normalize();
+        let tan_half = (camera.fov_deg.to_radians() * 0.5).tan();
         let right = forward.cross(camera.up).normalize();
         let up = right.cross(forward);
         Ok(PinholeCamera {
@@ -33,7 +39,10 @@ impl PinholeCamera {
             forward,
             right,
             up,
-            tan_half: (camera.fov_deg.to_radians() * 0.5).tan(),
+            tan_half,
+            // Guard: validate() rejects a zero height.
+            half_width: tan_half * camera.width as f64 / camera.height as f64,
+            per_pixel: 2.0 * tan_half / camera.height as f64,
             width: camera.width,
             height: camera.height,
         })
@@ -52,9 +61,8 @@ impl PinholeCamera {
     /// (0, 0) is the top-left corner of the top-left pixel, (width, height) the bottom-right
     /// corner of the last pixel.
     pub fn ray(&self, p: DVec2) -> (DVec3, DVec3) {
-        let aspect = self.width as f64 / self.height as f64;
-        let sx = (2.0 * p.x / self.width as f64 - 1.0) * self.tan_half * aspect;
-        let sy = (1.0 - 2.0 * p.y / self.height as f64) * self.tan_half;
+        let sx = p.x * self.per_pixel - self.half_width;
+        let sy = self.tan_half - p.y * self.per_pixel;
         let d = self.forward + self.right * sx + self.up * sy;
         (self.eye, d.normalize())
     }

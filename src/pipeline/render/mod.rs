@@ -532,9 +532,15 @@ pub fn multi_jitter(count: usize, rng: &mut Rng) -> Vec<DVec2> {
 /// [`multi_jitter`] into `p` (cleared first), for callers that reuse one buffer.
 pub fn multi_jitter_into(count: usize, rng: &mut Rng, p: &mut Vec<DVec2>) {
     let count = count.max(1);
+    p.clear();
+    if count == 1 {
+        // The general arrangement below for one sample (m = n = 1): exactly these two
+        // draws, without its shuffles (5.9% of a 1 spp render).
+        p.push(DVec2::new(rng.next_f64(), rng.next_f64()));
+        return;
+    }
     let m = ((count as f64).sqrt().floor() as usize).max(1);
     let n = count.div_ceil(m);
-    p.clear();
     p.resize(m * n, DVec2::ZERO);
     // Canonical arrangement: cell (i, j) with i < m along x, j < n along y.
     for j in 0..n {
