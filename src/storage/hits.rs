@@ -9,8 +9,12 @@
 //!
 //! File layout (`s0000042.hits`), little-endian: a 72-byte header (magic `PSHITS01`,
 //! format version u32, surface u32, record size u32, reserved u32, committed record count
-//! u64, FNV-1a-64 checksum of the committed records u64, four f64 of caller metadata, e.g. the
-//! chart bounds the records were quantised against), then the records.
+//! u64, checksum of the committed records u64, four f64 of caller metadata, e.g. the chart
+//! bounds the records were quantised against), then the records.
+//!
+//! Versions: 3 (written by new stores) checksums with [`record_words_checksum`]; 2 with the
+//! byte-wise [`fnv1a`]. A version-2 store is read, appended to and committed as version 2
+//! (its checksums stay comparable); nothing else differs between the two.
 
 use std::collections::HashMap;
 use std::fs::{self, File, OpenOptions};
@@ -23,8 +27,10 @@ use super::atomic::write_atomic;
 
 /// Magic bytes at the start of every hit file.
 pub const MAGIC: &[u8; 8] = b"PSHITS01";
-/// Version of the hit file and manifest format.
-pub const FORMAT_VERSION: u32 = 2;
+/// Version of the hit file and manifest format written by new stores.
+pub const FORMAT_VERSION: u32 = 3;
+/// The oldest version still opened (see the module documentation).
+pub const OLDEST_VERSION: u32 = 2;
 /// Header size, bytes.
 pub const HEADER_BYTES: usize = 72;
 /// Most files kept open while a batch appends (the rest are closed, and synced at commit).
@@ -40,9 +46,48 @@ pub const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
 pub fn fnv1a(mut state: u64, bytes: &[u8]) -> u64 {
     for &b in bytes {
         state ^= b as u64;
-        state = state.wrapping_mul(0x0000_0100_0000_01b3);
+        state = state.wrapping_mul(FNV_PRIME);
     }
     state
+}
+
+/// Multiplier of FNV-1a 64.
+const FNV_PRIME: u64 = 0x0000_0100_0000_01b3;
+
+/// Continues the version-3 checksum over whole records of `record_bytes` bytes each:
+/// FNV-1a 64 over each record's little-endian 8-byte words, then over its remaining bytes
+/// one by one. One multiply per 8 bytes instead of per byte: the byte-wise checksum of
+/// version 2 is a chain of dependent multiplies, about 5% of tracing time on the thread
+/// that writes the hits. Every multiply is a bijection, so a change confined to one word
+/// always changes the result. Appends are whole records, so the checksum of a file does
+/// not depend on how its records were split into appends.
+pub fn record_words_checksum(mut state: u64, bytes: &[u8], record_bytes: usize) -> u64 {
+    // Guard: a zero record size would never advance; treat the bytes as one record.
+    let rb = if record_bytes == 0 {
+        bytes.len().max(1)
+    } else {
+        record_bytes
+    };
+    for record in bytes.chunks(rb) {
+        let mut words = record.chunks_exact(8);
+        for w in &mut words {
+            let w: [u8; 8] = w.try_into().unwrap_or([0; 8]);
+            state = (state ^ u64::from_le_bytes(w)).wrapping_mul(FNV_PRIME);
+        }
+        for &b in words.remainder() {
+            state = (state ^ b as u64).wrapping_mul(FNV_PRIME);
+        }
+    }
+    state
+}
+
+/// The checksum of a store of format `version` continued over `bytes` (whole records).
+fn continue_checksum(version: u32, state: u64, bytes: &[u8], record_bytes: usize) -> u64 {
+    if version >= 3 {
+        record_words_checksum(state, bytes, record_bytes)
+    } else {
+        fnv1a(state, bytes)
+    }
 }
 
 /// Why the store failed.
@@ -72,14 +117,15 @@ fn io_err(path: &Path) -> impl FnOnce(io::Error) -> StoreError + '_ {
 pub struct SurfaceEntry {
     /// Records committed.
     pub count: u64,
-    /// FNV-1a 64 of the committed records.
+    /// Checksum of the committed records ([`record_words_checksum`] in version 3,
+    /// [`fnv1a`] in version 2), from [`FNV_OFFSET`].
     pub checksum: u64,
 }
 
 /// The manifest: what is committed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
-    /// Format version.
+    /// Format version ([`OLDEST_VERSION`] to [`FORMAT_VERSION`]).
     pub version: u32,
     /// The caller's identity of what the hits belong to (e.g. a hash of the scene and the
     /// trace parameters): a store opened with another tag is refused.
@@ -141,7 +187,7 @@ impl HitStore {
                     ),
                 });
             }
-            if m.version != FORMAT_VERSION
+            if !(OLDEST_VERSION..=FORMAT_VERSION).contains(&m.version)
                 || m.record_bytes as usize != record_bytes
                 || m.surfaces.len() != meta.len()
                 || m.emitted.len() != lights
@@ -239,7 +285,7 @@ impl HitStore {
     ) -> Result<(), StoreError> {
         let mut h = Vec::with_capacity(HEADER_BYTES);
         h.extend_from_slice(MAGIC);
-        h.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        h.extend_from_slice(&self.manifest.version.to_le_bytes());
         h.extend_from_slice(&surface.to_le_bytes());
         h.extend_from_slice(&self.manifest.record_bytes.to_le_bytes());
         h.extend_from_slice(&0u32.to_le_bytes());
@@ -318,7 +364,7 @@ impl HitStore {
         f.seek(SeekFrom::Start(at)).map_err(io_err(&path))?;
         f.write_all(records).map_err(io_err(&path))?;
         entry.count += (records.len() / rb) as u64;
-        entry.checksum = fnv1a(entry.checksum, records);
+        entry.checksum = continue_checksum(self.manifest.version, entry.checksum, records, rb);
         Ok(())
     }
 
@@ -421,7 +467,8 @@ impl HitStore {
             .map_err(io_err(&path))?;
         let mut buf = vec![0; n];
         f.read_exact(&mut buf).map_err(io_err(&path))?;
-        if fnv1a(FNV_OFFSET, &buf) != e.checksum {
+        let rb = self.manifest.record_bytes as usize;
+        if continue_checksum(self.manifest.version, FNV_OFFSET, &buf, rb) != e.checksum {
             return Err(StoreError::Corrupt {
                 path: path.display().to_string(),
                 message: "checksum mismatch".into(),
@@ -511,6 +558,91 @@ mod tests {
                 "surface {i}"
             );
         }
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_word_checksum_ignores_how_records_are_split_and_sees_every_bit() {
+        let bytes: Vec<u8> = (0..16 * 37).map(|i| (i * 31 % 251) as u8).collect();
+        let whole = record_words_checksum(FNV_OFFSET, &bytes, 16);
+        let mut split = FNV_OFFSET;
+        for part in [&bytes[..16], &bytes[16..160], &bytes[160..]] {
+            split = record_words_checksum(split, part, 16);
+        }
+        assert_eq!(whole, split);
+        // Records of a size that is no multiple of 8 (words, then the tail bytes).
+        let odd = record_words_checksum(FNV_OFFSET, &bytes[..12 * 5], 12);
+        let odd_split = record_words_checksum(
+            record_words_checksum(FNV_OFFSET, &bytes[..24], 12),
+            &bytes[24..60],
+            12,
+        );
+        assert_eq!(odd, odd_split);
+        // Every single-bit change is seen, and it differs from the byte-wise FNV-1a.
+        for bit in 0..bytes.len() * 8 {
+            let mut b = bytes.clone();
+            b[bit / 8] ^= 1 << (bit % 8);
+            assert_ne!(
+                record_words_checksum(FNV_OFFSET, &b, 16),
+                whole,
+                "bit {bit}"
+            );
+        }
+        assert_ne!(fnv1a(FNV_OFFSET, &bytes), whole);
+        // Guard: a zero record size still hashes every byte.
+        assert_ne!(
+            record_words_checksum(FNV_OFFSET, &bytes, 0),
+            record_words_checksum(FNV_OFFSET, &bytes[1..], 0)
+        );
+    }
+
+    #[test]
+    fn a_version_2_store_is_read_appended_to_and_stays_version_2() {
+        let dir = tmp("v2");
+        let meta = vec![[0.0; 4]; 2];
+        let first: Vec<u8> = (0..64).collect();
+        {
+            let mut s = HitStore::open(&dir, "t", meta.clone(), 1, 16).unwrap();
+            assert_eq!(s.manifest().version, FORMAT_VERSION);
+            s.append(0, &first).unwrap();
+            s.commit(&[4]).unwrap();
+        }
+        // Make it the store an older photonstore wrote: version 2, byte-wise checksums.
+        let mpath = dir.join(MANIFEST);
+        let mut m: Manifest = serde_json::from_slice(&fs::read(&mpath).unwrap()).unwrap();
+        m.version = 2;
+        m.surfaces[0].checksum = fnv1a(FNV_OFFSET, &first);
+        fs::write(&mpath, serde_json::to_vec(&m).unwrap()).unwrap();
+        let more: Vec<u8> = (100..132).collect();
+        {
+            let mut s = HitStore::open(&dir, "t", meta.clone(), 1, 16).unwrap();
+            assert_eq!(s.read(0).unwrap(), first);
+            s.append(0, &more).unwrap();
+            s.append(1, &more).unwrap();
+            s.commit(&[2]).unwrap();
+        }
+        let s = HitStore::open(&dir, "t", meta.clone(), 1, 16).unwrap();
+        assert_eq!(s.manifest().version, 2);
+        assert_eq!(s.read(0).unwrap(), [first.clone(), more.clone()].concat());
+        assert_eq!(s.read(1).unwrap(), more);
+        assert_eq!(
+            s.manifest().surfaces[0].checksum,
+            fnv1a(FNV_OFFSET, &[first, more].concat())
+        );
+        // The file headers carry the store's version.
+        let h = fs::read(dir.join("s0000001.hits")).unwrap();
+        assert_eq!(u32::from_le_bytes([h[8], h[9], h[10], h[11]]), 2);
+        // Damage is still detected in the old format.
+        let p = dir.join("s0000000.hits");
+        let mut bytes = fs::read(&p).unwrap();
+        bytes[HEADER_BYTES + 70] ^= 0x10;
+        fs::write(&p, &bytes).unwrap();
+        assert!(s.read(0).unwrap_err().to_string().contains("checksum"));
+        // A version this build does not know is refused.
+        m.version = 1;
+        fs::write(&mpath, serde_json::to_vec(&m).unwrap()).unwrap();
+        let e = HitStore::open(&dir, "t", meta, 1, 16).err().unwrap();
+        assert!(e.to_string().contains("version 1"), "{e}");
         fs::remove_dir_all(&dir).unwrap();
     }
 
