@@ -72,6 +72,10 @@ pub const OFFSET_FLOAT_SCALE: f32 = 1.0 / 65536.0;
 /// `int_scale()`, 256).
 pub const OFFSET_INT_SCALE: f32 = 256.0;
 
+/// How far `|ng|^2` may be from 1 for [`offset_ray_origin`] to take `ng` as unit: 2^-20,
+/// a few f32 roundings of a normalised vector, far below what would move the offset.
+const UNIT_TOLERANCE: f32 = 1.0 / (1 << 20) as f32;
+
 /// Moves the f32 hit point `p` off its surface so that a ray leaving it in direction `dir`
 /// does not hit the same surface again.
 ///
@@ -102,7 +106,7 @@ pub const OFFSET_INT_SCALE: f32 = 256.0;
 /// computed as `o + t d` is good enough for rays of moderate length, but not for rays from
 /// far away onto such nearly-axis-perpendicular planes far from the origin (measured: 2.5 %
 /// self-hits for rays from the world origin at 1e5 m). `ng` need not be unit length (it is
-/// normalised here).
+/// normalised here unless it is unit within [`UNIT_TOLERANCE`]).
 ///
 /// Failure modes: if `p` is not finite, or `ng` is zero or not finite, `p` is returned
 /// unchanged; if the offset would overflow to infinity (coordinates within 256 ULPs of
@@ -112,8 +116,17 @@ pub fn offset_ray_origin(p: Vec3, ng: Vec3, dir: Vec3) -> Vec3 {
     if !p.is_finite() {
         return p;
     }
-    let Some(n) = ng.try_normalize() else {
-        return p;
+    // A unit `ng` (every normal the BVH reports) is used as it is: the square root and
+    // division of the normalisation dominated this function's profile in tracing.
+    let len2 = ng.length_squared();
+    let n = if (len2 - 1.0).abs() <= UNIT_TOLERANCE {
+        ng
+    } else {
+        // try_normalize rejects zero and non-finite lengths (guard for the division).
+        let Some(n) = ng.try_normalize() else {
+            return p;
+        };
+        n
     };
     // NaN dir compares false and keeps +n.
     let n = if n.dot(dir) < 0.0 { -n } else { n };
@@ -192,6 +205,33 @@ mod tests {
         assert_eq!(offset_ray_origin(big, Vec3::ONE, Vec3::ONE), big);
         // NaN direction: still a finite offset.
         assert!(offset_ray_origin(p, Vec3::Z, Vec3::NAN).is_finite());
+    }
+
+    #[test]
+    fn a_unit_normal_is_taken_as_it_is_and_any_other_is_normalised() {
+        let p = Vec3::new(1.5, -3.0, 0.01);
+        let n = Vec3::new(0.36, -0.48, 0.8);
+        let dir = Vec3::new(0.2, -0.1, 1.0);
+        let want = offset_ray_origin(p, n, dir);
+        // Scaled far from unit length: normalised, the same offset within an ULP.
+        for k in [0.5f32, 3.0, 1e-10, 1e10] {
+            let q = offset_ray_origin(p, n * k, dir);
+            assert!((q - want).abs().max_element() <= 2e-7, "{k}: {q} vs {want}");
+        }
+        // Just inside and just outside the tolerance: both give the unit normal's offset
+        // (the taken-as-is one exactly, up to the truncation of 256 n).
+        for len2 in [1.0 + 0.9 * UNIT_TOLERANCE, 1.0 + 1.1 * UNIT_TOLERANCE] {
+            let q = offset_ray_origin(p, n * len2.sqrt(), dir);
+            assert!(
+                (q - want).abs().max_element() <= 2e-7,
+                "{len2}: {q} vs {want}"
+            );
+        }
+        // Infinite normal: unchanged point, like zero and NaN.
+        assert_eq!(
+            offset_ray_origin(p, Vec3::new(f32::INFINITY, 0.0, 0.0), dir),
+            p
+        );
     }
 
     #[test]
