@@ -11,9 +11,10 @@
 //!   PLOC's merge cost and build a chain as deep as the number of copies, which overflowed
 //!   the thread stack in the build (and obvhs' own 32-entry traversal stack, which silently
 //!   dropped unrelated nodes; [`bvh4`]'s stack spills to the heap instead).
-//! - **Its own traversal ray.** `-0.0` direction components become `+0.0`, and near-zero
-//!   components get an inverse of `2^40` (relative to the largest component) instead of
-//!   infinity, so no `0 * inf` NaN reaches the slab test. (`obvhs::ray::Ray::new` took the
+//! - **Its own traversal ray.** Zero and near-zero direction components get an inverse of
+//!   `2^40` (relative to the largest component) instead of infinity, so no `0 * inf` NaN
+//!   reaches the slab test; `-0.0` gets `+2^40` like `+0.0`, and the slab test takes its
+//!   near and far planes from the inverse's sign, so the two always agree. (`obvhs::ray::Ray::new` took the
 //!   octant from `d < 0` but the inverse from the sign bit, and a `-0.0` component made
 //!   every slab interval empty.)
 //! - **A scaled traversal parameter.** The traversal runs with `t` multiplied by
@@ -103,8 +104,6 @@ fn unit_normal(v: &[Vec3; 3]) -> Option<Vec3> {
     normal_f64(v).try_normalize().map(|n| n.as_vec3())
 }
 
-/// The traversal's `t` is ours times `2^e`, where `2^e <= max|d_i| < 2^(e + 1)`; see the
-/// module documentation.
 /// Largest inverse direction component used by the traversal (relative to max|d_i| = 1).
 const MAX_INV_DIR_LOG2: i32 = 40;
 /// Directions whose largest component lies outside `[2^-60, 2^60]` are rejected.
@@ -116,7 +115,8 @@ fn pow2(k: i32) -> f32 {
 }
 
 /// A prepared query: the exact intersector ray plus the traversal ray, whose parameter is
-/// `f` times ours (`f` a power of two).
+/// `f` times ours: `f = 2^e` with `2^e <= max|d_i| < 2^(e + 1)` (see the module
+/// documentation).
 struct Query {
     wr: WatertightRay,
     ray: TraversalRay,
