@@ -99,6 +99,10 @@ struct DenseSlices {
     values: Vec<[f32; 3]>,
 }
 
+/// Cells whose lattice columns [`DenseSlices::build`] holds at once (256 cells of a 15 x 14
+/// lattice: 645 kB).
+const DENSE_BUILD_BLOCK: usize = 256;
+
 impl DenseSlices {
     /// The table of `slices` (one per cell), or `None` without a non-empty slice, when the
     /// non-empty slices differ in lattice or rectangle, or beyond [`MAX_DENSE_BYTES`].
@@ -125,30 +129,35 @@ impl DenseSlices {
         }
         let step = ext / DVec2::new((nu - 1) as f64, (nv - 1) as f64);
         // Per cell its column over the lattice (one mesh at a time: its index stays in
-        // cache), then transposed to point-major.
-        let columns: Vec<Vec<[f32; 3]>> = slices
-            .par_iter()
-            .map(|m| match m {
-                Some(m) => (0..nu * nv)
-                    .map(|p| {
-                        let uv = bounds.min + step * DVec2::new((p % nu) as f64, (p / nu) as f64);
-                        let v = m.lookup(uv);
-                        // Never negative or NaN in the table (as `DirectionalSide::d`).
-                        let v = if v.is_finite() {
-                            v.max(DVec3::ZERO)
-                        } else {
-                            DVec3::ZERO
-                        };
-                        [v.x as f32, v.y as f32, v.z as f32]
-                    })
-                    .collect(),
-                None => Vec::new(),
-            })
-            .collect();
+        // cache), then written into the point-major table. A block of cells at a time
+        // (in parallel within the block): all columns at once held the table twice, 72 MB
+        // at peak on the Graz desk for a 36 MB table.
+        let column = |m: &IrradianceMesh| -> Vec<[f32; 3]> {
+            (0..nu * nv)
+                .map(|p| {
+                    let uv = bounds.min + step * DVec2::new((p % nu) as f64, (p / nu) as f64);
+                    let v = m.lookup(uv);
+                    // Never negative or NaN in the table (as `DirectionalSide::d`).
+                    let v = if v.is_finite() {
+                        v.max(DVec3::ZERO)
+                    } else {
+                        DVec3::ZERO
+                    };
+                    [v.x as f32, v.y as f32, v.z as f32]
+                })
+                .collect()
+        };
         let mut values = vec![[0.0f32; 3]; nu * nv * cells];
-        for (c, col) in columns.iter().enumerate() {
-            for (p, v) in col.iter().enumerate() {
-                values[p * cells + c] = *v;
+        for (b, block) in slices.chunks(DENSE_BUILD_BLOCK).enumerate() {
+            let columns: Vec<Vec<[f32; 3]>> = block
+                .par_iter()
+                .map(|m| m.as_ref().map(column).unwrap_or_default())
+                .collect();
+            for (k, col) in columns.iter().enumerate() {
+                let c = b * DENSE_BUILD_BLOCK + k;
+                for (p, v) in col.iter().enumerate() {
+                    values[p * cells + c] = *v;
+                }
             }
         }
         Some(DenseSlices {
@@ -668,7 +677,13 @@ mod tests {
     /// and is left out (the meshes read instead) when the slices do not share a lattice.
     #[test]
     fn the_dense_table_holds_the_slices_at_their_lattice_points_and_between() {
-        let hemi = HemisphereGrid::with_spacing(0.3);
+        // Fine enough that the table is built in more than one block of cells.
+        let hemi = HemisphereGrid::with_spacing(0.1);
+        assert!(
+            hemi.cells() > 2 * DENSE_BUILD_BLOCK,
+            "{} cells",
+            hemi.cells()
+        );
         let bounds = ChartBounds {
             min: DVec2::new(-1.0, 0.5),
             max: DVec2::new(2.0, 1.5),
