@@ -99,8 +99,8 @@ pub struct TraversalRay {
 
 /// A ray prepared for the four-lane slab test.
 struct Lanes {
-    /// Per axis: index into [`Node::planes`] of the near plane (the far one is `5 - ..`
-    /// mirrored: `near + 3` or `near - 3`).
+    /// Per axis: index into [`Node::planes`] of the near plane (the min plane for a
+    /// non-negative inverse direction, else the max plane) and of the far one.
     near: [usize; 3],
     far: [usize; 3],
     o: [Vec4; 3],
@@ -139,12 +139,8 @@ impl Lanes {
 /// The flattened tree.
 #[derive(Clone, Debug)]
 pub struct Bvh4 {
+    /// Node 0 is the root (a tree that is one leaf is a root with one child).
     nodes: Vec<Node>,
-    /// Set when the whole tree is one leaf: its slot range (then `nodes` is empty).
-    root_leaf: Option<(u32, u32)>,
-    /// Box of the root leaf (for the one-leaf tree).
-    root_min: Vec3A,
-    root_max: Vec3A,
     /// Input box index of each leaf slot: leaves address slots `index..index + count`.
     pub primitive_indices: Vec<u32>,
 }
@@ -154,16 +150,6 @@ impl Bvh4 {
     pub fn build(boxes: &[Aabb], params: BvhBuildParams) -> Bvh4 {
         let bvh2 = build_bvh2(boxes, params, &mut std::time::Duration::default());
         let src = &bvh2.nodes;
-        let root = &src[0];
-        if root.prim_count > 0 {
-            return Bvh4 {
-                nodes: Vec::new(),
-                root_leaf: Some((root.first_index, root.prim_count)),
-                root_min: root.aabb.min,
-                root_max: root.aabb.max,
-                primitive_indices: bvh2.primitive_indices,
-            };
-        }
         let children_of = |i: usize| {
             let f = src[i].first_index as usize;
             [f, f + 1]
@@ -172,8 +158,13 @@ impl Bvh4 {
         // (BVH2 inner node, our node for it), depth first.
         let mut todo = vec![(0usize, 0u32)];
         while let Some((s, ours)) = todo.pop() {
-            // Open the largest inner child until there are four (or only leaves).
-            let mut kids: Vec<usize> = children_of(s).to_vec();
+            // Open the largest inner child until there are four (or only leaves). A root
+            // that is a leaf becomes the one child of node 0.
+            let mut kids: Vec<usize> = if s == 0 && src[0].prim_count > 0 {
+                vec![0]
+            } else {
+                children_of(s).to_vec()
+            };
             while kids.len() < WIDTH {
                 let Some((k, _)) = kids
                     .iter()
@@ -207,9 +198,6 @@ impl Bvh4 {
         }
         Bvh4 {
             nodes,
-            root_leaf: None,
-            root_min: root.aabb.min,
-            root_max: root.aabb.max,
             primitive_indices: bvh2.primitive_indices,
         }
     }
@@ -221,17 +209,6 @@ impl Bvh4 {
     #[inline(always)]
     pub fn traverse(&self, ray: &TraversalRay, mut leaf: impl FnMut(u32, u32, &mut f32)) {
         let mut tmax = ray.tmax;
-        if let Some((first, count)) = self.root_leaf {
-            let t0 = (self.root_min - ray.origin) * ray.inv_direction;
-            let t1 = (self.root_max - ray.origin) * ray.inv_direction;
-            let near = t0.min(t1).max_element();
-            let far = t0.max(t1).min_element();
-            // `!(a > b)` rather than `a <= b`: the same for the finite values here.
-            if near <= far && far >= ray.tmin && near <= tmax {
-                leaf(first, count, &mut tmax);
-            }
-            return;
-        }
         let lanes = Lanes::new(ray);
         let mut stack = Stack::new();
         let mut node = 0u32;
@@ -293,9 +270,6 @@ impl Bvh4 {
     /// Depth of the deepest leaf (the root node's children are at depth 1).
     #[cfg(test)]
     pub fn depth(&self) -> usize {
-        if self.root_leaf.is_some() {
-            return 0;
-        }
         let mut deepest = 0;
         let mut todo = vec![(0u32, 1usize)];
         while let Some((i, d)) = todo.pop() {

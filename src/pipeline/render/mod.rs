@@ -222,8 +222,8 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         let mut sum = DVec3::ZERO;
         let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
         let mut seen = Seen::Nothing;
-        // The positions go into the stripe's buffer: a Vec per pixel cost 6% of a 1 spp
-        // render in allocation.
+        // The positions go into the stripe's buffer rather than a new Vec (an allocation)
+        // per pixel.
         multi_jitter_into(count, rng, offsets);
         for &offset in offsets.iter() {
             let (o, d) = camera.ray(DVec2::new(x as f64, y as f64) + offset);
