@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 use glam::DVec3;
 use photonstore::http::Limits;
 use photonstore::pipeline::params::{EmissionSampling, TraceParams};
+use photonstore::pipeline::render::image::ExrCompression;
 use photonstore::pipeline::render::{PinholeCamera, RenderContext, RenderParams};
 use photonstore::pipeline::trace::Budget;
 use photonstore::scene::accel::SceneAccel;
@@ -22,6 +23,10 @@ fn parse_emission(s: &str) -> Result<EmissionSampling, String> {
         "halton" => Ok(EmissionSampling::Halton),
         _ => Err(format!("'{s}': expected random or halton")),
     }
+}
+
+fn parse_exr_compression(s: &str) -> Result<ExrCompression, String> {
+    ExrCompression::from_name(s).ok_or_else(|| format!("'{s}': expected none, rle, zip or piz"))
 }
 
 /// Parses `x,y,z`.
@@ -417,6 +422,9 @@ enum Command {
         /// of luminance to white.
         #[arg(long, default_value = "auto")]
         exposure: String,
+        /// Compression of EXR output: none (fastest), rle, zip or piz (smallest).
+        #[arg(long, default_value = "zip", value_parser = parse_exr_compression)]
+        exr_compression: ExrCompression,
         /// Output image: .exr (linear radiance) or .png (sRGB).
         #[arg(long)]
         out: PathBuf,
@@ -702,6 +710,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             seed,
             emission,
             exposure,
+            exr_compression,
             out,
             stats,
         } => {
@@ -737,7 +746,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let img = ctx.render(&cam);
             let render_s = t.elapsed().as_secs_f64();
             let bytes = match out.extension().and_then(|e| e.to_str()) {
-                Some("exr") => img.to_exr()?,
+                Some("exr") => img.to_exr_with(exr_compression)?,
                 Some("png") => {
                     let k = if exposure == "auto" {
                         img.auto_exposure()

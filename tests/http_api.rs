@@ -66,6 +66,15 @@ fn a_scene_goes_from_upload_to_images_to_refinement_to_deletion() {
     assert!(mean.iter().all(|&c| c > 0.0 && c.is_finite()), "{mean:?}");
     let peak = img1.pixels.iter().map(|p| p[0]).fold(0.0f32, f32::max);
     assert!(f64::from(peak) > 5.0 * mean[0], "peak {peak} mean {mean:?}");
+    // Uncompressed by default (12 bytes a pixel plus the header); every compression asked
+    // for gives the same pixels in other bytes.
+    assert!(b.len() >= 64 * 64 * 12, "{} bytes", b.len());
+    for c in ["none", "rle", "zip", "piz"] {
+        let (s, bc) = srv.get_bytes(&format!("{exr_path}&compression={c}"));
+        assert_eq!(s, 200, "compression {c}");
+        assert_eq!(exr(&bc).pixels, img1.pixels, "compression {c}");
+        assert_eq!(bc == b, c == "none", "compression {c}");
+    }
 
     // Debug views render too.
     for view in ["irradiance", "hits", "mesh"] {

@@ -284,6 +284,20 @@ fn malformed_requests_get_clear_4xx_answers_and_the_server_keeps_serving() {
             "png or exr",
         ),
         case(
+            "unknown EXR compression",
+            get.clone(),
+            img(&format!("{cam}&format=exr&compression=gzip")),
+            400,
+            "none, rle, zip or piz",
+        ),
+        case(
+            "compression without EXR",
+            get.clone(),
+            img(&format!("{cam}&compression=zip")),
+            400,
+            "format=exr only",
+        ),
+        case(
             "too many samples",
             get.clone(),
             img(&format!("{cam}&spp=100000")),

@@ -10,6 +10,7 @@ use glam::DVec3;
 use serde_json::json;
 
 use crate::pipeline::render::PinholeCamera;
+use crate::pipeline::render::image::ExrCompression;
 use crate::scene::Camera;
 use crate::service::jobs::scene_dir;
 use crate::service::solve::SolveError;
@@ -22,7 +23,18 @@ use super::image_cache::{CachedImage, ImageCache, normalized_query};
 use super::scenes::{only_known, parse_param, query_pairs, scene_or_404};
 
 const IMAGE_PARAMS: &[&str] = &[
-    "eye", "look", "up", "fov", "width", "height", "spp", "format", "exposure", "view", "seed",
+    "eye",
+    "look",
+    "up",
+    "fov",
+    "width",
+    "height",
+    "spp",
+    "format",
+    "compression",
+    "exposure",
+    "view",
+    "seed",
 ];
 
 fn vec3(s: &str) -> Option<DVec3> {
@@ -41,7 +53,8 @@ struct ImageRequest {
     camera: Camera,
     spp: u32,
     seed: u64,
-    exr: bool,
+    /// `Some` for an EXR answer, with its compression.
+    exr: Option<ExrCompression>,
     exposure: Option<f64>,
     view: View,
 }
@@ -97,14 +110,27 @@ fn parse(
     }
     let seed = parse_param(q, "seed", |s| s.parse::<u64>().ok(), "a whole number")?.unwrap_or(1);
     let exr = match q.get("format").map(String::as_str) {
-        None | Some("png") => false,
-        Some("exr") => true,
+        None | Some("png") => None,
+        // Uncompressed unless asked: ZIP took 53 ms of a 512x512 answer and saved 10%.
+        Some("exr") => Some(match q.get("compression").map(String::as_str) {
+            None => ExrCompression::None,
+            Some(c) => ExrCompression::from_name(c).ok_or_else(|| {
+                ApiError::bad_request(format!(
+                    "query parameter compression='{c}': expected none, rle, zip or piz"
+                ))
+            })?,
+        }),
         Some(f) => {
             return Err(ApiError::bad_request(format!(
                 "query parameter format='{f}': expected png or exr"
             )));
         }
     };
+    if exr.is_none() && q.contains_key("compression") {
+        return Err(ApiError::bad_request(
+            "query parameter compression applies to format=exr only",
+        ));
+    }
     let exposure = match q.get("exposure").map(String::as_str) {
         None | Some("auto") => None,
         Some(e) => Some(
@@ -231,8 +257,8 @@ pub async fn image(
         let _pending = pending;
         let cam = PinholeCamera::new(&req.camera)?;
         let img = views::render(&loaded, &cam, req.spp, req.seed, req.view);
-        let out = if req.exr {
-            img.to_exr()
+        let out = if let Some(c) = req.exr {
+            img.to_exr_with(c)
         } else {
             img.to_png(req.exposure.unwrap_or_else(|| img.auto_exposure()))
         };
