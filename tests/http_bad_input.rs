@@ -47,6 +47,24 @@ fn mp(mut c: Case, parts: &[(&str, &str)]) -> Case {
     c
 }
 
+/// The status codes the OpenAPI document `doc` lists for `method` on `path` (its query
+/// dropped), matching `{...}` template segments against any segment; `None` for a path
+/// that no template matches (the router's own 404).
+fn documented_statuses(doc: &Value, method: &Method, path: &str) -> Option<Vec<String>> {
+    let path = path.split('?').next().unwrap_or(path);
+    let segs: Vec<&str> = path.split('/').collect();
+    let (_, item) = doc["paths"].as_object()?.iter().find(|(t, _)| {
+        let ts: Vec<&str> = t.split('/').collect();
+        ts.len() == segs.len()
+            && ts
+                .iter()
+                .zip(&segs)
+                .all(|(a, b)| a == b || a.starts_with('{'))
+    })?;
+    let op = &item[method.as_str().to_lowercase()];
+    Some(op["responses"].as_object()?.keys().cloned().collect())
+}
+
 #[test]
 fn malformed_requests_get_clear_4xx_answers_and_the_server_keeps_serving() {
     let srv = Server::start(&temp_data("bad"), &["--max-body-bytes", "200000"]);
@@ -375,6 +393,24 @@ fn malformed_requests_get_clear_4xx_answers_and_the_server_keeps_serving() {
         ),
         with(
             case(
+                "refinement that is not JSON",
+                post.clone(),
+                format!("/scenes/{good}/photons"),
+                400,
+                "JSON",
+            ),
+            json,
+            "\u{0}",
+        ),
+        case(
+            "relight without a body",
+            Method::PATCH,
+            format!("/scenes/{good}/lights/light"),
+            415,
+            "Content-Type",
+        ),
+        with(
+            case(
                 "relight an unknown light",
                 Method::PATCH,
                 format!("/scenes/{good}/lights/sun"),
@@ -428,7 +464,18 @@ fn malformed_requests_get_clear_4xx_answers_and_the_server_keeps_serving() {
         .pool_max_idle_per_host(0)
         .build()
         .unwrap();
+    let (_, openapi) = srv.get_json("/openapi.json");
     for c in cases {
+        // Every answer is one the OpenAPI document lists for that operation (schemathesis
+        // found 400 and 415 missing from the refinement and relight operations).
+        if let Some(listed) = documented_statuses(&openapi, &c.method, &c.path) {
+            assert!(
+                listed.contains(&c.status.to_string()),
+                "{}: {} is not among the documented {listed:?}",
+                c.what,
+                c.status
+            );
+        }
         let mut rb = http.request(c.method.clone(), srv.url(&c.path));
         if let Some(f) = c.multipart {
             rb = rb.multipart(f);

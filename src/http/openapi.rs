@@ -81,12 +81,12 @@ pub fn document() -> Value {
                 "summary": "Queue a refinement: {count, light?}",
                 "parameters": [ id_param() ],
                 "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Photons" } } } },
-                "responses": { "202": json_ok("queued"), "404": err(), "422": err(), "503": err() } } },
+                "responses": { "202": json_ok("queued"), "400": err(), "404": err(), "413": err(), "415": err(), "422": err(), "503": err() } } },
             "/scenes/{id}/lights/{name}": { "patch": {
                 "summary": "Relight without re-tracing: {scale} or {power}",
                 "parameters": [ id_param(), { "name": "name", "in": "path", "required": true, "schema": { "type": "string" } } ],
                 "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Light" } } } },
-                "responses": { "202": json_ok("queued"), "404": err(), "422": err(), "503": err() } } },
+                "responses": { "202": json_ok("queued"), "400": err(), "404": err(), "413": err(), "415": err(), "422": err(), "503": err() } } },
             "/scenes/{id}/convergence": { "get": {
                 "summary": "Per version: photons, cumulative solve seconds, error estimate",
                 "parameters": [ id_param() ], "responses": { "200": json_ok("versions"), "404": err() } } }
