@@ -34,7 +34,7 @@ use obvhs::{BvhBuildParams, aabb::Aabb};
 
 use bvh4::{Bvh4, TraversalRay};
 
-use crate::geom::intersect::{TriangleHit, WatertightRay};
+use crate::geom::intersect::{PackedRay, PackedTriangle, TriangleHit, WatertightRay};
 use crate::geom::rng::Rng;
 
 /// The closest intersection of a ray with a [`TriangleBvh`].
@@ -59,13 +59,16 @@ pub struct TriHit {
 ///
 /// Built once (in parallel on the global rayon pool), then `Send + Sync` and read-only.
 /// Triangles with zero area (their f64 normal is zero) or a coordinate that is not finite
-/// or beyond [`MAX_COORDINATE`] are kept for indexing but never hit. Memory: about 80 bytes per triangle plus the CWBVH nodes.
+/// or beyond [`MAX_COORDINATE`] are kept for indexing but never hit. Memory: 105 bytes per
+/// triangle (its vertices twice, once packed for the four-lane test) plus the four-wide
+/// nodes, 128 bytes each.
 #[derive(Clone, Debug)]
 pub struct TriangleBvh {
     /// `None` when no triangle can be hit.
     bvh: Option<Bvh4>,
-    /// Triangles in leaf order (`bvh.primitive_indices` applied once), for traversal.
-    leaf_tris: Vec<[Vec3; 3]>,
+    /// Triangles in leaf order (`bvh.primitive_indices` applied once), packed for the
+    /// four-lane test.
+    leaf_tris: Vec<PackedTriangle>,
     /// Caller index of each leaf slot.
     leaf_index: Vec<u32>,
     /// Triangles in caller order.
@@ -232,7 +235,10 @@ impl TriangleBvh {
                 .iter()
                 .map(|&k| live[k as usize])
                 .collect();
-            let leaf_tris = leaf_index.iter().map(|&i| tris[i as usize]).collect();
+            let leaf_tris = leaf_index
+                .iter()
+                .map(|&i| PackedTriangle::new(&tris[i as usize]))
+                .collect();
             (Some(bvh), leaf_tris, leaf_index)
         };
         TriangleBvh {
@@ -302,13 +308,35 @@ impl TriangleBvh {
     /// zero `d`, `tmin > tmax`, an origin coordinate beyond [`MAX_COORDINATE`], or a
     /// direction whose largest component is outside `[2^-60, 2^60]`.
     pub fn closest_hit(&self, o: Vec3, d: Vec3, tmin: f32, tmax: f32) -> Option<TriHit> {
+        self.closest_hit_leaving(o, d, tmin, tmax, u32::MAX)
+    }
+
+    /// [`TriangleBvh::closest_hit`] for a ray that leaves triangle `from` (a caller index;
+    /// `u32::MAX` for none): `o` offset off `from`'s plane to the side `d` points to, as
+    /// [`crate::geom::ray::offset_ray_origin`] places it. `from` is not tested: such a ray
+    /// cannot meet the plane of `from` again (it starts on one side and moves away from it
+    /// or parallel to it), and the offset is what makes its test fail, yet its line crosses
+    /// `from` behind the origin, so all three edge tests pass before `t` rejects it. That
+    /// was one of the 2 to 3 triangle tests of a photon's ray.
+    pub fn closest_hit_leaving(
+        &self,
+        o: Vec3,
+        d: Vec3,
+        tmin: f32,
+        tmax: f32,
+        from: u32,
+    ) -> Option<TriHit> {
         let bvh = self.bvh.as_ref()?;
         let q = Query::new(o, d, tmin, tmax)?;
+        let pr = PackedRay::new(&q.wr);
         let mut best: Option<(u32, TriangleHit)> = None;
         let mut t_best = q.wr.tmax;
         bvh.traverse(&q.ray, |first, count, tmax| {
             for slot in first as usize..(first + count) as usize {
-                if let Some(h) = q.wr.intersect_before(&self.leaf_tris[slot], t_best) {
+                if self.leaf_index[slot] == from {
+                    continue;
+                }
+                if let Some(h) = pr.intersect_before(&self.leaf_tris[slot], t_best) {
                     t_best = h.t;
                     best = Some((self.leaf_index[slot], h));
                     // Exact (power-of-two scale): the traversal's tmax is exactly ours.
@@ -331,10 +359,14 @@ impl TriangleBvh {
         let Some(q) = Query::new(o, d, tmin, tmax) else {
             return false;
         };
+        let pr = PackedRay::new(&q.wr);
         let mut hit = false;
         bvh.traverse(&q.ray, |first, count, tmax| {
             let tris = &self.leaf_tris[first as usize..(first + count) as usize];
-            if tris.iter().any(|t| q.wr.intersect(t).is_some()) {
+            if tris
+                .iter()
+                .any(|t| pr.intersect_before(t, q.wr.tmax).is_some())
+            {
                 hit = true;
                 // Below tmin: ends the traversal.
                 *tmax = f32::NEG_INFINITY;

@@ -10,7 +10,7 @@
 //!
 //! Two-sided: no back-face culling. Hits are accepted for `t` in `[tmin, tmax)`.
 
-use glam::Vec3;
+use glam::{Vec3, Vec4, Vec4Swizzles};
 
 use crate::geom::ray::Ray;
 
@@ -126,6 +126,13 @@ impl WatertightRay {
             }
             return None;
         }
+        self.finish_f32(u, v, w, [az, bz, cz], tmax)
+    }
+
+    /// The rest of the f32 test once the edge functions `u`, `v`, `w` share a sign.
+    #[inline(always)]
+    fn finish_f32(&self, u: f32, v: f32, w: f32, z: [f32; 3], tmax: f32) -> Option<TriangleHit> {
+        let [az, bz, cz] = z;
         let det = u + v + w;
         // Guard for the divisions: det is non-zero and finite (all terms share a sign, so
         // det == 0 only for a zero projected area).
@@ -173,6 +180,88 @@ impl WatertightRay {
                 ((w / det) as f32).clamp(0.0, 1.0),
             ],
         })
+    }
+}
+
+/// A triangle laid out for [`PackedRay::intersect_before`]: per axis, the coordinates of
+/// `v0`, `v1`, `v2` in lanes 0 to 2 (lane 3 repeats `v0`; it never decides anything).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PackedTriangle {
+    x: Vec4,
+    y: Vec4,
+    z: Vec4,
+}
+
+impl PackedTriangle {
+    /// Packs `tri`.
+    pub fn new(tri: &[Vec3; 3]) -> PackedTriangle {
+        let [a, b, c] = *tri;
+        PackedTriangle {
+            x: Vec4::new(a.x, b.x, c.x, a.x),
+            y: Vec4::new(a.y, b.y, c.y, a.y),
+            z: Vec4::new(a.z, b.z, c.z, a.z),
+        }
+    }
+}
+
+/// A [`WatertightRay`] with its origin and shear rows splatted over four lanes, so that
+/// the three vertices of a [`PackedTriangle`] are transformed and their edge functions
+/// formed together: one lane per vertex, the same operations in the same order as the
+/// scalar test, so every value rounds to the same bits and the answer is the scalar
+/// test's, hit for hit (tested against it). The scalar test was about 145 instructions a
+/// triangle, 2.7 tests a photon ray in the Cornell box.
+#[derive(Clone, Copy, Debug)]
+pub struct PackedRay {
+    ray: WatertightRay,
+    o: [Vec4; 3],
+    mx: [Vec4; 3],
+    my: [Vec4; 3],
+    mz: [Vec4; 3],
+}
+
+impl PackedRay {
+    /// Splats `ray`.
+    #[inline(always)]
+    pub fn new(ray: &WatertightRay) -> PackedRay {
+        let splat = |v: Vec3| [Vec4::splat(v.x), Vec4::splat(v.y), Vec4::splat(v.z)];
+        PackedRay {
+            ray: *ray,
+            o: splat(ray.o),
+            mx: splat(ray.mx),
+            my: splat(ray.my),
+            mz: splat(ray.mz),
+        }
+    }
+
+    /// [`WatertightRay::intersect_before`] of the packed triangle `tri`.
+    #[inline(always)]
+    pub fn intersect_before(&self, tri: &PackedTriangle, tmax: f32) -> Option<TriangleHit> {
+        // Vertices relative to the origin, lane k for vertex k.
+        let p = [tri.x - self.o[0], tri.y - self.o[1], tri.z - self.o[2]];
+        // (m . p) as glam's scalar dot rounds it: (m.x p.x + m.y p.y) + m.z p.z.
+        let dot = |m: &[Vec4; 3]| m[0] * p[0] + m[1] * p[1] + m[2] * p[2];
+        let (xs, ys, zs) = (dot(&self.mx), dot(&self.my), dot(&self.mz));
+        // Lanes (u, v, w): u = cx by - cy bx, v = ax cy - ay cx, w = bx ay - by ax.
+        let e = xs.zxyw() * ys.yzxw() - ys.zxyw() * xs.yzxw();
+        let zero = Vec4::ZERO;
+        let neg = e.cmplt(zero).bitmask() & 7;
+        let pos = e.cmpgt(zero).bitmask() & 7;
+        let any_zero = e.cmpeq(zero).bitmask() & 7 != 0;
+        if (neg != 0 && pos != 0) || any_zero {
+            if any_zero {
+                let (x, y) = (xs.to_array(), ys.to_array());
+                let z = zs.to_array();
+                return self.ray.finish_f64(
+                    [x[0], y[0], x[1], y[1], x[2], y[2]],
+                    [z[0], z[1], z[2]],
+                    tmax,
+                );
+            }
+            return None;
+        }
+        let [u, v, w, _] = e.to_array();
+        let [az, bz, cz, _] = zs.to_array();
+        self.ray.finish_f32(u, v, w, [az, bz, cz], tmax)
     }
 }
 
@@ -342,6 +431,54 @@ mod tests {
                 "{o} -> {p}"
             );
         }
+    }
+
+    #[test]
+    fn the_packed_test_gives_the_scalar_answer_bit_for_bit() {
+        // Random triangles and rays, rays aimed exactly at vertices and edges (edge
+        // functions of zero: the f64 fallback), degenerate and extreme triangles, and the
+        // tmax argument: the four-lane test must agree with the scalar one exactly.
+        let mut r = Rng::new(80, 0, 0);
+        let mut tris: Vec<[Vec3; 3]> = (0..400)
+            .map(|_| {
+                let c = rng_vec(&mut r, 3.0);
+                [0, 1, 2].map(|_| c + rng_vec(&mut r, 1.0))
+            })
+            .collect();
+        let (a, b) = (Vec3::new(0.1, 0.2, 0.3), Vec3::new(1.0, -0.5, 0.7));
+        tris.extend([[a, a, a], [a, a, b], [a, b, -a]]);
+        tris.push([Vec3::splat(1e30), Vec3::new(-1e30, 0.0, 1.0), Vec3::Z]);
+        tris.push([Vec3::splat(f32::MAX), Vec3::ZERO, Vec3::Y]);
+        let (mut hits, mut aimed) = (0, 0);
+        for k in 0..40_000 {
+            let tri = tris[k % tris.len()];
+            let o = rng_vec(&mut r, 6.0);
+            let target = match k % 4 {
+                0 => tri[k % 3],
+                1 => tri[k % 3].lerp(tri[(k + 1) % 3], r.next_f32()),
+                _ => rng_vec(&mut r, 4.0),
+            };
+            let d = if k % 7 == 0 {
+                -(target - o)
+            } else {
+                target - o
+            };
+            let Some(wr) = WatertightRay::new(o, d, 0.0, f32::INFINITY) else {
+                continue;
+            };
+            let packed = PackedRay::new(&wr);
+            let pt = PackedTriangle::new(&tri);
+            for tmax in [f32::INFINITY, 1.0, 0.5] {
+                let s = wr.intersect_before(&tri, tmax);
+                assert_eq!(packed.intersect_before(&pt, tmax), s, "{tri:?} {o} {d}");
+                hits += usize::from(s.is_some());
+            }
+            aimed += usize::from(k % 4 < 2);
+        }
+        assert!(
+            hits > 5_000 && aimed > 10_000,
+            "{hits} hits, {aimed} aimed at an edge"
+        );
     }
 
     #[test]

@@ -177,6 +177,23 @@ impl SceneAccel {
         Some(self.resolve(scene, d, h))
     }
 
+    /// [`SceneAccel::closest_hit`] on `(0, inf)` for a ray that leaves a hit on triangle
+    /// `from` (its [`SurfaceHit::triangle`]; `u32::MAX` for none): `o` is
+    /// [`SceneAccel::offset_from`] that hit toward `d`. `from` is not tested (see
+    /// [`crate::geom::bvh::TriangleBvh::closest_hit_leaving`]).
+    pub fn closest_hit_leaving(
+        &self,
+        scene: &Scene,
+        o: DVec3,
+        d: DVec3,
+        from: u32,
+    ) -> Option<SurfaceHit> {
+        let h = self
+            .bvh
+            .closest_hit_leaving(self.to_local(o), d.as_vec3(), 0.0, f32::MAX, from)?;
+        Some(self.resolve(scene, d, h))
+    }
+
     /// Brute-force closest hit (every triangle tested): the oracle for tests.
     pub fn closest_hit_brute_force(
         &self,

@@ -16,6 +16,8 @@
 //! capped, coordinates are bounded by [`super::MAX_COORDINATE`]), so no NaN reaches a
 //! comparison.
 
+use std::mem::MaybeUninit;
+
 use glam::{BVec4A, Vec3A, Vec4};
 use obvhs::{BvhBuildParams, aabb::Aabb, bvh2::builder::build_bvh2};
 
@@ -45,16 +47,21 @@ const INLINE_STACK: usize = 32;
 
 /// The traversal stack: [`INLINE_STACK`] entries inline, more on the heap (a degenerate
 /// tree deeper than that must not drop nodes, as obvhs' fixed 32-entry stack did).
+///
+/// The inline entries start uninitialised: zeroing them was a `memset` call per ray, 3% of
+/// a photon ray's instructions (callgrind, Cornell box).
 struct Stack {
-    inline: [Pending; INLINE_STACK],
+    inline: [MaybeUninit<Pending>; INLINE_STACK],
+    /// Entries `..len` of `inline` are initialised.
     len: usize,
     spill: Vec<Pending>,
 }
 
 impl Stack {
+    #[inline(always)]
     fn new() -> Stack {
         Stack {
-            inline: [(0, 0.0); INLINE_STACK],
+            inline: [const { MaybeUninit::uninit() }; INLINE_STACK],
             len: 0,
             spill: Vec::new(),
         }
@@ -63,7 +70,7 @@ impl Stack {
     #[inline(always)]
     fn push(&mut self, e: Pending) {
         if self.len < INLINE_STACK {
-            self.inline[self.len] = e;
+            self.inline[self.len].write(e);
             self.len += 1;
         } else {
             self.spill.push(e);
@@ -79,7 +86,9 @@ impl Stack {
             return None;
         }
         self.len -= 1;
-        Some(self.inline[self.len])
+        // SAFETY: entries below the old `len` were written by `push` (the only place that
+        // raises `len`), and `Pending` is `Copy`, so reading one leaves it valid.
+        Some(unsafe { self.inline[self.len].assume_init() })
     }
 }
 
@@ -109,16 +118,18 @@ struct Lanes {
 }
 
 impl Lanes {
+    #[inline(always)]
     fn new(r: &TraversalRay) -> Lanes {
-        let inv = r.inv_direction.to_array();
-        let o = r.origin.to_array();
-        let near = [0, 1, 2].map(|a| if inv[a] < 0.0 { a + 3 } else { a });
-        let far = [0, 1, 2].map(|a| if inv[a] < 0.0 { a } else { a + 3 });
+        let (inv, o) = (r.inv_direction, r.origin);
+        // The sign bits of the inverse direction, one per axis (its components are never
+        // zero, so this is `inv < 0`).
+        let neg = inv.is_negative_bitmask() as usize;
+        let (nx, ny, nz) = (neg & 1, (neg >> 1) & 1, (neg >> 2) & 1);
         Lanes {
-            near,
-            far,
-            o: o.map(Vec4::splat),
-            inv: inv.map(Vec4::splat),
+            near: [3 * nx, 1 + 3 * ny, 2 + 3 * nz],
+            far: [3 - 3 * nx, 4 - 3 * ny, 5 - 3 * nz],
+            o: [Vec4::splat(o.x), Vec4::splat(o.y), Vec4::splat(o.z)],
+            inv: [Vec4::splat(inv.x), Vec4::splat(inv.y), Vec4::splat(inv.z)],
             tmin: Vec4::splat(r.tmin),
         }
     }

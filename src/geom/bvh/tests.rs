@@ -567,3 +567,58 @@ fn extreme_coordinates_never_panic() {
         }
     }
 }
+
+#[test]
+fn a_ray_leaving_a_triangle_finds_what_the_full_test_finds_without_testing_it() {
+    // Paths of 20 bounces inside a closed icosphere and through a random soup: every ray
+    // leaves its last hit from the offset origin, and skipping the triangle it leaves
+    // changes nothing, the same hit to the bit, whatever the angle (grazing included).
+    for (tris, seed, least) in [(icosphere(3), 21u64, 10_000), (soup(300, 5), 22, 2_000)] {
+        let bvh = TriangleBvh::new(&tris, &vec![0; tris.len()]);
+        let mut r = Rng::new(seed, 0, 0);
+        let (mut compared, mut hits) = (0, 0);
+        for k in 0..4_000 {
+            let mut o = rand_in_box(&mut r, 0.5);
+            let mut d = rand_dir(&mut r);
+            let mut from = u32::MAX;
+            for _ in 0..20 {
+                let full = bvh.closest_hit(o, d, 0.0, f32::INFINITY);
+                let leaving = bvh.closest_hit_leaving(o, d, 0.0, f32::INFINITY, from);
+                assert_eq!(full, leaving, "ray {o} {d} leaving {from}");
+                compared += 1;
+                let Some(h) = full else { break };
+                hits += 1;
+                // Back to the side it came from (reflection) three times in four, else
+                // through (transmission).
+                let back = if h.front { 1.0 } else { -1.0 };
+                let side = if r.next_f32() < 0.75 { back } else { -back };
+                let c = cos_for(&mut r, k);
+                d = dir_at(&mut r, h.ng, c, side);
+                o = offset_ray_origin(bvh.hit_point(&h), h.ng, d);
+                from = h.triangle;
+            }
+        }
+        assert!(
+            hits > least && compared > hits,
+            "{hits} hits of {compared} rays"
+        );
+    }
+    // The skip is real: from a point in front of a triangle, aimed at it, the ray that
+    // "leaves" it sees the triangle behind instead.
+    let near = [
+        Vec3::new(-1.0, -1.0, 0.0),
+        Vec3::new(1.0, -1.0, 0.0),
+        Vec3::new(0.0, 1.0, 0.0),
+    ];
+    let far = near.map(|v| v + Vec3::Z);
+    let bvh = TriangleBvh::new(&[near, far], &[0, 1]);
+    let (o, d) = (Vec3::new(0.0, 0.0, -1.0), Vec3::Z);
+    assert_eq!(
+        bvh.closest_hit(o, d, 0.0, f32::INFINITY).unwrap().triangle,
+        0
+    );
+    let h = bvh
+        .closest_hit_leaving(o, d, 0.0, f32::INFINITY, 0)
+        .unwrap();
+    assert_eq!((h.triangle, h.t), (1, 2.0));
+}

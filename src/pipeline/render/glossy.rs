@@ -532,7 +532,7 @@ pub(super) fn traced<F: IrradianceField>(
         };
         let weight = Ward::sample_weight(wi_l, wo_l);
         let wi = frame.to_world(wi_l).normalize();
-        sum += weight * ctx.radiance(ctx.accel.offset_from(h, wi), wi, depth + 1, rng);
+        sum += weight * ctx.radiance_leaving(h, wi, depth + 1, rng);
     }
     m.rs * sum / count as f64
 }

@@ -227,7 +227,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         multi_jitter_into(count, rng, offsets);
         for &offset in offsets.iter() {
             let (o, d) = camera.ray(DVec2::new(x as f64, y as f64) + offset);
-            let (l, first) = match self.first_visible(o, d) {
+            let (l, first) = match self.first_visible(o, d, u32::MAX) {
                 Some(h) => {
                     let m = self.scene.surfaces[h.surface as usize].material as usize;
                     let seen = if self.specular[m] {
@@ -278,7 +278,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         ] {
             let (o, d) = camera.ray(DVec2::new(x as f64 + cx, y as f64 + cy));
             // One lobe sample: the corner only has to tell the sides of an edge apart.
-            let v = match self.first_visible(o, d) {
+            let v = match self.first_visible(o, d, u32::MAX) {
                 Some(h) => self.shade(&h, d, 0, 1, rng).max_element(),
                 None => 0.0,
             };
@@ -291,25 +291,35 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
 
     /// Radiance arriving at `o` from direction `-d` (the ray `o + t d`).
     pub fn radiance(&self, o: DVec3, d: DVec3, depth: u32, rng: &mut Rng) -> DVec3 {
-        match self.first_visible(o, d) {
+        self.radiance_from(o, d, u32::MAX, depth, rng)
+    }
+
+    /// Radiance arriving at hit `h` from direction `-d`: the ray leaves `h` (offset off its
+    /// triangle, which is not tested again; see [`SceneAccel::closest_hit_leaving`]).
+    pub fn radiance_leaving(&self, h: &SurfaceHit, d: DVec3, depth: u32, rng: &mut Rng) -> DVec3 {
+        self.radiance_from(self.accel.offset_from(h, d), d, h.triangle, depth, rng)
+    }
+
+    fn radiance_from(&self, o: DVec3, d: DVec3, from: u32, depth: u32, rng: &mut Rng) -> DVec3 {
+        match self.first_visible(o, d, from) {
             Some(h) => self.shade(&h, d, depth, self.params.glossy_trace_samples, rng),
             None => DVec3::ZERO,
         }
     }
 
-    /// The first surface the ray `o + t d` sees: the closest hit, one-sided backs skipped
-    /// (bounded, against loops in coincident geometry).
-    fn first_visible(&self, o: DVec3, d: DVec3) -> Option<SurfaceHit> {
-        let mut o = o;
+    /// The first surface the ray `o + t d` sees, leaving triangle `from` (`u32::MAX`: none):
+    /// the closest hit, one-sided backs skipped (bounded, against loops in coincident
+    /// geometry).
+    fn first_visible(&self, o: DVec3, d: DVec3, from: u32) -> Option<SurfaceHit> {
+        let (mut o, mut from) = (o, from);
         for _ in 0..64 {
-            let h = self
-                .accel
-                .closest_hit(self.scene, o, d, 0.0, f64::INFINITY)?;
+            let h = self.accel.closest_hit_leaving(self.scene, o, d, from)?;
             let m = self.scene.surfaces[h.surface as usize].material as usize;
             if self.bsdfs[m].exists_from(h.front) {
                 return Some(h);
             }
             o = self.accel.offset_from(&h, d);
+            from = h.triangle;
         }
         None
     }
@@ -345,7 +355,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             let ward = crate::material::Ward::of_material(m);
             if ward.is_none() {
                 let r = (2.0 * wo.dot(n) * n - wo).normalize();
-                l += m.rs * self.radiance(self.accel.offset_from(h, r), r, depth + 1, rng);
+                l += m.rs * self.radiance_leaving(h, r, depth + 1, rng);
             } else if let (Some(dref), Some(ward)) =
                 (self.field.directional(h.surface, h.front), ward)
             {
@@ -376,17 +386,15 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                 let cos_i = wo.dot(n).clamp(0.0, 1.0);
                 let f = fresnel_dielectric(cos_i, eta);
                 let r = (2.0 * wo.dot(n) * n - wo).normalize();
-                l += m.ts * f * self.radiance(self.accel.offset_from(h, r), r, depth + 1, rng);
+                l += m.ts * f * self.radiance_leaving(h, r, depth + 1, rng);
                 let frame = crate::geom::frame::Frame::from_normal(n);
                 if let Some(t_local) = refract(frame.to_local(wo), eta) {
                     let t = frame.to_world(t_local).normalize();
-                    l += m.ts
-                        * (1.0 - f)
-                        * self.radiance(self.accel.offset_from(h, t), t, depth + 1, rng);
+                    l += m.ts * (1.0 - f) * self.radiance_leaving(h, t, depth + 1, rng);
                 }
             } else {
                 // Thin pane: straight through.
-                l += m.ts * self.radiance(self.accel.offset_from(h, d), d, depth + 1, rng);
+                l += m.ts * self.radiance_leaving(h, d, depth + 1, rng);
             }
         }
         l

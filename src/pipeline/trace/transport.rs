@@ -132,12 +132,16 @@ pub fn trace_photon(
     let mut rho = DVec3::ONE;
     let mut bounces = 0u32;
     let mut passes = 0u32;
+    // The triangle the ray leaves (none for the emitted ray: an emitter's sample is not
+    // tied to one triangle of the scene).
+    let mut leaving = u32::MAX;
     loop {
         stats.rays += 1;
-        let Some(h) = ctx.accel.closest_hit(ctx.scene, o, d, 0.0, f64::INFINITY) else {
+        let Some(h) = ctx.accel.closest_hit_leaving(ctx.scene, o, d, leaving) else {
             stats.escaped += 1;
             return;
         };
+        leaving = h.triangle;
         let surface = h.surface as usize;
         let material = ctx.scene.surfaces[surface].material as usize;
         let bsdf = &ctx.bsdfs[material];
