@@ -252,6 +252,12 @@ pub async fn image(
     };
     let version = loaded.version;
     let tag = etag(&id, version, &raw);
+    // The answer's type follows the parsed request, as its encoding does.
+    let content_type = if req.exr.is_some() {
+        "image/x-exr"
+    } else {
+        "image/png"
+    };
     let bytes = tokio::task::spawn_blocking(move || {
         let _permit = permit;
         let _pending = pending;
@@ -267,11 +273,6 @@ pub async fn image(
     .await
     .map_err(ApiError::internal)?
     .map_err(ApiError::internal)?;
-    let content_type = if q.get("format").map(String::as_str) == Some("exr") {
-        "image/x-exr"
-    } else {
-        "image/png"
-    };
     let image = CachedImage {
         body: Bytes::from(bytes),
         content_type,
