@@ -190,7 +190,7 @@ impl Image {
         use image::codecs::png::{CompressionType, PngEncoder};
         use image::{ExtendedColorType, ImageEncoder};
         use rayon::prelude::*;
-        let table = srgb8_thresholds();
+        let table = srgb8_table();
         let mut rgb8 = vec![0u8; self.pixels.len() * 3];
         rgb8.par_chunks_mut(3 * 4096)
             .zip(self.pixels.par_chunks(4096))
@@ -214,13 +214,37 @@ impl Image {
 /// 1.2 ms and 787 kB; the encoder is not where a request's time goes.
 const PNG_FILTER: image::codecs::png::FilterType = image::codecs::png::FilterType::Adaptive;
 
-/// `thresholds[k]` (k in 1..=255) is the smallest linear value whose sRGB code is at least
-/// k: the inverse transfer of `(k - 0.5) / 255`. `thresholds[0]` is never read.
-fn srgb8_thresholds() -> &'static [f64; 256] {
-    static T: std::sync::OnceLock<[f64; 256]> = std::sync::OnceLock::new();
+/// The linear-to-sRGB table of [`Image::to_png`]: the 256 code thresholds, and where to
+/// start looking among them for a value in each of [`SRGB8_BUCKETS`] buckets.
+struct Srgb8Table {
+    /// `thresholds[k]` (k in 1..=255) is the smallest linear value whose sRGB code is at
+    /// least k: the inverse transfer of `(k - 0.5) / 255`. `thresholds[0]` is never read.
+    thresholds: [f64; 256],
+    /// `start[b]`: the code of the smallest value in bucket `b` (see [`srgb8_bucket`]).
+    start: [u8; SRGB8_BUCKETS],
+}
+
+/// Mantissa bits (beyond the exponent) that pick a bucket: 128 buckets per binade, each
+/// 1/128 of its binade wide, narrower than the gap between two codes everywhere (the
+/// widest, at 0.5, spans 0.66 of a code), so a lookup steps up at most once (tested).
+const SRGB8_MANTISSA_BITS: u32 = 7;
+
+/// The buckets cover [2^-13, 1), 13 binades, which holds every threshold from
+/// `thresholds[1]` (1.52e-4) to `thresholds[255]` (0.991).
+const SRGB8_BUCKETS: usize = 13 << SRGB8_MANTISSA_BITS;
+
+/// The bucket of `x` in [2^-13, 1): its binary exponent and top mantissa bits, counted from
+/// 2^-13 (a non-negative f64's bit pattern grows with its value).
+fn srgb8_bucket(x: f64) -> usize {
+    let shift = 52 - SRGB8_MANTISSA_BITS;
+    ((x.to_bits() >> shift) - ((2f64.powi(-13)).to_bits() >> shift)) as usize
+}
+
+fn srgb8_table() -> &'static Srgb8Table {
+    static T: std::sync::OnceLock<Srgb8Table> = std::sync::OnceLock::new();
     T.get_or_init(|| {
-        let mut t = [f64::NEG_INFINITY; 256];
-        for (k, tk) in t.iter_mut().enumerate().skip(1) {
+        let mut thresholds = [f64::NEG_INFINITY; 256];
+        for (k, tk) in thresholds.iter_mut().enumerate().skip(1) {
             let s = (k as f64 - 0.5) / 255.0;
             *tk = if s <= 0.040_45 {
                 s / 12.92
@@ -228,20 +252,46 @@ fn srgb8_thresholds() -> &'static [f64; 256] {
                 ((s + 0.055) / 1.055).powf(2.4)
             };
         }
-        t
+        let mut start = [0u8; SRGB8_BUCKETS];
+        for (b, sb) in start.iter_mut().enumerate() {
+            let shift = 52 - SRGB8_MANTISSA_BITS;
+            let lowest = f64::from_bits(((b as u64) << shift) + (2f64.powi(-13).to_bits()));
+            *sb = srgb8_by_search(&thresholds, lowest);
+        }
+        Srgb8Table { thresholds, start }
     })
 }
 
-/// [`srgb8`] by a branch-free binary search of [`srgb8_thresholds`]: 8 comparisons
-/// instead of a `powf` (the `powf` of every channel took 16 ms of a 512x512 request). Equal
-/// to [`srgb8`] except within rounding of a threshold (tested). NaN maps to 0 (every
-/// comparison is false).
-fn srgb8_from_table(t: &[f64; 256], x: f64) -> u8 {
+/// [`srgb8`] by a branch-free binary search of the thresholds: 8 dependent comparisons
+/// (the table's reference, and how its buckets are filled).
+fn srgb8_by_search(t: &[f64; 256], x: f64) -> u8 {
     let mut k = 0usize;
     for step in [128, 64, 32, 16, 8, 4, 2, 1] {
         if x >= t[k + step] {
             k += step;
         }
+    }
+    k as u8
+}
+
+/// [`srgb8`] from [`srgb8_table`]: the bucket's first code, then at most one step up. The
+/// `powf` of every channel took 16 ms of a 512x512 request, and the binary search (8
+/// dependent loads) made the PNG 12.8 ms on one thread, against 5.8 ms now; this gives the search's answer for every input (tested), which
+/// equals [`srgb8`] except within rounding of a threshold. NaN maps to 0, like a negative
+/// value.
+fn srgb8_from_table(table: &Srgb8Table, x: f64) -> u8 {
+    let t = &table.thresholds;
+    if x.is_nan() || x < t[1] {
+        return 0;
+    }
+    if x >= t[255] {
+        return 255;
+    }
+    // Here t[1] <= x < t[255], inside the buckets' [2^-13, 1).
+    let mut k = table.start[srgb8_bucket(x)] as usize;
+    // Ends by k = 254 at the latest, as x < t[255].
+    while x >= t[k + 1] {
+        k += 1;
     }
     k as u8
 }
@@ -284,7 +334,8 @@ mod tests {
 
     #[test]
     fn srgb_table_matches_the_transfer_function() {
-        let t = srgb8_thresholds();
+        let table = srgb8_table();
+        let t = &table.thresholds;
         let mut r = crate::geom::rng::Rng::new(3, 0, 0);
         let mut near = 0;
         for i in 0..1_000_000 {
@@ -294,7 +345,7 @@ mod tests {
             } else {
                 10f64.powf(-6.0 * r.next_f64())
             };
-            let (a, b) = (srgb8_from_table(t, x), srgb8(x));
+            let (a, b) = (srgb8_from_table(table, x), srgb8(x));
             if a != b {
                 // Only where x is within rounding of the threshold between the two codes.
                 let k = a.max(b) as usize;
@@ -315,7 +366,52 @@ mod tests {
             2.0,
             f64::INFINITY,
         ] {
-            assert_eq!(srgb8_from_table(t, x), srgb8(x), "{x}");
+            assert_eq!(srgb8_from_table(table, x), srgb8(x), "{x}");
+        }
+    }
+
+    /// The bucketed lookup gives the binary search's code for every input, including the
+    /// values at, just below and just above every threshold and every bucket boundary (where
+    /// a wrong start code or a missed step would show), and the ends of the range.
+    #[test]
+    fn bucketed_srgb_lookup_equals_the_binary_search() {
+        let table = srgb8_table();
+        let t = &table.thresholds;
+        let mut xs = vec![
+            f64::NAN,
+            f64::NEG_INFINITY,
+            -0.0,
+            0.0,
+            1.0,
+            2.0,
+            f64::INFINITY,
+        ];
+        let around = |x: f64| {
+            let b = x.to_bits();
+            [f64::from_bits(b - 1), x, f64::from_bits(b + 1)]
+        };
+        for &tk in &t[1..] {
+            xs.extend(around(tk));
+        }
+        let shift = 52 - SRGB8_MANTISSA_BITS;
+        for b in 0..=SRGB8_BUCKETS as u64 {
+            xs.extend(around(f64::from_bits(
+                (b << shift) + 2f64.powi(-13).to_bits(),
+            )));
+        }
+        let mut r = crate::geom::rng::Rng::new(4, 0, 0);
+        for _ in 0..1_000_000 {
+            xs.push(10f64.powf(-5.0 * r.next_f64() + 0.1));
+        }
+        for x in xs {
+            assert_eq!(srgb8_from_table(table, x), srgb8_by_search(t, x), "{x:e}");
+        }
+        // Every bucket steps up at most once: its largest value is at most one code above
+        // its start.
+        for b in 0..SRGB8_BUCKETS as u64 {
+            let last = f64::from_bits(((b + 1) << shift) + 2f64.powi(-13).to_bits() - 1);
+            let steps = srgb8_by_search(t, last) - table.start[b as usize];
+            assert!(steps <= 1, "bucket {b}: {steps} steps");
         }
     }
 
