@@ -4,8 +4,8 @@
 //! What one scene's suite measures (medians over repetitions; each repetition a fresh
 //! solution folder):
 //! - the ceiling: closest-hit queries per second of the scene's BVH on random rays (origins
-//!   uniform in the bounding box, directions uniform), all rayon threads. It is what a photon
-//!   tracer that did nothing but cast rays would reach;
+//!   uniform in the bounding box, directions uniform, drawn beforehand and not timed), all
+//!   rayon threads. It is what a photon tracer that did nothing but cast rays would reach;
 //! - tracing: a batch of N photons into the solution's hit store, photons/s and rays/s
 //!   (BVH build excluded, reported apart), and their ratio to the ceiling;
 //! - reconstruction and meshing of every side, seconds per million stored hits (the D grids
@@ -98,6 +98,11 @@ pub fn loglog_slope(points: &[(f64, f64)]) -> Option<f64> {
 /// Closest-hit queries per second of `accel`'s BVH on `rays` random rays (origins uniform in
 /// `scene`'s bounding box, directions uniform on the sphere), all rayon threads; one
 /// figure per repetition.
+///
+/// Only the queries are timed: the rays are drawn beforehand, [`CEILING_CHUNK`] at a time
+/// (untimed), and the query times of the chunks are summed. Drawing them inside the timed
+/// loop (a counter-based generator per ray, a `sincos`) took about as long as the queries
+/// themselves and made the ceiling, the raw closest-hit rate, read half its value.
 pub fn ceiling(
     scene: &Scene,
     accel: &SceneAccel,
@@ -108,27 +113,44 @@ pub fn ceiling(
     let Some((lo, hi)) = scene.bbox() else {
         return Vec::new();
     };
+    let mut chunk: Vec<(glam::Vec3, glam::Vec3)> = Vec::with_capacity(CEILING_CHUNK as usize);
     (0..repetitions.max(1))
         .map(|rep| {
-            let t = Instant::now();
-            let hits: u64 = (0..rays)
-                .into_par_iter()
-                .map(|i| {
-                    let mut rng = Rng::new(seed, 1 << 40 | rep as u64, i);
-                    let o =
-                        lo + (hi - lo) * DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64());
-                    let d = square_to_uniform_sphere(rng.next_2d_f64());
-                    accel
-                        .bvh()
-                        .closest_hit(accel.to_local(o), d.as_vec3(), 0.0, f32::INFINITY)
-                        .is_some() as u64
-                })
-                .sum();
+            let mut timed = std::time::Duration::ZERO;
+            let mut hits = 0u64;
+            for first in (0..rays).step_by(CEILING_CHUNK as usize) {
+                let end = (first + CEILING_CHUNK).min(rays);
+                chunk.clear();
+                (first as usize..end as usize)
+                    .into_par_iter()
+                    .map(|i| {
+                        let mut rng = Rng::new(seed, 1 << 40 | rep as u64, i as u64);
+                        let o = lo
+                            + (hi - lo)
+                                * DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64());
+                        let d = square_to_uniform_sphere(rng.next_2d_f64());
+                        (accel.to_local(o), d.as_vec3())
+                    })
+                    .collect_into_vec(&mut chunk);
+                let t = Instant::now();
+                hits += chunk
+                    .par_iter()
+                    .map(|&(o, d)| {
+                        accel.bvh().closest_hit(o, d, 0.0, f32::INFINITY).is_some() as u64
+                    })
+                    .sum::<u64>();
+                timed += t.elapsed();
+            }
             std::hint::black_box(hits);
-            rays as f64 / t.elapsed().as_secs_f64().max(1e-9)
+            rays as f64 / timed.as_secs_f64().max(1e-9)
         })
         .collect()
 }
+
+/// Rays drawn at a time for [`ceiling`]: enough that a chunk's queries take milliseconds
+/// (the timer's overhead and the pool's start-up are negligible), few enough to stay in
+/// the cache (1.5 MB).
+pub const CEILING_CHUNK: u64 = 65_536;
 
 /// Peak resident memory of each phase, bytes.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
