@@ -411,6 +411,10 @@ pub fn reconstruct_directional(
         })
         .collect();
 
+    // The per-hit weights (8 bytes per cell within reach of every hit: 245 MB for Graz's
+    // desk) and the samples are spent; freed before the slices are built beside `rows`.
+    drop(weights);
+    drop((order, sorted_v, samples));
     // Points without hits take the nearest point's D (index trick: extrapolate indices).
     let npts = nu * nv;
     let valid: Vec<bool> = rows.iter().flat_map(|(_, v)| v.iter().copied()).collect();

@@ -532,11 +532,20 @@ pub fn reconstruct_group(
         .sum();
     let mut r = if group.surfaces.len() == 1 {
         let s = group.surfaces[0];
-        let hits: Vec<Hit> = hits_per_member
-            .iter()
-            .filter(|(m, _)| *m == s)
-            .flat_map(|(_, h)| h.iter().copied())
-            .collect();
+        // The member's hits as they are when they come in one list (as the solver reads
+        // them): copying them was a second 245 MB at Graz's largest surface (3.4 M hits).
+        let mut lists = hits_per_member.iter().filter(|(m, _)| *m == s);
+        let hits: std::borrow::Cow<'_, [Hit]> = match (lists.next(), lists.next()) {
+            (None, _) => std::borrow::Cow::Borrowed(&[]),
+            (Some((_, h)), None) => std::borrow::Cow::Borrowed(h),
+            _ => std::borrow::Cow::Owned(
+                hits_per_member
+                    .iter()
+                    .filter(|(m, _)| *m == s)
+                    .flat_map(|(_, h)| h.iter().copied())
+                    .collect(),
+            ),
+        };
         reconstruct_irradiance(
             &scene.surfaces[s as usize].shape,
             &hits,

@@ -145,6 +145,9 @@ pub(crate) fn side_samples(
     map: impl Fn(DVec2) -> DVec2,
     out: &mut Vec<Sample>,
 ) -> usize {
+    // Exactly the side's hits (most are kept): growing by doubling left up to a third of
+    // the vector unused, 38 MB at Graz's largest surface.
+    out.reserve(hits.iter().filter(|h| h.front() == front).count());
     let mut dropped = 0;
     for h in hits {
         if h.front() != front {
