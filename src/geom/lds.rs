@@ -57,6 +57,41 @@ impl DigitTable {
         // Guard: rounding can give exactly 1 for huge indices; keep the half-open interval.
         r.min(1.0 - f64::EPSILON / 2.0)
     }
+
+    /// [`DigitTable::radical_inverse`] with the chunk size `SIZE` (= `self.size`) known to
+    /// the compiler, which turns its divisions into multiplications: the same integer
+    /// arithmetic, so the same result.
+    #[inline]
+    fn radical_inverse_by<const SIZE: u64>(&self, mut index: u64) -> f64 {
+        debug_assert_eq!(self.size, SIZE);
+        let mut r = 0.0;
+        let mut f = 1.0;
+        while index > 0 {
+            r += self.values[(index % SIZE) as usize] * f;
+            index /= SIZE;
+            f *= self.inv_size;
+        }
+        r.min(1.0 - f64::EPSILON / 2.0)
+    }
+}
+
+/// [`radical_inverse`] of dimension `d` (base `PRIMES[d]`) through its digit table, the
+/// chunk size a constant per dimension (`base^digits <= 1024`, as [`DigitTable::new`]
+/// picks it).
+#[inline]
+fn radical_inverse_of_dimension(d: usize, index: u64) -> f64 {
+    let t = &tables()[d];
+    match d {
+        0 => t.radical_inverse_by::<1024>(index),
+        1 => t.radical_inverse_by::<729>(index),
+        2 => t.radical_inverse_by::<625>(index),
+        3 => t.radical_inverse_by::<343>(index),
+        4 => t.radical_inverse_by::<121>(index),
+        5 => t.radical_inverse_by::<169>(index),
+        6 => t.radical_inverse_by::<289>(index),
+        7 => t.radical_inverse_by::<361>(index),
+        _ => t.radical_inverse(index),
+    }
 }
 
 fn tables() -> &'static [DigitTable; MAX_DIMENSIONS] {
@@ -86,7 +121,7 @@ fn radical_inverse_dyn(base: u64, mut index: u64) -> f64 {
 pub fn halton<const N: usize>(index: u64, shift: &[f64; N]) -> [f64; N] {
     let mut out = [0.0; N];
     for (d, o) in out.iter_mut().enumerate() {
-        let x = radical_inverse(PRIMES[d % MAX_DIMENSIONS], index) + shift[d];
+        let x = radical_inverse_of_dimension(d % MAX_DIMENSIONS, index) + shift[d];
         *o = if x >= 1.0 { x - 1.0 } else { x };
     }
     out
@@ -113,6 +148,16 @@ mod tests {
                     "base {b}, {k}: {t} vs {d}"
                 );
                 assert!((0.0..1.0).contains(&t));
+            }
+        }
+        // The constant-size path of every dimension is the runtime-size path, to the bit.
+        for (d, t) in tables().iter().enumerate() {
+            for k in [0u64, 1, 7, 1023, 1024, 12345, 999_999, 1 << 40, u64::MAX] {
+                assert_eq!(
+                    radical_inverse_of_dimension(d, k).to_bits(),
+                    t.radical_inverse(k).to_bits(),
+                    "dimension {d}, {k}"
+                );
             }
         }
         assert_eq!(radical_inverse(4, 1), 0.25);

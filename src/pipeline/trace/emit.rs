@@ -17,7 +17,7 @@ use crate::geom::frame::Frame;
 use crate::geom::rng::Rng;
 use crate::geom::sampling::{square_to_cosine_hemisphere, square_to_uniform_sphere};
 use crate::scene::accel::SceneAccel;
-use crate::scene::surface::ChartFrame;
+use crate::scene::surface::{ChartFrame, Shape};
 use crate::scene::{LightKind, Scene};
 
 /// A photon's start.
@@ -140,7 +140,11 @@ impl Emitter {
                 let (w1, w2) = (su * (1.0 - b.y), su * b.y);
                 let p = tri[0] * (1.0 - w1 - w2) + tri[1] * w1 + tri[2] * w2;
                 let shape = &scene.surfaces[*surface].shape;
-                let mut n = shape.normal_at_in(frame, shape.uv_of_in(frame, p));
+                // A plane's normal is its frame's z everywhere (no chart point needed).
+                let mut n = match shape {
+                    Shape::Polygon(_) | Shape::Ring { .. } => frame.z,
+                    _ => shape.normal_at_in(frame, shape.uv_of_in(frame, p)),
+                };
                 let mut ng = (tri[1] - tri[0]).cross(tri[2] - tri[0]).normalize_or_zero();
                 if *two_sided && u[3] < 0.5 {
                     n = -n;
