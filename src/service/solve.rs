@@ -26,7 +26,10 @@ use crate::pipeline::reconstruct::directional::{
 };
 use crate::pipeline::reconstruct::groups::MemberMap;
 use crate::pipeline::reconstruct::groups::chart_groups_with;
-use crate::pipeline::reconstruct::{ChartGroup, reconstruct_group};
+use crate::pipeline::reconstruct::groups::{
+    GroupSamples, group_samples, reconstruct_group_samples,
+};
+use crate::pipeline::reconstruct::{ChartGroup, Reconstruction};
 use crate::pipeline::render::IrradianceField;
 use crate::pipeline::render::glossy::{DirectionalRef, DirectionalSide};
 use crate::pipeline::trace::Budget;
@@ -376,11 +379,32 @@ pub fn solve_with(
                     }
                 }
             };
-            sides
+            // Every side's samples first, then the hits are freed: the 72-byte decoded
+            // hits of Graz's largest surface (245 MB) no longer sit beside its estimate.
+            let prepared: Vec<(bool, Option<(SideLights, GroupSamples)>)> = sides
                 .iter()
                 .map(|&front| {
-                    let r = hits.as_ref().filter(|_| !cancelled()).and_then(|hits| {
-                        reconstruct_side(scene, &groups[g], hits, front, &power, &emitted, params)
+                    let p = hits.as_ref().and_then(|hits| {
+                        let lights = side_lights(hits, front, &power, &emitted)?;
+                        let samples = group_samples(scene, &groups[g], hits, front, &lights.ppp);
+                        Some((lights, samples))
+                    });
+                    (front, p)
+                })
+                .collect();
+            drop(hits);
+            prepared
+                .into_iter()
+                .map(|(front, p)| {
+                    let r = p.filter(|_| !cancelled()).map(|(lights, samples)| {
+                        let rec = reconstruct_group_samples(
+                            scene,
+                            &groups[g],
+                            &samples,
+                            &params.reconstruct,
+                        );
+                        drop(samples);
+                        reconstructed_side(rec, lights, &emitted, params)
                     });
                     let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                     report_progress("reconstructing", k, n_jobs);
@@ -798,16 +822,24 @@ fn read_group_hits(
     Ok(out)
 }
 
-/// Reconstructs one side: with the light-independent density when one light made every hit.
-fn reconstruct_side(
-    scene: &Scene,
-    group: &ChartGroup,
+/// Which lights made one side's hits, and the power per photon its estimate weighs them by.
+struct SideLights {
+    /// The light of the side's first hit.
+    first: u32,
+    /// Whether one light made every hit.
+    single: bool,
+    /// Per light: the power per emitted photon, or, when one light made every hit, 1 for
+    /// it and 0 for the others (the light-independent density, scaled at render time).
+    ppp: Vec<DVec3>,
+}
+
+/// [`SideLights`] of side `front` of a group's hits; `None` when the side has no hit.
+fn side_lights(
     hits: &[(u32, Vec<Hit>)],
     front: bool,
     power: &[DVec3],
     emitted: &[u64],
-    params: &SolveParams,
-) -> Option<Reconstructed> {
+) -> Option<SideLights> {
     let mut lights = hits
         .iter()
         .flat_map(|(_, h)| h.iter())
@@ -829,13 +861,23 @@ fn reconstruct_side(
             }
         })
         .collect();
-    let r = reconstruct_group(scene, group, hits, front, &ppp, &params.reconstruct);
+    Some(SideLights { first, single, ppp })
+}
+
+/// The stored entry of one side from its reconstruction.
+fn reconstructed_side(
+    r: Reconstruction,
+    lights: SideLights,
+    emitted: &[u64],
+    params: &SolveParams,
+) -> Reconstructed {
+    let SideLights { first, single, ppp } = lights;
     // The split-half estimate comes with the reconstruction (same pass).
     let rel_std_error = (!params.no_error_estimate)
         .then_some(r.split_half)
         .flatten()
         .map(|e| e.rel_std_error);
-    Some(Reconstructed {
+    Reconstructed {
         entry: SideEntry {
             file: None,
             mean: r.mean_irradiance.to_array(),
@@ -856,7 +898,7 @@ fn reconstruct_side(
         },
         grid: r.grid,
         ppp,
-    })
+    }
 }
 
 fn left_out(

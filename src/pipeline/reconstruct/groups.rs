@@ -32,7 +32,7 @@ use glam::{DVec2, DVec3};
 
 use super::Reconstruction;
 use super::domain::Domain;
-use super::irradiance::{reconstruct_domain, reconstruct_irradiance, side_samples};
+use super::irradiance::{Sample, reconstruct_domain, side_samples};
 use crate::pipeline::params::ReconstructParams;
 use crate::pipeline::trace::hit::Hit;
 use crate::scene::Scene;
@@ -513,9 +513,9 @@ impl UnionFind {
 }
 
 /// Reconstructs E on one side of a group from its members' hits (`(surface, hits)` with
-/// hits in that member's chart), on the group chart (see [`reconstruct_irradiance`] for
-/// `front`, `power_per_photon` and the guarantees). A single surface (polygon or curved) is
-/// reconstructed exactly as [`reconstruct_irradiance`] does it. Hits of surfaces that are
+/// hits in that member's chart), on the group chart (see [`super::reconstruct_irradiance`]
+/// for `front`, `power_per_photon` and the guarantees). A single surface (polygon or curved)
+/// is reconstructed exactly as [`super::reconstruct_irradiance`] does it. Hits of surfaces that are
 /// not members are ignored and reported in the note.
 pub fn reconstruct_group(
     scene: &Scene,
@@ -525,34 +525,73 @@ pub fn reconstruct_group(
     power_per_photon: &[DVec3],
     params: &ReconstructParams,
 ) -> Reconstruction {
+    let samples = group_samples(scene, group, hits_per_member, front, power_per_photon);
+    reconstruct_group_samples(scene, group, &samples, params)
+}
+
+/// One side's samples of a group, in the group chart, made from its members' hits by
+/// [`group_samples`]: what [`reconstruct_group_samples`] needs, without the hits (a
+/// caller may free the 72-byte decoded hits before the estimate; the samples are 48).
+pub(crate) struct GroupSamples {
+    samples: Vec<Sample>,
+    /// Hits of the side dropped (unknown light, non-finite position or power).
+    dropped: usize,
+    /// Hits of surfaces that are not members.
+    foreign: usize,
+}
+
+/// The first half of [`reconstruct_group`]: the side's samples.
+pub(crate) fn group_samples(
+    scene: &Scene,
+    group: &ChartGroup,
+    hits_per_member: &[(u32, Vec<Hit>)],
+    front: bool,
+    power_per_photon: &[DVec3],
+) -> GroupSamples {
     let foreign: usize = hits_per_member
         .iter()
         .filter(|(s, _)| !group.surfaces.contains(s))
         .map(|(_, h)| h.len())
         .sum();
-    let mut r = if group.surfaces.len() == 1 {
+    let mut samples = Vec::new();
+    let mut dropped = 0;
+    if group.surfaces.len() == 1 {
+        // The member's lists in order, in its own chart (as reconstruct_irradiance reads
+        // them; a copy of the hits was a second 245 MB at Graz's largest surface).
         let s = group.surfaces[0];
-        // The member's hits as they are when they come in one list (as the solver reads
-        // them): copying them was a second 245 MB at Graz's largest surface (3.4 M hits).
-        let mut lists = hits_per_member.iter().filter(|(m, _)| *m == s);
-        let hits: std::borrow::Cow<'_, [Hit]> = match (lists.next(), lists.next()) {
-            (None, _) => std::borrow::Cow::Borrowed(&[]),
-            (Some((_, h)), None) => std::borrow::Cow::Borrowed(h),
-            _ => std::borrow::Cow::Owned(
-                hits_per_member
-                    .iter()
-                    .filter(|(m, _)| *m == s)
-                    .flat_map(|(_, h)| h.iter().copied())
-                    .collect(),
-            ),
-        };
-        reconstruct_irradiance(
-            &scene.surfaces[s as usize].shape,
-            &hits,
-            front,
-            power_per_photon,
-            params,
-        )
+        for (_, hits) in hits_per_member.iter().filter(|(m, _)| *m == s) {
+            dropped += side_samples(hits, front, power_per_photon, |uv| uv, &mut samples);
+        }
+    } else {
+        let maps = group.member_maps(scene);
+        for (s, hits) in hits_per_member {
+            if let Some(m) = maps.iter().find(|m| m.surface == *s) {
+                dropped += side_samples(
+                    hits,
+                    front,
+                    power_per_photon,
+                    |uv| m.to_group(uv),
+                    &mut samples,
+                );
+            }
+        }
+    }
+    GroupSamples {
+        samples,
+        dropped,
+        foreign,
+    }
+}
+
+/// The second half of [`reconstruct_group`]: the estimate from the side's samples.
+pub(crate) fn reconstruct_group_samples(
+    scene: &Scene,
+    group: &ChartGroup,
+    samples: &GroupSamples,
+    params: &ReconstructParams,
+) -> Reconstruction {
+    let domain = if group.surfaces.len() == 1 {
+        Domain::of_shape(&scene.surfaces[group.surfaces[0] as usize].shape)
     } else {
         let maps = group.member_maps(scene);
         let mut polys = Vec::new();
@@ -565,31 +604,19 @@ pub fn reconstruct_group(
                 );
             }
         }
-        let domain = Domain::of_polygons(polys, group.area, group.bounds);
-        let mut samples = Vec::new();
-        let mut dropped = 0;
-        for (s, hits) in hits_per_member {
-            if let Some(m) = maps.iter().find(|m| m.surface == *s) {
-                dropped += side_samples(
-                    hits,
-                    front,
-                    power_per_photon,
-                    |uv| m.to_group(uv),
-                    &mut samples,
-                );
-            }
-        }
-        let mut r = reconstruct_domain(&domain, &samples, params);
-        if dropped > 0 {
-            r.add_note(format!(
-                "{dropped} hits dropped (light index without power, or non-finite values)"
-            ));
-        }
-        r
+        Domain::of_polygons(polys, group.area, group.bounds)
     };
-    if foreign > 0 {
+    let mut r = reconstruct_domain(&domain, &samples.samples, params);
+    if samples.dropped > 0 {
         r.add_note(format!(
-            "{foreign} hits of surfaces outside the group ignored"
+            "{} hits dropped (light index without power, or non-finite values)",
+            samples.dropped
+        ));
+    }
+    if samples.foreign > 0 {
+        r.add_note(format!(
+            "{} hits of surfaces outside the group ignored",
+            samples.foreign
         ));
     }
     r
