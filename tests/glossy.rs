@@ -605,3 +605,78 @@ fn a_glossy_surface_with_one_hit_reconstructs_and_renders_finite() {
     );
     let _ = HemisphereGrid::with_spacing(0.1);
 }
+
+/// D is accumulated in bands of lattice rows whose size follows the thread count; every row
+/// sums the same terms in the same order whatever the banding, so D is the same to the bit
+/// with 1, 2 and 5 threads. A torus wraps in both chart directions, so hits reach rows
+/// across both seams (the v images of the accumulation); a plane does not wrap.
+#[test]
+fn directional_irradiance_does_not_depend_on_the_thread_count() {
+    let torus = Surface {
+        name: "ring".into(),
+        material: 0,
+        shape: Shape::Torus {
+            center: DVec3::ZERO,
+            normal: DVec3::Z,
+            r_inner: 0.5,
+            r_outer: 1.5,
+            inward: false,
+        },
+    };
+    let plane = quad("plane", 0, DVec3::ZERO, DVec3::X * 2.0, DVec3::Z * -2.0);
+    for surface in [torus, plane] {
+        let scene = Scene::new(vec![gloss(0.2, 0.8)], vec![surface], vec![], vec![]).unwrap();
+        let group = chart_groups(&scene).into_iter().next().unwrap();
+        let b = scene.surfaces[0].shape.chart_bounds();
+        let mut rng = Rng::new(11, 0, 0);
+        let hits: Vec<Hit> = (0..20_000)
+            .map(|_| {
+                let uv = b.min + (b.max - b.min) * DVec2::new(rng.next_f64(), rng.next_f64());
+                let (a, z) = (rng.next_f64() * 2.0 * PI, 0.05 + 0.95 * rng.next_f64());
+                let s = (1.0 - z * z).sqrt();
+                Hit {
+                    uv,
+                    dir: DVec3::new(s * a.cos(), s * a.sin(), z),
+                    light: 0,
+                    rho: DVec3::splat(0.5 + rng.next_f64()),
+                }
+            })
+            .collect();
+        let params = ReconstructParams {
+            glossy_trace_ratio: 0.0,
+            ..ReconstructParams::default()
+        };
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| {
+                    reconstruct_directional(
+                        &scene,
+                        &group,
+                        &[(0, hits.clone())],
+                        true,
+                        &[DVec3::ONE],
+                        0.3,
+                        0.2,
+                        &params,
+                    )
+                    .unwrap()
+                })
+        };
+        let one = run(1);
+        assert!(one.slices.len() > 10, "{}", one.slices.len());
+        for threads in [2, 5] {
+            let other = run(threads);
+            assert_eq!(other.slices.len(), one.slices.len());
+            for ((c1, g1), (c2, g2)) in one.slices.iter().zip(&other.slices) {
+                assert_eq!(c1, c2);
+                let bits = |g: &Grid| -> Vec<u32> {
+                    g.values.iter().flatten().map(|v| v.to_bits()).collect()
+                };
+                assert_eq!(bits(g1), bits(g2), "cell {c1}, {threads} threads");
+            }
+        }
+    }
+}

@@ -316,104 +316,144 @@ pub fn reconstruct_directional(
         return Err("the chart rectangle has zero width".into());
     }
 
-    // Directional weights per hit, normalised over the grid (module comment).
-    let weights: Vec<Vec<(u32, f32)>> = samples
-        .par_iter()
-        .map(|s| direction_weights(&hemi, s.dir, h_dir, params))
-        .collect();
-
     // Hits sorted by v (stable, so the summation order depends on the data only).
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&a, &b| samples[a].uv.y.total_cmp(&samples[b].uv.y));
     let sorted_v: Vec<f64> = order.iter().map(|&k| samples[k].uv.y).collect();
     let kernel = params.kernel;
     let inv_h2 = 1.0 / (h * h);
+    // The v images of a row (a chart wrapping in v sees hits across the seam).
+    let mut images = vec![0.0];
+    if let Some(pv) = domain.period_v {
+        images.extend([-pv, pv]);
+    }
+    // The sorted positions of the hits within reach of the rows from y0 to y1 through
+    // image `shift` (a row's own: y0 = y1 = its y).
+    let reach = |shift: f64, y0: f64, y1: f64| {
+        sorted_v.partition_point(|&v| v + shift <= y0 - h)
+            ..sorted_v.partition_point(|&v| v + shift < y1 + h)
+    };
 
-    // Accumulate row by row (one rayon task per lattice row: deterministic).
-    let rows: Vec<(Vec<[f32; 3]>, Vec<bool>)> = (0..nv)
-        .into_par_iter()
-        .map(|j| {
-            let y = lat.min.y + j as f64 * lat.dv;
-            let su = domain.su(y);
-            let mut acc = vec![[0.0f64; 3]; nu * cells];
-            let mut e_raw = vec![DVec3::ZERO; nu];
-            // The v images of the row (a chart wrapping in v sees hits across the seam).
-            let mut images = vec![0.0];
-            if let Some(pv) = domain.period_v {
-                images.extend([-pv, pv]);
-            }
-            for shift in images {
-                let lo = sorted_v.partition_point(|&v| v + shift <= y - h);
-                let hi = sorted_v.partition_point(|&v| v + shift < y + h);
-                for &k in &order[lo..hi] {
-                    let s = &samples[k];
-                    let dy = s.uv.y + shift - y;
-                    // Columns within reach (all of them on a chart wrapping in u).
-                    let (c0, c1) = if domain.period_u.is_none() && su > 0.0 {
-                        let r = h / su;
-                        (
-                            (((s.uv.x - r - lat.min.x) / lat.du).floor().max(0.0) as usize)
-                                .min(nu - 1),
-                            (((s.uv.x + r - lat.min.x) / lat.du).ceil().max(0.0) as usize)
-                                .min(nu - 1),
-                        )
-                    } else {
-                        (0, nu - 1)
-                    };
-                    for i in c0..=c1 {
-                        let x = lat.min.x + i as f64 * lat.du;
-                        let mut dx = s.uv.x - x;
-                        if let Some(pu) = domain.period_u {
-                            dx -= pu * (dx / pu).round();
-                        }
-                        let dx = dx * su;
-                        let r2 = (dx * dx + dy * dy) * inv_h2;
-                        let kx = kernel.eval_r2(r2) * inv_h2;
-                        if kx <= 0.0 {
-                            continue;
-                        }
-                        let p = s.phi * kx;
-                        e_raw[i] += p;
-                        let row = &mut acc[i * cells..(i + 1) * cells];
-                        for &(c, w) in &weights[k] {
-                            let a = &mut row[c as usize];
-                            let w = w as f64;
-                            a[0] += p.x * w;
-                            a[1] += p.y * w;
-                            a[2] += p.z * w;
-                        }
+    // One lattice row j from its band's weights: D = L_i / E_raw at its points, and which
+    // of them have hits.
+    let directional_row = |j: usize, weights: &[BandWeights]| {
+        let y = lat.min.y + j as f64 * lat.dv;
+        let su = domain.su(y);
+        let mut acc = vec![[0.0f64; 3]; nu * cells];
+        let mut e_raw = vec![DVec3::ZERO; nu];
+        for (&shift, band) in images.iter().zip(weights) {
+            for p in reach(shift, y, y) {
+                let k = order[p];
+                let wk = band.of(p);
+                let s = &samples[k];
+                let dy = s.uv.y + shift - y;
+                // Columns within reach (all of them on a chart wrapping in u).
+                let (c0, c1) = if domain.period_u.is_none() && su > 0.0 {
+                    let r = h / su;
+                    (
+                        (((s.uv.x - r - lat.min.x) / lat.du).floor().max(0.0) as usize).min(nu - 1),
+                        (((s.uv.x + r - lat.min.x) / lat.du).ceil().max(0.0) as usize).min(nu - 1),
+                    )
+                } else {
+                    (0, nu - 1)
+                };
+                for i in c0..=c1 {
+                    let x = lat.min.x + i as f64 * lat.du;
+                    let mut dx = s.uv.x - x;
+                    if let Some(pu) = domain.period_u {
+                        dx -= pu * (dx / pu).round();
+                    }
+                    let dx = dx * su;
+                    let r2 = (dx * dx + dy * dy) * inv_h2;
+                    let kx = kernel.eval_r2(r2) * inv_h2;
+                    if kx <= 0.0 {
+                        continue;
+                    }
+                    let p = s.phi * kx;
+                    e_raw[i] += p;
+                    let row = &mut acc[i * cells..(i + 1) * cells];
+                    for &(c, w) in wk {
+                        let a = &mut row[c as usize];
+                        let w = w as f64;
+                        a[0] += p.x * w;
+                        a[1] += p.y * w;
+                        a[2] += p.z * w;
                     }
                 }
             }
-            // D = L_i / E_raw per channel (guard: 0 where E_raw is 0).
-            let mut d = vec![[0.0f32; 3]; nu * cells];
-            let valid: Vec<bool> = e_raw.iter().map(|e| e.max_element() > 0.0).collect();
-            for i in 0..nu {
-                let e = e_raw[i];
-                for c in 0..cells {
-                    let a = acc[i * cells + c];
-                    let q = |num: f64, den: f64| {
-                        if den > 0.0 {
-                            let v = num / den;
-                            if v.is_finite() {
-                                v.max(0.0) as f32
-                            } else {
-                                0.0
-                            }
+        }
+        // D = L_i / E_raw per channel (guard: 0 where E_raw is 0).
+        let mut d = vec![[0.0f32; 3]; nu * cells];
+        let valid: Vec<bool> = e_raw.iter().map(|e| e.max_element() > 0.0).collect();
+        for i in 0..nu {
+            let e = e_raw[i];
+            for c in 0..cells {
+                let a = acc[i * cells + c];
+                let q = |num: f64, den: f64| {
+                    if den > 0.0 {
+                        let v = num / den;
+                        if v.is_finite() {
+                            v.max(0.0) as f32
                         } else {
                             0.0
                         }
-                    };
-                    d[i * cells + c] = [q(a[0], e.x), q(a[1], e.y), q(a[2], e.z)];
-                }
+                    } else {
+                        0.0
+                    }
+                };
+                d[i * cells + c] = [q(a[0], e.x), q(a[1], e.y), q(a[2], e.z)];
             }
-            (d, valid)
+        }
+
+        (d, valid)
+    };
+
+    // Rows in bands (one rayon task per band: deterministic, as every row sums the same
+    // terms in the same order whatever the banding). A band first computes the
+    // directional weights (module comment) of the hits within its rows' reach, so that
+    // only the running bands' weights are held: every hit's weights at once were 8 bytes
+    // per cell within reach of each hit, 245 MB for two of Graz's glossy groups at 1e7
+    // photons. A quarter of the rows per thread and band keeps the pool busy; a hit near
+    // the edge of a band has its weights computed by both bands.
+    let band_rows = nv.div_ceil(4 * rayon::current_num_threads().max(1)).max(1);
+    let bands: Vec<Vec<DirectionalRow>> = (0..nv.div_ceil(band_rows))
+        .into_par_iter()
+        .map(|b| {
+            let (j0, j1) = (b * band_rows, ((b + 1) * band_rows).min(nv));
+            let (y0, y1) = (
+                lat.min.y + j0 as f64 * lat.dv,
+                lat.min.y + (j1 - 1) as f64 * lat.dv,
+            );
+            let mut scratch = Vec::new();
+            let weights: Vec<BandWeights> = images
+                .iter()
+                .map(|&shift| {
+                    let range = reach(shift, y0, y1);
+                    let mut w = BandWeights {
+                        first: range.start,
+                        ends: Vec::with_capacity(range.len()),
+                        entries: Vec::new(),
+                    };
+                    for &k in &order[range] {
+                        direction_weights_into(
+                            &hemi,
+                            samples[k].dir,
+                            h_dir,
+                            params,
+                            &mut scratch,
+                            &mut w.entries,
+                        );
+                        w.ends.push(w.entries.len());
+                    }
+                    w
+                })
+                .collect();
+            (j0..j1).map(|j| directional_row(j, &weights)).collect()
         })
         .collect();
+    let rows: Vec<DirectionalRow> = bands.into_iter().flatten().collect();
 
-    // The per-hit weights (8 bytes per cell within reach of every hit: 245 MB for Graz's
-    // desk) and the samples are spent; freed before the slices are built beside `rows`.
-    drop(weights);
+    // The samples are spent; freed before the slices are built beside `rows`.
     drop((order, sorted_v, samples));
     // Points without hits take the nearest point's D (index trick: extrapolate indices).
     let npts = nu * nv;
@@ -460,15 +500,53 @@ pub fn reconstruct_directional(
     })
 }
 
+/// One lattice row of D: per point and cell the RGB value, and per point whether any hit
+/// reached it.
+type DirectionalRow = (Vec<[f32; 3]>, Vec<bool>);
+
+/// The directional weights of a band's hits through one image: those of the hit at sorted
+/// position `first + i` are `entries[ends[i - 1]..ends[i]]` (from 0 for i = 0), one list
+/// for all of them rather than a vector per hit.
+struct BandWeights {
+    first: usize,
+    ends: Vec<usize>,
+    entries: Vec<(u32, f32)>,
+}
+
+impl BandWeights {
+    /// The weights of the hit at sorted position `p` (within the band's reach).
+    fn of(&self, p: usize) -> &[(u32, f32)] {
+        let i = p - self.first;
+        let start = if i == 0 { 0 } else { self.ends[i - 1] };
+        &self.entries[start..self.ends[i]]
+    }
+}
+
 /// The normalised directional weights `w_j(y_s)` of one hit direction `y` (module comment):
 /// the cells within chord distance `h_dir`, each `k(r) / sum k(r') omega'`.
+#[cfg(test)]
 fn direction_weights(
     hemi: &HemisphereGrid,
     y: DVec3,
     h_dir: f64,
     params: &ReconstructParams,
 ) -> Vec<(u32, f32)> {
-    let mut out: Vec<(u32, f64)> = Vec::new();
+    let mut out = Vec::new();
+    direction_weights_into(hemi, y, h_dir, params, &mut Vec::new(), &mut out);
+    out
+}
+
+/// [`direction_weights`] appended to `weights`, with `out` as the scratch list of
+/// unnormalised weights (cleared first).
+fn direction_weights_into(
+    hemi: &HemisphereGrid,
+    y: DVec3,
+    h_dir: f64,
+    params: &ReconstructParams,
+    out: &mut Vec<(u32, f64)>,
+    weights: &mut Vec<(u32, f32)>,
+) {
+    out.clear();
     let (ty, py) = {
         let t = y.z.clamp(-1.0, 1.0).acos();
         let mut p = y.y.atan2(y.x);
@@ -531,12 +609,11 @@ fn direction_weights(
         // Guard: no grid point within h' (h' under the spacing): the hit's cell takes it.
         let (i, j) = hemi.cell_of(y);
         let c = hemi.index(i, j);
-        return vec![(c as u32, (1.0 / hemi.solid_angle(c)) as f32)];
+        weights.push((c as u32, (1.0 / hemi.solid_angle(c)) as f32));
+        return;
     }
     out.sort_unstable_by_key(|&(c, _)| c);
-    out.into_iter()
-        .map(|(c, k)| (c, (k / total) as f32))
-        .collect()
+    weights.extend(out.iter().map(|&(c, k)| (c, (k / total) as f32)));
 }
 
 /// Bytes of a set of meshed slices in one file: magic `PSDS`, u32 format 1, u32 n_theta,
