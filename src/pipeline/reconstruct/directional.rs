@@ -52,14 +52,12 @@ use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 
 use super::border::{Lattice, extrapolate};
-use super::domain::Domain;
-use super::groups::{ChartGroup, MemberMap};
+use super::groups::{ChartGroup, MemberMap, group_domain};
 use super::irradiance::inside_flags;
 use crate::pipeline::grid::Grid;
 use crate::pipeline::params::ReconstructParams;
 use crate::pipeline::trace::hit::Hit;
 use crate::scene::Scene;
-use crate::scene::surface::Shape;
 
 /// The azimuth x elevation grid of the hemisphere, points shifted by half a cell.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -189,24 +187,6 @@ struct DirSample {
     uv: DVec2,
     dir: DVec3,
     phi: DVec3,
-}
-
-/// The chart domain of a group (as [`super::reconstruct_group`] builds it).
-fn group_domain(scene: &Scene, group: &ChartGroup, maps: &[MemberMap]) -> Domain {
-    if group.surfaces.len() == 1 {
-        return Domain::of_shape(&scene.surfaces[group.surfaces[0] as usize].shape);
-    }
-    let mut polys = Vec::new();
-    for m in maps {
-        if let Shape::Polygon(p) = &scene.surfaces[m.surface as usize].shape {
-            polys.push(
-                p.contours()
-                    .map(|c| c.iter().map(|v| group.frame.local(*v).truncate()).collect())
-                    .collect(),
-            );
-        }
-    }
-    Domain::of_polygons(polys, group.area, group.bounds)
 }
 
 /// Maps a member's local direction (its tangent frame, z the front normal) into the group

@@ -583,6 +583,25 @@ pub(crate) fn group_samples(
     }
 }
 
+/// The chart domain of a group: its one surface's own, or its polygons in the group chart
+/// (the estimate of E and of D both use it; `maps` are the group's member maps).
+pub(crate) fn group_domain(scene: &Scene, group: &ChartGroup, maps: &[MemberMap]) -> Domain {
+    if group.surfaces.len() == 1 {
+        return Domain::of_shape(&scene.surfaces[group.surfaces[0] as usize].shape);
+    }
+    let mut polys = Vec::new();
+    for m in maps {
+        if let Shape::Polygon(p) = &scene.surfaces[m.surface as usize].shape {
+            polys.push(
+                p.contours()
+                    .map(|c| c.iter().map(|v| group.frame.local(*v).truncate()).collect())
+                    .collect(),
+            );
+        }
+    }
+    Domain::of_polygons(polys, group.area, group.bounds)
+}
+
 /// The second half of [`reconstruct_group`]: the estimate from the side's samples.
 pub(crate) fn reconstruct_group_samples(
     scene: &Scene,
@@ -590,22 +609,7 @@ pub(crate) fn reconstruct_group_samples(
     samples: &GroupSamples,
     params: &ReconstructParams,
 ) -> Reconstruction {
-    let domain = if group.surfaces.len() == 1 {
-        Domain::of_shape(&scene.surfaces[group.surfaces[0] as usize].shape)
-    } else {
-        let maps = group.member_maps(scene);
-        let mut polys = Vec::new();
-        for m in &maps {
-            if let Shape::Polygon(p) = &scene.surfaces[m.surface as usize].shape {
-                polys.push(
-                    p.contours()
-                        .map(|c| c.iter().map(|v| group.frame.local(*v).truncate()).collect())
-                        .collect(),
-                );
-            }
-        }
-        Domain::of_polygons(polys, group.area, group.bounds)
-    };
+    let domain = group_domain(scene, group, &group.member_maps(scene));
     let mut r = reconstruct_domain(&domain, &samples.samples, params);
     if samples.dropped > 0 {
         r.add_note(format!(

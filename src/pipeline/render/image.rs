@@ -233,11 +233,21 @@ const SRGB8_MANTISSA_BITS: u32 = 7;
 /// `thresholds[1]` (1.52e-4) to `thresholds[255]` (0.991).
 const SRGB8_BUCKETS: usize = 13 << SRGB8_MANTISSA_BITS;
 
+/// Bits of an f64 below a bucket's: the mantissa bits that do not pick it.
+const SRGB8_SHIFT: u32 = 52 - SRGB8_MANTISSA_BITS;
+
+/// The bit pattern of 2^-13, where bucket 0 starts.
+const SRGB8_ORIGIN: u64 = ((1023 - 13) as u64) << 52;
+
 /// The bucket of `x` in [2^-13, 1): its binary exponent and top mantissa bits, counted from
 /// 2^-13 (a non-negative f64's bit pattern grows with its value).
 fn srgb8_bucket(x: f64) -> usize {
-    let shift = 52 - SRGB8_MANTISSA_BITS;
-    ((x.to_bits() >> shift) - ((2f64.powi(-13)).to_bits() >> shift)) as usize
+    ((x.to_bits() - SRGB8_ORIGIN) >> SRGB8_SHIFT) as usize
+}
+
+/// The smallest value in bucket `b` (`b = SRGB8_BUCKETS` gives 1, the end of the last).
+fn srgb8_bucket_lowest(b: u64) -> f64 {
+    f64::from_bits((b << SRGB8_SHIFT) + SRGB8_ORIGIN)
 }
 
 fn srgb8_table() -> &'static Srgb8Table {
@@ -254,9 +264,7 @@ fn srgb8_table() -> &'static Srgb8Table {
         }
         let mut start = [0u8; SRGB8_BUCKETS];
         for (b, sb) in start.iter_mut().enumerate() {
-            let shift = 52 - SRGB8_MANTISSA_BITS;
-            let lowest = f64::from_bits(((b as u64) << shift) + (2f64.powi(-13).to_bits()));
-            *sb = srgb8_by_search(&thresholds, lowest);
+            *sb = srgb8_by_search(&thresholds, srgb8_bucket_lowest(b as u64));
         }
         Srgb8Table { thresholds, start }
     })
@@ -276,9 +284,9 @@ fn srgb8_by_search(t: &[f64; 256], x: f64) -> u8 {
 
 /// [`srgb8`] from [`srgb8_table`]: the bucket's first code, then at most one step up. The
 /// `powf` of every channel took 16 ms of a 512x512 request, and the binary search (8
-/// dependent loads) made the PNG 12.8 ms on one thread, against 5.8 ms now; this gives the search's answer for every input (tested), which
-/// equals [`srgb8`] except within rounding of a threshold. NaN maps to 0, like a negative
-/// value.
+/// dependent loads) made the PNG 12.8 ms on one thread, against 5.8 ms now. This gives the
+/// search's answer for every input (tested), which equals [`srgb8`] except within rounding
+/// of a threshold. NaN maps to 0, like a negative value.
 fn srgb8_from_table(table: &Srgb8Table, x: f64) -> u8 {
     let t = &table.thresholds;
     if x.is_nan() || x < t[1] {
@@ -393,11 +401,11 @@ mod tests {
         for &tk in &t[1..] {
             xs.extend(around(tk));
         }
-        let shift = 52 - SRGB8_MANTISSA_BITS;
+        // The buckets span [2^-13, 1) exactly.
+        assert_eq!(srgb8_bucket_lowest(0), 2f64.powi(-13));
+        assert_eq!(srgb8_bucket_lowest(SRGB8_BUCKETS as u64), 1.0);
         for b in 0..=SRGB8_BUCKETS as u64 {
-            xs.extend(around(f64::from_bits(
-                (b << shift) + 2f64.powi(-13).to_bits(),
-            )));
+            xs.extend(around(srgb8_bucket_lowest(b)));
         }
         let mut r = crate::geom::rng::Rng::new(4, 0, 0);
         for _ in 0..1_000_000 {
@@ -409,7 +417,7 @@ mod tests {
         // Every bucket steps up at most once: its largest value is at most one code above
         // its start.
         for b in 0..SRGB8_BUCKETS as u64 {
-            let last = f64::from_bits(((b + 1) << shift) + 2f64.powi(-13).to_bits() - 1);
+            let last = f64::from_bits(srgb8_bucket_lowest(b + 1).to_bits() - 1);
             let steps = srgb8_by_search(t, last) - table.start[b as usize];
             assert!(steps <= 1, "bucket {b}: {steps} steps");
         }
