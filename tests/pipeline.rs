@@ -205,6 +205,53 @@ fn a_solution_folder_refuses_another_scene_and_keeps_its_version() {
 }
 
 #[test]
+fn hinted_irradiance_lookups_equal_the_plain_ones() {
+    // The renderer looks E up with the hint of the previous pixel of its stripe
+    // (`irradiance_near`): along the pixel rows of a Cornell view, across walls and
+    // sides, the values equal the plain lookup's.
+    use photonstore::pipeline::render::{IrradianceField, LookupHint};
+    let scene = load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/cornell-measured.mgf"));
+    let dir = tmp("hint");
+    solve(
+        &scene,
+        &SolveParams::default(),
+        &dir,
+        Budget::All { count: 100_000 },
+        vec![],
+    )
+    .unwrap();
+    let sol = Solution::open(&dir).unwrap();
+    let accel = SceneAccel::new(&sol.scene);
+    let cam = PinholeCamera::new(&Camera {
+        width: 96,
+        height: 96,
+        ..cornell_camera()
+    })
+    .unwrap();
+    let mut hint = LookupHint::default();
+    let (mut n, mut top) = (0, 0.0f64);
+    let mut worst = 0.0f64;
+    for y in 0..96 {
+        for x in 0..96 {
+            let (o, d) = cam.ray(glam::DVec2::new(x as f64 + 0.5, y as f64 + 0.5));
+            let Some(h) = accel.closest_hit(&sol.scene, o, d, 0.0, f64::INFINITY) else {
+                continue;
+            };
+            for front in [h.front, !h.front] {
+                let want = sol.irradiance(h.surface, front, h.uv, h.point);
+                let got = sol.irradiance_near(h.surface, front, h.uv, h.point, &mut hint);
+                worst = worst.max((got - want).abs().max_element());
+                top = top.max(want.max_element());
+                n += 1;
+            }
+        }
+    }
+    assert!(n > 10_000 && top > 0.0, "{n} {top}");
+    assert!(worst <= 1e-9 * top, "worst difference {worst} of {top}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn furnace_solution_renders_near_the_closed_form() {
     // Every inner face of the furnace sees radiance L_e / (1 - rd) = 2 (E = 2 pi); density
     // estimation with border correction on a closed box should get within a few percent.

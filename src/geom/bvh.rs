@@ -265,6 +265,15 @@ impl TriangleBvh {
         self.tris[i]
     }
 
+    /// Whether triangle `i` can be hit (finite and non-degenerate), and then its unit
+    /// geometric normal (as [`TriHit::ng`] reports it).
+    ///
+    /// # Panics
+    /// If `i >= self.triangle_count()`.
+    pub fn traceable_normal(&self, i: usize) -> Option<Vec3> {
+        self.traceable[i].then_some(self.normals[i])
+    }
+
     /// Tag of triangle `i` in the caller's order.
     ///
     /// # Panics

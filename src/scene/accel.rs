@@ -222,6 +222,34 @@ impl SceneAccel {
         )
     }
 
+    /// The hit of direction `d` on traceable triangle `triangle` at barycentric weights
+    /// `bary` (of its second and third vertex) and ray parameter `t`, found by another
+    /// visibility method than the BVH (the renderer's camera-ray bins): mapped back to
+    /// (surface, u, v, exact normal, side) exactly as a BVH hit is. `None` for an
+    /// untraceable triangle (the BVH never reports one either).
+    ///
+    /// # Panics
+    /// If `triangle >= self.triangle_count()`.
+    pub fn hit_on_triangle(
+        &self,
+        scene: &Scene,
+        d: DVec3,
+        triangle: u32,
+        bary: [f32; 2],
+        t: f32,
+    ) -> Option<SurfaceHit> {
+        let ng = self.bvh.traceable_normal(triangle as usize)?;
+        let h = crate::geom::bvh::TriHit {
+            triangle,
+            tag: self.bvh.tag(triangle as usize),
+            t,
+            bary,
+            ng,
+            front: d.as_vec3().dot(ng) < 0.0,
+        };
+        Some(self.resolve(scene, d, h))
+    }
+
     fn resolve(&self, scene: &Scene, d: DVec3, h: crate::geom::bvh::TriHit) -> SurfaceHit {
         let tri = self.bvh.triangle(h.triangle as usize).map(|p| p.as_dvec3());
         let (b1, b2) = (h.bary[0] as f64, h.bary[1] as f64);

@@ -30,8 +30,8 @@ use crate::pipeline::reconstruct::groups::{
     GroupSamples, group_samples, reconstruct_group_samples,
 };
 use crate::pipeline::reconstruct::{ChartGroup, Reconstruction};
-use crate::pipeline::render::IrradianceField;
 use crate::pipeline::render::glossy::{DirectionalRef, DirectionalSide};
+use crate::pipeline::render::{IrradianceField, LookupHint};
 use crate::pipeline::trace::Budget;
 use crate::pipeline::trace::hit::{self, HIT_BYTES, Hit};
 use crate::scene::Material;
@@ -1121,6 +1121,38 @@ impl IrradianceField for Solution {
         };
         let v = match &side.mesh {
             Some(m) => m.lookup(map.to_group(uv)),
+            None => side.mean,
+        };
+        (v * side.scale).max(DVec3::ZERO)
+    }
+
+    /// The hint names the group and side (`key`) and the mesh triangle (`item`) of the
+    /// last lookup; see [`crate::pipeline::mesh::IrradianceMesh::lookup_near`].
+    fn irradiance_near(
+        &self,
+        surface: u32,
+        front: bool,
+        uv: DVec2,
+        _p: DVec3,
+        hint: &mut LookupHint,
+    ) -> DVec3 {
+        let Some((g, map)) = &self.surface_map[surface as usize] else {
+            return DVec3::ZERO;
+        };
+        let Some(side) = &self.sides[*g][if front { 0 } else { 1 }] else {
+            return DVec3::ZERO;
+        };
+        let v = match &side.mesh {
+            Some(m) => {
+                let key = (*g as u64) << 1 | u64::from(!front);
+                if hint.key != key {
+                    *hint = LookupHint {
+                        key,
+                        item: u32::MAX,
+                    };
+                }
+                m.lookup_near(map.to_group(uv), &mut hint.item)
+            }
             None => side.mean,
         };
         (v * side.scale).max(DVec3::ZERO)

@@ -183,13 +183,45 @@ impl TriangleIndex {
     /// The value at chart point `uv` (see [`super::IrradianceMesh::lookup`]).
     #[inline]
     pub fn lookup(&self, uv: DVec2) -> DVec3 {
-        // Clamp onto the rectangle in lattice units (`max` first: it maps NaN to 0).
+        let (x, y) = self.lattice(uv);
+        self.locate(x, y).0
+    }
+
+    /// [`TriangleIndex::lookup`] that first tries triangle `*hint`, and leaves in `*hint`
+    /// the triangle that held the point (`u32::MAX`, or any out-of-range index: no hint).
+    /// Neighbouring pixels mostly fall in one mesh triangle, and one barycentric test then
+    /// replaces the cell's list. The value is the same up to rounding: where the hinted
+    /// triangle and the cell's first holder differ, the point is on their shared edge
+    /// (within `INSIDE_EPS`), where the interpolation is continuous.
+    #[inline]
+    pub fn lookup_near(&self, uv: DVec2, hint: &mut u32) -> DVec3 {
+        let (x, y) = self.lattice(uv);
+        if let Some(tri) = self.tris.get(*hint as usize) {
+            let (l0, l1, l2) = tri.weights(x, y);
+            if l0.min(l1).min(l2) >= -INSIDE_EPS {
+                return tri.interpolate(l0, l1, l2);
+            }
+        }
+        let (v, t) = self.locate(x, y);
+        *hint = t;
+        v
+    }
+
+    /// `uv` in lattice units, clamped onto the rectangle (`max` first: it maps NaN to 0).
+    #[inline(always)]
+    fn lattice(&self, uv: DVec2) -> (f64, f64) {
         let x = ((uv.x - self.min.x) * self.to_lattice.x)
             .max(0.0)
             .min(self.hi.x);
         let y = ((uv.y - self.min.y) * self.to_lattice.y)
             .max(0.0)
             .min(self.hi.y);
+        (x, y)
+    }
+
+    /// The value at lattice point (x, y) and the triangle that gave it.
+    #[inline(always)]
+    fn locate(&self, x: f64, y: f64) -> (DVec3, u32) {
         let ci = ((x * self.to_cell.x) as u32).min(self.gx - 1);
         let cj = ((y * self.to_cell.y) as u32).min(self.gy - 1);
         let c = (cj * self.gx + ci) as usize;
@@ -202,13 +234,14 @@ impl TriangleIndex {
             let (l0, l1, l2) = tri.weights(x, y);
             let m = l0.min(l1).min(l2);
             if m >= -INSIDE_EPS {
-                return tri.interpolate(l0, l1, l2);
+                return (tri.interpolate(l0, l1, l2), t);
             }
             if m > best.0 {
                 best = (m, t as usize);
             }
         }
-        self.clamped(best.1, x, y)
+        // A clamped value is not a hint: the next point may be inside another triangle.
+        (self.clamped(best.1, x, y), u32::MAX)
     }
 
     /// Interpolation in triangle `t` with its weights clamped to >= 0 and renormalised

@@ -190,6 +190,14 @@ impl IrradianceMesh {
         self.index.lookup(uv)
     }
 
+    /// [`IrradianceMesh::lookup`] that tries the triangle `*hint` first and leaves the one
+    /// that held `uv` there (for coherent sequences of lookups, such as neighbouring
+    /// pixels; start with `u32::MAX`). The same value up to rounding on shared edges.
+    #[inline]
+    pub fn lookup_near(&self, uv: DVec2, hint: &mut u32) -> DVec3 {
+        self.index.lookup_near(uv, hint)
+    }
+
     /// Bytes held by the stored form plus the lookup index (an estimate of resident size).
     pub fn memory_bytes(&self) -> usize {
         self.vertices.len() * 4

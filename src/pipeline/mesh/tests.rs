@@ -359,6 +359,48 @@ fn lookup_equals_a_brute_force_search() {
 }
 
 #[test]
+fn lookup_near_equals_lookup_along_walks_and_jumps() {
+    // A coherent walk (pixels along a row: small steps), jumps, points outside the
+    // rectangle, vertices and edge midpoints, and a stale or absurd hint: the hinted
+    // lookup gives the same value, and it reuses its hint on most of the walk.
+    let g = falloff(97, 113, 3);
+    let (mesh, _) = simplify(&g, &params(0.005));
+    let b = mesh.bounds();
+    let size = b.max - b.min;
+    let zmax = g.max_value() as f64;
+    let mut rng = Rng::new(8, 0, 0);
+    let mut pts = Vec::new();
+    for _ in 0..40 {
+        let mut p = b.min + rng.next_2d_f64() * size;
+        let step = size * 0.002 * (rng.next_2d_f64() - 0.5);
+        for _ in 0..200 {
+            pts.push(p);
+            p += step;
+        }
+        pts.push(b.min - 0.05 * size + rng.next_2d_f64() * size * 1.1);
+    }
+    for t in mesh.triangles().iter().take(300) {
+        let [p, q, r] = t.map(|k| mesh.vertex_uv(k as usize));
+        pts.extend([p, (p + q) / 2.0, (q + r) / 2.0]);
+    }
+    pts.extend([DVec2::NAN, DVec2::new(f64::INFINITY, -1.0)]);
+    let mut hint = 12_345_678u32;
+    let mut kept = 0;
+    for p in pts.iter().copied() {
+        let before = hint;
+        let got = mesh.lookup_near(p, &mut hint);
+        kept += usize::from(hint == before);
+        let want = mesh.lookup(p);
+        assert!(got.is_finite(), "{p}");
+        assert!(
+            (got - want).abs().max_element() <= 1e-9 * zmax,
+            "{p}: {got} vs {want}"
+        );
+    }
+    assert!(kept * 2 > pts.len(), "hint kept {kept} of {}", pts.len());
+}
+
+#[test]
 fn a_mesh_is_send_and_sync() {
     fn check<T: Send + Sync>() {}
     check::<IrradianceMesh>();

@@ -22,6 +22,25 @@ pub struct PinholeCamera {
     height: u32,
 }
 
+/// The primary rays of a [`PinholeCamera`]: the ray through pixel position `p` leaves `eye`
+/// along the unnormalised direction `d(p) = d0 + p.x dx + p.y dy` (the direction
+/// [`PinholeCamera::ray`] normalises). `dx` and `dy` are perpendicular to the unit view axis
+/// `forward` and `d(p) . forward = 1`, so the depth along the view axis of `eye + t d(p)` is
+/// `t`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RayPlane {
+    /// The eye (world, m).
+    pub eye: DVec3,
+    /// The unit view axis.
+    pub forward: DVec3,
+    /// Direction through pixel position (0, 0).
+    pub d0: DVec3,
+    /// Change of the direction per pixel to the right.
+    pub dx: DVec3,
+    /// Change of the direction per pixel down.
+    pub dy: DVec3,
+}
+
 impl PinholeCamera {
     /// Prepares `camera`. Right-handed: the image's right is forward x up, so in the Cornell
     /// box seen from (278, 273, -800) the red wall at x = 556 is on the left.
@@ -55,6 +74,17 @@ impl PinholeCamera {
     /// Image height, pixels.
     pub fn height(&self) -> u32 {
         self.height
+    }
+
+    /// The primary rays as an affine map of the pixel position (see [`RayPlane`]).
+    pub fn ray_plane(&self) -> RayPlane {
+        RayPlane {
+            eye: self.eye,
+            forward: self.forward,
+            d0: self.forward - self.right * self.half_width + self.up * self.tan_half,
+            dx: self.right * self.per_pixel,
+            dy: -self.up * self.per_pixel,
+        }
     }
 
     /// The primary ray (origin, unit direction) through image position `p` in pixels:

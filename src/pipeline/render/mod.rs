@@ -6,6 +6,7 @@
 //! depend on the thread count.
 
 pub mod camera;
+pub mod eye_bins;
 pub mod glossy;
 pub mod image;
 
@@ -18,6 +19,7 @@ use crate::material::Bsdf;
 use crate::material::dielectric::{fresnel_dielectric, refract};
 use crate::scene::Scene;
 use crate::scene::accel::{SceneAccel, SurfaceHit};
+use eye_bins::{EyeBins, EyeHit};
 
 pub use camera::PinholeCamera;
 pub use image::Image;
@@ -28,10 +30,45 @@ pub trait IrradianceField: Sync {
     /// Irradiance on side `front` of `surface` at chart point `uv` (world point `p`).
     fn irradiance(&self, surface: u32, front: bool, uv: DVec2, p: DVec3) -> DVec3;
 
+    /// [`IrradianceField::irradiance`] for one of a coherent sequence of lookups (the
+    /// pixels of a stripe): `hint` is the field's own state from the previous lookup of the
+    /// same thread (where it found the last point), which it may use to find this one
+    /// faster. The same value up to rounding; the default ignores the hint.
+    fn irradiance_near(
+        &self,
+        surface: u32,
+        front: bool,
+        uv: DVec2,
+        p: DVec3,
+        _hint: &mut LookupHint,
+    ) -> DVec3 {
+        self.irradiance(surface, front, uv, p)
+    }
+
     /// The stored directional irradiance D (formula 3) of side `front` of `surface`, if the
     /// solution holds one; `None` (the default) makes the renderer trace the glossy lobe.
     fn directional(&self, _surface: u32, _front: bool) -> Option<glossy::DirectionalRef<'_>> {
         None
+    }
+}
+
+/// What an [`IrradianceField`] keeps between the lookups of one thread
+/// ([`IrradianceField::irradiance_near`]): which of its parts the last point fell in
+/// (`key`) and where in it (`item`). Starts empty ([`LookupHint::default`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LookupHint {
+    /// The field's name for the part last looked up (`u64::MAX`: none).
+    pub key: u64,
+    /// The field's position within that part (`u32::MAX`: none).
+    pub item: u32,
+}
+
+impl Default for LookupHint {
+    fn default() -> Self {
+        LookupHint {
+            key: u64::MAX,
+            item: u32::MAX,
+        }
     }
 }
 
@@ -77,6 +114,9 @@ pub struct RenderParams {
     /// Fewest hemisphere samples inside a glossy lobe when shading from D: the grid is
     /// densified by interpolation below it (PAPER-NOTES.md item 8). Default 100.
     pub min_lobe_samples: u32,
+    /// Find the first surface of camera rays with screen-space bins ([`eye_bins`]) rather
+    /// than the BVH. Default true; the same surfaces up to rounding at edges.
+    pub eye_bins: bool,
 }
 
 impl Default for RenderParams {
@@ -95,6 +135,7 @@ impl Default for RenderParams {
             adaptive_edge_floor: 0.2,
             glossy_trace_samples: 8,
             min_lobe_samples: 100,
+            eye_bins: true,
         }
     }
 }
@@ -151,36 +192,79 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         let p = &self.params;
         let spp = p.spp.max(1) as usize;
         let stripe = p.stripe_rows.max(1) as usize * w;
+        let bins = if p.eye_bins {
+            EyeBins::new(
+                self.accel,
+                camera.ray_plane(),
+                camera.width(),
+                camera.height(),
+            )
+        } else {
+            None
+        };
+        let bins = bins.as_ref();
         let mut first = vec![PixelEstimate::default(); w * camera.height() as usize];
         first
             .par_chunks_mut(stripe.max(1))
             .enumerate()
             .for_each(|(s, rows)| {
-                let mut offsets = Vec::new();
+                let mut scratch = StripeScratch::default();
                 for (k, px) in rows.iter_mut().enumerate() {
                     let index = s * stripe + k;
                     let mut rng = Rng::new(p.seed, index as u64, 0);
-                    *px = self.estimate(camera, index % w, index / w, spp, &mut rng, &mut offsets);
+                    *px = self.estimate(
+                        camera,
+                        bins,
+                        index % w,
+                        index / w,
+                        spp,
+                        &mut rng,
+                        &mut scratch,
+                    );
                 }
             });
         // The image's mean, for the edge test's floor (f64: a sum over all pixels).
         let mean =
             first.iter().map(|e| e.mean.max_element()).sum::<f64>() / first.len().max(1) as f64;
+        // What each pixel saw, packed (u32::MAX - 1: nothing or mixed), for the quick
+        // test below: most pixels see one surface, as do their eight neighbours, and
+        // then [`resampling`] has nothing to do.
+        let seen: Vec<u32> = first
+            .iter()
+            .map(|e| match e.seen {
+                // A surface numbered u32::MAX - 1 (none is) would read as mixed: resampled
+                // by the full test, never skipped.
+                Seen::Surface(s) => s,
+                Seen::Nothing | Seen::Mixed => u32::MAX - 1,
+            })
+            .collect();
+        let h = camera.height() as usize;
         let mut img = Image::new(camera.width(), camera.height());
         img.pixels
             .par_chunks_mut(stripe.max(1))
             .enumerate()
             .for_each(|(s, rows)| {
-                let mut offsets = Vec::new();
+                let mut scratch = StripeScratch::default();
                 for (k, px) in rows.iter_mut().enumerate() {
                     let index = s * stripe + k;
                     let (x, y) = (index % w, index / w);
                     let mut l = first[index].mean;
-                    if let Some(edge) = resampling(&first, w, x, y, p, mean) {
+                    if !one_surface_around(&seen, w, h, x, y)
+                        && let Some(edge) = resampling(&first, w, x, y, p, mean)
+                    {
                         let mut rng = Rng::new(p.seed, index as u64, 1);
-                        if self.edge_inside(camera, x, y, &first[index], edge.contrast, &mut rng) {
+                        if self.edge_inside(
+                            camera,
+                            bins,
+                            x,
+                            y,
+                            &first[index],
+                            edge.contrast,
+                            &mut rng,
+                            &mut scratch.hint,
+                        ) {
                             l = self
-                                .estimate(camera, x, y, edge.samples, &mut rng, &mut offsets)
+                                .estimate(camera, bins, x, y, edge.samples, &mut rng, &mut scratch)
                                 .mean;
                         }
                     }
@@ -202,14 +286,16 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     /// Gems IV, 1994): stratified on an m x n grid and, at the same time, each sample alone
     /// in its row and column of the fine m*n x m*n grid, so that edges in any direction (the
     /// light's, in the Cornell box) are estimated with resolution 1/count along both axes.
+    #[allow(clippy::too_many_arguments)]
     fn estimate(
         &self,
         camera: &PinholeCamera,
+        bins: Option<&EyeBins>,
         x: usize,
         y: usize,
         count: usize,
         rng: &mut Rng,
-        offsets: &mut Vec<DVec2>,
+        scratch: &mut StripeScratch,
     ) -> PixelEstimate {
         // Lobe samples per camera sample of a traced glossy side: glossy_trace_samples at
         // `spp` camera samples, fewer (at least one) at more, so that a resampled pixel keeps
@@ -224,10 +310,12 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         let mut seen = Seen::Nothing;
         // The positions go into the stripe's buffer rather than a new Vec (an allocation)
         // per pixel.
+        let StripeScratch { offsets, hint } = scratch;
         multi_jitter_into(count, rng, offsets);
         for &offset in offsets.iter() {
-            let (o, d) = camera.ray(DVec2::new(x as f64, y as f64) + offset);
-            let (l, first) = match self.first_visible(o, d, u32::MAX) {
+            let pos = DVec2::new(x as f64, y as f64) + offset;
+            let (o, d) = camera.ray(pos);
+            let (l, first) = match self.camera_visible(bins, pos, o, d) {
                 Some(h) => {
                     let m = self.scene.surfaces[h.surface as usize].material as usize;
                     let seen = if self.specular[m] {
@@ -235,7 +323,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                     } else {
                         Seen::Surface(h.surface)
                     };
-                    (self.shade(&h, d, 0, lobe, rng), seen)
+                    (self.shade(&h, d, 0, lobe, rng, hint), seen)
                 }
                 None => (DVec3::ZERO, Seen::Surface(u32::MAX)),
             };
@@ -260,14 +348,17 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     /// corner on its other side, so only an edge that enters and leaves through the same
     /// side of the pixel (a polygon's corner poking in) is missed when the first-pass
     /// samples missed it too.
+    #[allow(clippy::too_many_arguments)]
     fn edge_inside(
         &self,
         camera: &PinholeCamera,
+        bins: Option<&EyeBins>,
         x: usize,
         y: usize,
         first: &PixelEstimate,
         contrast: f64,
         rng: &mut Rng,
+        hint: &mut LookupHint,
     ) -> bool {
         let (mut lo, mut hi) = (f64::from(first.lo), f64::from(first.hi));
         for (cx, cy) in [
@@ -276,10 +367,11 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             (0.001, 0.999),
             (0.999, 0.999),
         ] {
-            let (o, d) = camera.ray(DVec2::new(x as f64 + cx, y as f64 + cy));
+            let pos = DVec2::new(x as f64 + cx, y as f64 + cy);
+            let (o, d) = camera.ray(pos);
             // One lobe sample: the corner only has to tell the sides of an edge apart.
-            let v = match self.first_visible(o, d, u32::MAX) {
-                Some(h) => self.shade(&h, d, 0, 1, rng).max_element(),
+            let v = match self.camera_visible(bins, pos, o, d) {
+                Some(h) => self.shade(&h, d, 0, 1, rng, hint).max_element(),
                 None => 0.0,
             };
             lo = lo.min(v);
@@ -302,9 +394,44 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
 
     fn radiance_from(&self, o: DVec3, d: DVec3, from: u32, depth: u32, rng: &mut Rng) -> DVec3 {
         match self.first_visible(o, d, from) {
-            Some(h) => self.shade(&h, d, depth, self.params.glossy_trace_samples, rng),
+            Some(h) => self.shade(
+                &h,
+                d,
+                depth,
+                self.params.glossy_trace_samples,
+                rng,
+                &mut LookupHint::default(),
+            ),
             None => DVec3::ZERO,
         }
+    }
+
+    /// The first surface the camera ray `(o, d)` through pixel position `pos` sees: from
+    /// the bins where they answer and the surface exists on the side seen (else the BVH,
+    /// which skips one-sided backs).
+    fn camera_visible(
+        &self,
+        bins: Option<&EyeBins>,
+        pos: DVec2,
+        o: DVec3,
+        d: DVec3,
+    ) -> Option<SurfaceHit> {
+        match bins.map(|b| b.query(pos)) {
+            Some(EyeHit::Miss) => return None,
+            Some(EyeHit::Hit { triangle, bary, t }) => {
+                if let Some(h) = self
+                    .accel
+                    .hit_on_triangle(self.scene, d, triangle, bary, t as f32)
+                {
+                    let m = self.scene.surfaces[h.surface as usize].material as usize;
+                    if self.bsdfs[m].exists_from(h.front) {
+                        return Some(h);
+                    }
+                }
+            }
+            Some(EyeHit::Ask) | None => {}
+        }
+        self.first_visible(o, d, u32::MAX)
     }
 
     /// The first surface the ray `o + t d` sees, leaving triangle `from` (`u32::MAX`: none):
@@ -326,7 +453,18 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
 
     /// Outgoing radiance toward `-d` at hit `h`; a glossy side without directional
     /// irradiance traces `lobe` samples of its lobe at depth 0 (one deeper).
-    fn shade(&self, h: &SurfaceHit, d: DVec3, depth: u32, lobe: u32, rng: &mut Rng) -> DVec3 {
+    ///
+    /// `hint` carries the irradiance lookups' state between coherent calls (the pixels of a
+    /// stripe; see [`IrradianceField::irradiance_near`]).
+    fn shade(
+        &self,
+        h: &SurfaceHit,
+        d: DVec3,
+        depth: u32,
+        lobe: u32,
+        rng: &mut Rng,
+        hint: &mut LookupHint,
+    ) -> DVec3 {
         let s = h.surface as usize;
         let m = &self.scene.materials[self.scene.surfaces[s].material as usize];
         let mut l = DVec3::ZERO;
@@ -337,11 +475,15 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         // Diffuse reflection and transmission from the stored irradiance.
         if m.rd.max_element() > 0.0 {
             l += m.rd / std::f64::consts::PI
-                * self.field.irradiance(h.surface, h.front, h.uv, h.point);
+                * self
+                    .field
+                    .irradiance_near(h.surface, h.front, h.uv, h.point, hint);
         }
         if m.td.max_element() > 0.0 {
             l += m.td / std::f64::consts::PI
-                * self.field.irradiance(h.surface, !h.front, h.uv, h.point);
+                * self
+                    .field
+                    .irradiance_near(h.surface, !h.front, h.uv, h.point, hint);
         }
         if depth >= self.params.max_depth {
             return l;
@@ -363,7 +505,9 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                     .shape
                     .tangent_frame_in(self.accel.frame(s), h.uv);
                 let wo_l = DVec3::new(wo.dot(t), wo.dot(b), wo.dot(nf).abs());
-                let e = self.field.irradiance(h.surface, h.front, h.uv, h.point);
+                let e = self
+                    .field
+                    .irradiance_near(h.surface, h.front, h.uv, h.point, hint);
                 l += glossy::from_directional(
                     &dref,
                     h.uv,
@@ -399,6 +543,15 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         }
         l
     }
+}
+
+/// What one stripe's pixels share: the sample positions' buffer (not a new Vec per
+/// pixel) and the irradiance lookups' hint (neighbouring pixels mostly fall in one mesh
+/// triangle).
+#[derive(Default)]
+struct StripeScratch {
+    offsets: Vec<DVec2>,
+    hint: LookupHint,
 }
 
 /// A pixel's first-pass estimate: the mean of its samples, and the smallest and largest
@@ -523,6 +676,20 @@ fn resampling(
     } else {
         None
     }
+}
+
+/// Whether pixel (x, y) and its neighbours (`w` x `h` image) all saw one surface first
+/// (`seen`: its index, `u32::MAX` for the background, `u32::MAX - 1` for mixed or
+/// nothing): then [`resampling`] finds no edge there.
+#[inline]
+fn one_surface_around(seen: &[u32], w: usize, h: usize, x: usize, y: usize) -> bool {
+    let s = seen[y * w + x];
+    if s == u32::MAX - 1 {
+        return false;
+    }
+    let (x0, x1) = (x.saturating_sub(1), (x + 2).min(w));
+    (y.saturating_sub(1)..(y + 2).min(h))
+        .all(|yy| seen[yy * w + x0..yy * w + x1].iter().all(|&t| t == s))
 }
 
 /// `count` multi-jittered sample positions in the unit square. With m = floor(sqrt(count))
@@ -690,6 +857,53 @@ mod tests {
         let mut img = flat(w, h, 0.5);
         img[0] = px(100.0, 1);
         assert_eq!(resampling(&img, w, 1, 1, &off, 0.5), None);
+    }
+
+    #[test]
+    fn one_surface_around_implies_no_resampling() {
+        // Random images of a few surfaces, the background, mixed pixels and bright
+        // values: wherever the quick test says "one surface around", the full test finds
+        // no edge; and it says so often enough to matter.
+        let p = RenderParams {
+            spp: 1,
+            ..RenderParams::default()
+        };
+        let mut rng = Rng::new(11, 0, 0);
+        let mut skipped = 0;
+        for _ in 0..200 {
+            let (w, h) = (
+                1 + (rng.next_f64() * 9.0) as usize,
+                1 + (rng.next_f64() * 9.0) as usize,
+            );
+            let img: Vec<PixelEstimate> = (0..w * h)
+                .map(|_| {
+                    let mut e = px(rng.next_f64() * 50.0, (rng.next_f64() * 1.3) as u32);
+                    let r = rng.next_f64();
+                    if r < 0.05 {
+                        e.seen = Seen::Mixed;
+                    } else if r < 0.1 {
+                        e.seen = Seen::Surface(u32::MAX);
+                    }
+                    e
+                })
+                .collect();
+            let seen: Vec<u32> = img
+                .iter()
+                .map(|e| match e.seen {
+                    Seen::Surface(s) => s,
+                    _ => u32::MAX - 1,
+                })
+                .collect();
+            for y in 0..h {
+                for x in 0..w {
+                    if one_surface_around(&seen, w, h, x, y) {
+                        skipped += 1;
+                        assert_eq!(resampling(&img, w, x, y, &p, 1.0), None);
+                    }
+                }
+            }
+        }
+        assert!(skipped > 100, "{skipped}");
     }
 
     #[test]

@@ -1,0 +1,364 @@
+//! Camera-ray visibility by screen-space bins: the first triangle a primary ray meets,
+//! found without walking the BVH.
+//!
+//! Every primary ray leaves the eye `E` along `d(p) = d0 + p.x dx + p.y dy`, affine in the
+//! pixel position `p` ([`RayPlane`]). For a triangle with corners `v_i` let `A_i = v_i - E`,
+//! `n_jk = A_j x A_k` and `det = A_0 . n_12`. The ray `E + t d` (t > 0) meets the triangle
+//! exactly when `d = a A_0 + b A_1 + c A_2` with `a, b, c >= 0`, and since `d . n_12 = a det`,
+//! `d . n_20 = b det` and `d . n_01 = c det`, that is when the three *edge functions*
+//! `e_jk(p) = sign(det) d(p) . n_jk` are all `>= 0`. Each is affine in `p`, as in a
+//! rasteriser, but no clipping at the eye's plane is needed: the cone test is exact for a
+//! triangle that reaches behind the eye (a floor under the camera). The same three numbers
+//! give the barycentric weights (`a : b : c`) and the depth: the hit is at
+//! `t = |det| / (e_12 + e_20 + e_01)` in units of `d(p)`, which is the depth along the view
+//! axis, so the nearest of several triangles has the largest `(sum of e) / |det|`.
+//!
+//! Watertight: two triangles sharing an edge compute its cross product from the same
+//! vertex differences in opposite order, and `a x b = -(b x a)` holds exactly in floating
+//! point, as does every product and sum under negation. So the two edge functions are exact
+//! negations of each other (after their signs are fixed, the neighbour lies on the other
+//! side), and a sample on the edge is inside both (`>= 0`); none falls between.
+//!
+//! The image is cut into [`TILE`] x [`TILE`] pixel tiles. Each tile lists the triangles
+//! whose cone meets it (a conservative test of the edge functions at its corners), nearest
+//! first by the triangle's smallest depth, so that a query stops once its best hit is
+//! nearer than the next triangle can be. A tile that would list more than [`MAX_TILE_LIST`]
+//! triangles is left to the BVH, and so is a scene of more than [`MAX_TRIANGLES`]: the
+//! BVH's cost grows with the logarithm of the scene, the bins' with its depth complexity.
+//! So is a camera whose eye lies in the plane of a triangle (up to rounding): the bins
+//! see such a triangle edge-on, as nothing, where the BVH's f32 test may report hits.
+//!
+//! Triangles that overlap in one plane (coincident surfaces, common in real MGF files)
+//! are a tie that either method may break either way; the LBL office showed 30 such
+//! samples in 200,000, the Graz office 424, and no other difference.
+
+use glam::{DVec2, DVec3};
+
+use super::camera::RayPlane;
+use crate::scene::accel::SceneAccel;
+
+/// Tile edge, pixels.
+pub const TILE: usize = 8;
+/// Longest list of a tile answered by the bins; a longer one is left to the BVH.
+pub const MAX_TILE_LIST: usize = 24;
+/// Largest scene (triangles) binned.
+pub const MAX_TRIANGLES: usize = 1 << 18;
+
+/// A triangle prepared for the bins.
+#[derive(Clone, Copy, Debug)]
+struct BinTriangle {
+    /// Edge functions `[a, b, c]` (value `a p.x + b p.y + c`) for the edges opposite
+    /// `v0`, `v1` and `v2`, signs fixed so that the inside is `>= 0`.
+    edges: [[f64; 3]; 3],
+    /// `1 / |det|` (depth `t = 1 / (sum of edge values * inv_det)`).
+    inv_det: f64,
+    /// Smallest depth along the view axis of the triangle's corners (0 for a triangle that
+    /// reaches the eye's plane).
+    zmin: f64,
+    /// Index into the BVH's triangles.
+    triangle: u32,
+}
+
+impl BinTriangle {
+    /// The three edge values at `p`.
+    #[inline]
+    fn values(&self, p: DVec2) -> [f64; 3] {
+        self.edges.map(|[a, b, c]| a * p.x + b * p.y + c)
+    }
+}
+
+/// What the bins say about the primary ray through a pixel position.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum EyeHit {
+    /// The bins cannot answer (a crowded tile, or a position outside the image): ask the
+    /// BVH.
+    Ask,
+    /// The ray meets no triangle.
+    Miss,
+    /// The ray meets `triangle` first, at barycentric weights `bary` of its second and
+    /// third corner, at `t` (metres along the unit direction).
+    Hit {
+        /// Index into the BVH's triangles.
+        triangle: u32,
+        /// Weights of `v1` and `v2`.
+        bary: [f32; 2],
+        /// Distance from the eye, metres.
+        t: f64,
+    },
+}
+
+/// The bins of one camera over one scene (see the module documentation).
+pub struct EyeBins {
+    plane: RayPlane,
+    tiles_x: usize,
+    tiles_y: usize,
+    width: f64,
+    height: f64,
+    tris: Vec<BinTriangle>,
+    /// Tile `k` lists `tris[list[start[k]..start[k + 1]]]`, nearest first (empty for a
+    /// crowded tile).
+    start: Vec<u32>,
+    list: Vec<u32>,
+    /// Tiles left to the BVH.
+    crowded: Vec<bool>,
+}
+
+impl EyeBins {
+    /// Bins the triangles of `accel` for the camera `plane` and a `width` x `height` image;
+    /// `None` when the scene has more than [`MAX_TRIANGLES`] triangles, the camera is not
+    /// finite, or the eye lies in a triangle's plane.
+    pub fn new(accel: &SceneAccel, plane: RayPlane, width: u32, height: u32) -> Option<EyeBins> {
+        let bvh = accel.bvh();
+        let n = bvh.triangle_count();
+        if n > MAX_TRIANGLES
+            || width == 0
+            || height == 0
+            || ![plane.eye, plane.forward, plane.d0, plane.dx, plane.dy]
+                .iter()
+                .all(|v| v.is_finite())
+        {
+            return None;
+        }
+        let (w, h) = (width as usize, height as usize);
+        let (tiles_x, tiles_y) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        // Everything relative to the eye, in the BVH's coordinates (f64 from its f32).
+        let eye = plane.eye - accel.origin();
+        let mut tris = Vec::new();
+        let mut ranges = Vec::new();
+        for i in 0..n {
+            if bvh.traceable_normal(i).is_none() {
+                continue;
+            }
+            let a = bvh.triangle(i).map(|v| v.as_dvec3() - eye);
+            match prepare(&a, &plane, i as u32, w, h) {
+                Prepared::Binned(t, r) => {
+                    tris.push(t);
+                    ranges.push(r);
+                }
+                Prepared::Unseen => {}
+                // The eye lies in a triangle's plane, up to rounding (on the triangle, in
+                // the worst case: a camera on a surface, where the BVH reports hits at
+                // t ~ 0): the bins would call it invisible, the BVH may not. The BVH
+                // renders this camera.
+                Prepared::EyeInPlane => return None,
+            }
+        }
+        // Nearest first: the lists are filled in this order.
+        let mut order: Vec<usize> = (0..tris.len()).collect();
+        order.sort_by(|&x, &y| tris[x].zmin.total_cmp(&tris[y].zmin));
+        let tris: Vec<BinTriangle> = order.iter().map(|&k| tris[k]).collect();
+        let ranges: Vec<TileRange> = order.iter().map(|&k| ranges[k]).collect();
+        // Two passes: count per tile, then fill (compressed rows).
+        let tiles = tiles_x * tiles_y;
+        let mut count = vec![0u32; tiles + 1];
+        for_each_tile(&tris, &ranges, tiles_x, |k, _| count[k] += 1);
+        let crowded: Vec<bool> = count[..tiles]
+            .iter()
+            .map(|&c| c as usize > MAX_TILE_LIST)
+            .collect();
+        let mut start = vec![0u32; tiles + 1];
+        for k in 0..tiles {
+            let c = if crowded[k] { 0 } else { count[k] };
+            start[k + 1] = start[k] + c;
+        }
+        let mut fill = start.clone();
+        let mut list = vec![0u32; start[tiles] as usize];
+        for_each_tile(&tris, &ranges, tiles_x, |k, t| {
+            if !crowded[k] {
+                list[fill[k] as usize] = t as u32;
+                fill[k] += 1;
+            }
+        });
+        Some(EyeBins {
+            plane,
+            tiles_x,
+            tiles_y,
+            width: width as f64,
+            height: height as f64,
+            tris,
+            start,
+            list,
+            crowded,
+        })
+    }
+
+    /// Share of the tiles the bins answer (the rest go to the BVH), for reports and tests.
+    pub fn answered_share(&self) -> f64 {
+        let c = self.crowded.iter().filter(|&&c| !c).count();
+        c as f64 / self.crowded.len().max(1) as f64
+    }
+
+    /// The first triangle the primary ray through pixel position `p` meets.
+    #[inline]
+    pub fn query(&self, p: DVec2) -> EyeHit {
+        // Also false for NaN.
+        if !(p.x >= 0.0 && p.y >= 0.0 && p.x < self.width && p.y < self.height) {
+            return EyeHit::Ask;
+        }
+        let tx = (p.x as usize / TILE).min(self.tiles_x - 1);
+        let ty = (p.y as usize / TILE).min(self.tiles_y - 1);
+        let k = ty * self.tiles_x + tx;
+        if self.crowded[k] {
+            return EyeHit::Ask;
+        }
+        // The best hit so far: largest 1 / depth, its triangle and edge values.
+        let mut best_w = 0.0f64;
+        let mut best: Option<(&BinTriangle, [f64; 3], f64)> = None;
+        for &i in &self.list[self.start[k] as usize..self.start[k + 1] as usize] {
+            let tri = &self.tris[i as usize];
+            // Sorted by smallest depth: once the best hit is nearer than this triangle
+            // can be, no later one can beat it.
+            if tri.zmin * best_w > 1.0 {
+                break;
+            }
+            let e = tri.values(p);
+            if e[0] >= 0.0 && e[1] >= 0.0 && e[2] >= 0.0 {
+                let sum = e[0] + e[1] + e[2];
+                let w = sum * tri.inv_det;
+                // Guard: a zero sum (all three zero) only on a degenerate cone; `w > 0`
+                // also rejects NaN.
+                if w > best_w {
+                    best_w = w;
+                    best = Some((tri, e, sum));
+                }
+            }
+        }
+        match best {
+            None => EyeHit::Miss,
+            Some((tri, e, sum)) => {
+                let d = self.plane.d0 + self.plane.dx * p.x + self.plane.dy * p.y;
+                // sum > 0 and best_w > 0 here (guarded above).
+                EyeHit::Hit {
+                    triangle: tri.triangle,
+                    bary: [(e[1] / sum) as f32, (e[2] / sum) as f32],
+                    t: d.length() / best_w,
+                }
+            }
+        }
+    }
+}
+
+/// The tiles a triangle's screen box covers: `x0..x1`, `y0..y1` (tile indices).
+#[derive(Clone, Copy, Debug)]
+struct TileRange {
+    x0: usize,
+    x1: usize,
+    y0: usize,
+    y1: usize,
+}
+
+/// Calls `f(tile, triangle)` for every tile of every triangle's range that its cone may
+/// meet: a tile is skipped when one edge function is negative at all four of its corners
+/// (by a margin, so that rounding never drops a tile that holds an inside sample).
+fn for_each_tile(
+    tris: &[BinTriangle],
+    ranges: &[TileRange],
+    tiles_x: usize,
+    mut f: impl FnMut(usize, usize),
+) {
+    for (t, (tri, r)) in tris.iter().zip(ranges).enumerate() {
+        for ty in r.y0..r.y1 {
+            let (y0, y1) = ((ty * TILE) as f64, ((ty + 1) * TILE) as f64);
+            for tx in r.x0..r.x1 {
+                let (x0, x1) = ((tx * TILE) as f64, ((tx + 1) * TILE) as f64);
+                let outside = tri.edges.iter().any(|&[a, b, c]| {
+                    let hi = c + (a * x0).max(a * x1) + (b * y0).max(b * y1);
+                    let scale = c.abs() + a.abs() * x1.max(1.0) + b.abs() * y1.max(1.0);
+                    hi < -1e-9 * scale
+                });
+                if !outside {
+                    f(ty * tiles_x + tx, t);
+                }
+            }
+        }
+    }
+}
+
+/// A triangle prepared for the bins.
+enum Prepared {
+    /// Binned, with the tiles its screen box covers.
+    Binned(BinTriangle, TileRange),
+    /// No primary ray can meet it (behind the eye, off the image, or not finite).
+    Unseen,
+    /// The eye lies in its plane, up to rounding.
+    EyeInPlane,
+}
+
+/// Prepares triangle `a` (corners relative to the eye) for the bins.
+fn prepare(a: &[DVec3; 3], plane: &RayPlane, triangle: u32, w: usize, h: usize) -> Prepared {
+    let det = a[0].dot(a[1].cross(a[2]));
+    // A non-finite det means a non-finite corner (the BVH never hits such a triangle).
+    if !det.is_finite() {
+        return Prepared::Unseen;
+    }
+    // The eye's distance to the triangle's plane is |det| / |ng| (ng = (v1 - v0) x (v2 - v0),
+    // twice the area; non-zero for a traceable triangle). Within about 1e-6 of the
+    // corners' distance, the f32 corners and the eye's rounding decide the side, and the
+    // BVH may see the triangle where the bins cannot (or the reverse). Written without the
+    // division; a zero det always counts.
+    let ng = (a[1] - a[0]).cross(a[2] - a[0]);
+    let extent = a.iter().map(|v| v.length()).fold(0.0f64, f64::max);
+    if det.abs() <= 1e-6 * extent * ng.length() {
+        return Prepared::EyeInPlane;
+    }
+    let z = a.map(|v| v.dot(plane.forward));
+    // Every point with t > 0 has depth > 0: a triangle wholly at or behind the eye's plane
+    // is never seen.
+    if z.iter().all(|&z| z <= 0.0) {
+        return Prepared::Unseen;
+    }
+    let s = det.signum();
+    let edge = |n: DVec3| {
+        [
+            s * n.dot(plane.dx),
+            s * n.dot(plane.dy),
+            s * n.dot(plane.d0),
+        ]
+    };
+    let tri = BinTriangle {
+        edges: [
+            edge(a[1].cross(a[2])),
+            edge(a[2].cross(a[0])),
+            edge(a[0].cross(a[1])),
+        ],
+        inv_det: 1.0 / det.abs(),
+        zmin: z[0].min(z[1]).min(z[2]).max(0.0),
+        triangle,
+    };
+    // The screen box: the projected corners when all are well in front of the eye, else
+    // the whole image (a triangle reaching the eye's plane projects without bound; the
+    // corner test of `for_each_tile` trims its tiles).
+    let (tiles_x, tiles_y) = (w.div_ceil(TILE), h.div_ceil(TILE));
+    let range = if z.iter().all(|&z| z > 1e-6 * extent) {
+        let (mut lo, mut hi) = (DVec2::INFINITY, DVec2::NEG_INFINITY);
+        let (lx, ly) = (plane.dx.length_squared(), plane.dy.length_squared());
+        for (v, z) in a.iter().zip(z) {
+            // On the image plane at depth 1: v / z = d0 + px dx + py dy (guard: z > 0).
+            let q = *v / z - plane.d0;
+            let p = DVec2::new(q.dot(plane.dx) / lx, q.dot(plane.dy) / ly);
+            lo = lo.min(p);
+            hi = hi.max(p);
+        }
+        // One pixel of margin against the rounding of the projection.
+        let x0 = ((lo.x - 1.0).max(0.0) as usize / TILE).min(tiles_x);
+        let y0 = ((lo.y - 1.0).max(0.0) as usize / TILE).min(tiles_y);
+        let x1 = (((hi.x + 1.0).min(w as f64).max(0.0) as usize) / TILE + 1).min(tiles_x);
+        let y1 = (((hi.y + 1.0).min(h as f64).max(0.0) as usize) / TILE + 1).min(tiles_y);
+        if hi.x + 1.0 < 0.0 || hi.y + 1.0 < 0.0 || lo.x - 1.0 >= w as f64 || lo.y - 1.0 >= h as f64
+        {
+            return Prepared::Unseen;
+        }
+        TileRange { x0, x1, y0, y1 }
+    } else {
+        TileRange {
+            x0: 0,
+            x1: tiles_x,
+            y0: 0,
+            y1: tiles_y,
+        }
+    };
+    if !tri.edges.iter().flatten().all(|c| c.is_finite()) || !tri.inv_det.is_finite() {
+        return Prepared::Unseen;
+    }
+    Prepared::Binned(tri, range)
+}

@@ -1,0 +1,260 @@
+//! The renderer's camera-ray bins against the BVH: the same first triangle for camera rays
+//! (up to ties between coplanar triangles and rounding on edges), no cracks in a closed
+//! box seen from inside, the BVH asked where the bins cannot answer, and the same images.
+
+use glam::{DVec2, DVec3};
+use photonstore::geom::rng::Rng;
+use photonstore::pipeline::render::eye_bins::{EyeBins, EyeHit};
+use photonstore::pipeline::render::{IrradianceField, PinholeCamera, RenderContext, RenderParams};
+use photonstore::scene::accel::SceneAccel;
+use photonstore::scene::{Camera, Scene};
+
+fn scene(name: &str) -> Scene {
+    photonstore::scene::load_path(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(name))
+        .unwrap()
+        .scene
+}
+
+fn camera(eye: DVec3, look: DVec3, up: DVec3, fov: f64, width: u32, height: u32) -> PinholeCamera {
+    PinholeCamera::new(&Camera {
+        eye,
+        look,
+        up,
+        fov_deg: fov,
+        width,
+        height,
+    })
+    .unwrap()
+}
+
+/// Cameras on the Cornell box: the reference view, views from inside (the floor and walls
+/// reach behind the eye), from above and below, a narrow and a wide lens, and images that
+/// are not square or not a whole number of tiles.
+fn cornell_cameras() -> Vec<PinholeCamera> {
+    let y = DVec3::Y;
+    vec![
+        camera(
+            DVec3::new(278.0, 273.0, -800.0),
+            DVec3::new(278.0, 273.0, 0.0),
+            y,
+            39.3,
+            256,
+            256,
+        ),
+        camera(
+            DVec3::new(100.0, 100.0, 300.0),
+            DVec3::new(556.0, 548.0, 559.0),
+            y,
+            90.0,
+            200,
+            120,
+        ),
+        camera(
+            DVec3::new(278.0, 20.0, 100.0),
+            DVec3::new(278.0, 0.0, 559.0),
+            y,
+            120.0,
+            97,
+            203,
+        ),
+        camera(
+            DVec3::new(278.0, 540.0, 280.0),
+            DVec3::new(278.0, 0.0, 280.0),
+            DVec3::Z,
+            70.0,
+            128,
+            128,
+        ),
+        camera(
+            DVec3::new(500.0, 300.0, -2000.0),
+            DVec3::new(186.0, 165.0, 169.0),
+            y,
+            2.0,
+            64,
+            64,
+        ),
+    ]
+}
+
+/// How the bins' answers compare with the BVH's closest hit over `n` random positions.
+#[derive(Debug, Default)]
+struct Agreement {
+    same: usize,
+    asked: usize,
+    /// A different triangle at the same depth (coplanar triangles).
+    ties: usize,
+    /// A different triangle, the hit within rounding of an edge.
+    edges: usize,
+    /// Anything else: a wrong answer.
+    wrong: usize,
+}
+
+fn agreement(scene: &Scene, accel: &SceneAccel, cam: &PinholeCamera, n: usize) -> Agreement {
+    let bins = EyeBins::new(accel, cam.ray_plane(), cam.width(), cam.height()).unwrap();
+    let mut rng = Rng::new(17, cam.width() as u64, cam.height() as u64);
+    let mut a = Agreement::default();
+    for _ in 0..n {
+        let p = DVec2::new(
+            rng.next_f64() * cam.width() as f64,
+            rng.next_f64() * cam.height() as f64,
+        );
+        let (o, d) = cam.ray(p);
+        match (
+            bins.query(p),
+            accel.closest_hit(scene, o, d, 0.0, f64::INFINITY),
+        ) {
+            (EyeHit::Ask, _) => a.asked += 1,
+            (EyeHit::Miss, None) => a.same += 1,
+            (EyeHit::Hit { triangle, bary, t }, Some(h)) => {
+                if triangle == h.triangle {
+                    a.same += 1;
+                    // The same point: the distance agrees to f32 rounding.
+                    assert!((t - h.t).abs() <= 1e-5 * t, "t {t} against {}", h.t);
+                } else if (t - h.t).abs() <= 1e-5 * t {
+                    a.ties += 1;
+                } else if bary[0].min(bary[1]).min(1.0 - bary[0] - bary[1]) < 1e-5 {
+                    a.edges += 1;
+                } else {
+                    a.wrong += 1;
+                }
+            }
+            _ => a.wrong += 1,
+        }
+    }
+    a
+}
+
+#[test]
+fn bins_find_the_bvh_hit_for_every_cornell_camera() {
+    let scene = scene("scenes/cornell-measured.mgf");
+    let accel = SceneAccel::new(&scene);
+    for (k, cam) in cornell_cameras().iter().enumerate() {
+        let bins = EyeBins::new(&accel, cam.ray_plane(), cam.width(), cam.height()).unwrap();
+        // 32 triangles: every tile is answered by the bins, so this tests them alone.
+        assert_eq!(bins.answered_share(), 1.0, "camera {k}");
+        let a = agreement(&scene, &accel, cam, 40_000);
+        assert_eq!(a.asked, 0, "camera {k}: {a:?}");
+        assert_eq!(a.wrong, 0, "camera {k}: {a:?}");
+        assert!(a.ties + a.edges <= 4, "camera {k}: {a:?}");
+    }
+}
+
+#[test]
+fn bins_leave_no_crack_in_a_closed_box_seen_from_inside() {
+    // The furnace is a closed box: every camera ray from inside meets a wall, also on the
+    // edges and corners where triangles meet and at the tiles' borders.
+    let scene = scene("scenes/furnace.json");
+    let accel = SceneAccel::new(&scene);
+    let (lo, hi) = scene.bbox().unwrap();
+    let c = 0.5 * (lo + hi);
+    let ext = hi - lo;
+    let mut rng = Rng::new(5, 0, 0);
+    for k in 0..6 {
+        let eye =
+            c + (DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64()) - 0.5) * ext * 0.8;
+        let look = c + (DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64()) - 0.5) * ext;
+        let cam = camera(
+            eye,
+            look,
+            DVec3::new(0.3, 1.0, 0.1),
+            100.0 + 10.0 * k as f64,
+            96,
+            80,
+        );
+        let bins = EyeBins::new(&accel, cam.ray_plane(), 96, 80).unwrap();
+        let mut misses = 0;
+        let mut check = |p: DVec2| {
+            if !matches!(bins.query(p), EyeHit::Hit { .. }) {
+                misses += 1;
+            }
+        };
+        for _ in 0..20_000 {
+            check(DVec2::new(rng.next_f64() * 96.0, rng.next_f64() * 80.0));
+        }
+        // Pixel corners, tile borders included.
+        for y in 0..80 {
+            for x in 0..96 {
+                check(DVec2::new(x as f64, y as f64));
+            }
+        }
+        assert_eq!(misses, 0, "camera {k}");
+        let a = agreement(&scene, &accel, &cam, 10_000);
+        assert_eq!(a.wrong, 0, "camera {k}: {a:?}");
+    }
+}
+
+#[test]
+fn bins_ask_the_bvh_outside_the_image_and_for_an_eye_in_a_plane() {
+    let scene = scene("scenes/cornell-measured.mgf");
+    let accel = SceneAccel::new(&scene);
+    let cam = &cornell_cameras()[0];
+    let bins = EyeBins::new(&accel, cam.ray_plane(), cam.width(), cam.height()).unwrap();
+    for p in [
+        DVec2::new(f64::NAN, 3.0),
+        DVec2::new(3.0, f64::INFINITY),
+        DVec2::new(-0.5, 3.0),
+        DVec2::new(256.0, 3.0),
+        DVec2::new(3.0, 256.0),
+    ] {
+        assert_eq!(bins.query(p), EyeHit::Ask, "{p}");
+    }
+    // The floor is the plane y = 0: an eye on it sees the floor edge-on, where the BVH may
+    // still report hits near t = 0. The bins give the camera to the BVH.
+    let on_floor = camera(
+        DVec3::new(278.0, 0.0, 280.0),
+        DVec3::new(278.0, 273.0, 559.0),
+        DVec3::Y,
+        60.0,
+        64,
+        64,
+    );
+    assert!(EyeBins::new(&accel, on_floor.ray_plane(), 64, 64).is_none());
+}
+
+/// Irradiance that varies over each surface (a wrong chart point or side shows).
+struct Varying;
+impl IrradianceField for Varying {
+    fn irradiance(&self, surface: u32, front: bool, uv: DVec2, _p: DVec3) -> DVec3 {
+        let s = if front { 1.0 } else { 0.5 };
+        DVec3::new(
+            1.0 + (uv.x * 0.01).sin().abs(),
+            1.0 + (uv.y * 0.013).cos().abs(),
+            1.0 + surface as f64 * 0.1,
+        ) * s
+    }
+}
+
+#[test]
+fn renders_with_and_without_bins_agree() {
+    for name in ["scenes/cornell-measured.mgf", "scenes/cornell-glossy.mgf"] {
+        let scene = scene(name);
+        let accel = SceneAccel::new(&scene);
+        for cam in &cornell_cameras()[..3] {
+            let render = |eye_bins| {
+                let params = RenderParams {
+                    spp: 1,
+                    eye_bins,
+                    ..RenderParams::default()
+                };
+                RenderContext::new(&scene, &accel, &Varying, params).render(cam)
+            };
+            let (with, without) = (render(true), render(false));
+            let differ = with
+                .pixels
+                .iter()
+                .zip(&without.pixels)
+                .filter(|(a, b)| {
+                    (0..3).any(|c| (a[c] - b[c]).abs() > 1e-4 * a[c].abs().max(b[c].abs()))
+                })
+                .count();
+            // Every pixel the same up to f32 rounding of the hit, but for a sample that
+            // falls within rounding of an edge.
+            assert!(
+                differ * 1000 <= with.pixels.len(),
+                "{name}: {differ} of {} pixels differ",
+                with.pixels.len()
+            );
+            assert!(with.pixels.iter().flatten().all(|v| v.is_finite()));
+        }
+    }
+}
