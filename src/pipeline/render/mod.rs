@@ -115,7 +115,9 @@ pub struct RenderParams {
     /// densified by interpolation below it (PAPER-NOTES.md item 8). Default 100.
     pub min_lobe_samples: u32,
     /// Find the first surface of camera rays with screen-space bins ([`eye_bins`]) rather
-    /// than the BVH. Default true; the same surfaces up to rounding at edges.
+    /// than the BVH, where the first pass takes at least two samples per triangle (below
+    /// that, building them costs more than they save). Default true; the same surfaces up
+    /// to rounding at edges.
     pub eye_bins: bool,
 }
 
@@ -192,7 +194,11 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         let p = &self.params;
         let spp = p.spp.max(1) as usize;
         let stripe = p.stripe_rows.max(1) as usize * w;
-        let bins = if p.eye_bins {
+        // The bins cost about 180 ns a triangle to build (15 ms for the LBL office's 83,500)
+        // and save some 50-100 ns a camera sample: worth it while the first pass alone has
+        // at least two samples per triangle.
+        let samples = w * camera.height() as usize * spp;
+        let bins = if p.eye_bins && self.accel.triangle_count() <= samples / 2 {
             EyeBins::new(
                 self.accel,
                 camera.ray_plane(),
