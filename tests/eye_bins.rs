@@ -209,6 +209,20 @@ fn bins_ask_the_bvh_outside_the_image_and_for_an_eye_in_a_plane() {
         64,
     );
     assert!(EyeBins::new(&accel, on_floor.ray_plane(), 64, 64).is_none());
+    // In the floor's plane but outside the box (in front of its open side), the floor is
+    // seen edge-on: the bins answer, and agree with the BVH.
+    let floor_level = camera(
+        DVec3::new(278.0, 0.0, -800.0),
+        DVec3::new(278.0, 273.0, 279.0),
+        DVec3::Y,
+        40.0,
+        64,
+        64,
+    );
+    assert!(EyeBins::new(&accel, floor_level.ray_plane(), 64, 64).is_some());
+    let a = agreement(&scene, &accel, &floor_level, 20_000);
+    assert_eq!(a.wrong, 0, "{a:?}");
+    assert!(a.ties + a.edges <= 4, "{a:?}");
 }
 
 /// Irradiance that varies over each surface (a wrong chart point or side shows).

@@ -25,14 +25,17 @@
 //! nearer than the next triangle can be. A tile that would list more than [`MAX_TILE_LIST`]
 //! triangles is left to the BVH, and so is a scene of more than [`MAX_TRIANGLES`]: the
 //! BVH's cost grows with the logarithm of the scene, the bins' with its depth complexity.
-//! So is a camera whose eye lies in the plane of a triangle (up to rounding): the bins
-//! see such a triangle edge-on, as nothing, where the BVH's f32 test may report hits.
+//! So is a camera whose eye lies on a triangle (in its plane up to rounding, and within
+//! its box): the bins would see it edge-on, as nothing, where the BVH's f32 test reports
+//! hits near t = 0. A triangle whose plane merely passes through the eye elsewhere is
+//! seen edge-on by both, and left out.
 //!
 //! Triangles that overlap in one plane (coincident surfaces, common in real MGF files)
 //! are a tie that either method may break either way; the LBL office showed 30 such
 //! samples in 200,000, the Graz office 424, and no other difference.
 
 use glam::{DVec2, DVec3};
+use rayon::prelude::*;
 
 use super::camera::RayPlane;
 use crate::scene::accel::SceneAccel;
@@ -106,7 +109,7 @@ pub struct EyeBins {
 impl EyeBins {
     /// Bins the triangles of `accel` for the camera `plane` and a `width` x `height` image;
     /// `None` when the scene has more than [`MAX_TRIANGLES`] triangles, the camera is not
-    /// finite, or the eye lies in a triangle's plane.
+    /// finite, or the eye lies on a triangle.
     pub fn new(accel: &SceneAccel, plane: RayPlane, width: u32, height: u32) -> Option<EyeBins> {
         let bvh = accel.bvh();
         let n = bvh.triangle_count();
@@ -123,23 +126,30 @@ impl EyeBins {
         let (tiles_x, tiles_y) = (w.div_ceil(TILE), h.div_ceil(TILE));
         // Everything relative to the eye, in the BVH's coordinates (f64 from its f32).
         let eye = plane.eye - accel.origin();
+        // In parallel over the triangles (15 ms on one thread for the LBL office's 83,500),
+        // in the triangles' order.
+        let prepared: Vec<Prepared> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                if bvh.traceable_normal(i).is_none() {
+                    return Prepared::Unseen;
+                }
+                let a = bvh.triangle(i).map(|v| v.as_dvec3() - eye);
+                prepare(&a, &plane, i as u32, w, h)
+            })
+            .collect();
         let mut tris = Vec::new();
         let mut ranges = Vec::new();
-        for i in 0..n {
-            if bvh.traceable_normal(i).is_none() {
-                continue;
-            }
-            let a = bvh.triangle(i).map(|v| v.as_dvec3() - eye);
-            match prepare(&a, &plane, i as u32, w, h) {
+        for p in prepared {
+            match p {
                 Prepared::Binned(t, r) => {
                     tris.push(t);
                     ranges.push(r);
                 }
                 Prepared::Unseen => {}
-                // The eye lies in a triangle's plane, up to rounding (on the triangle, in
-                // the worst case: a camera on a surface, where the BVH reports hits at
-                // t ~ 0): the bins would call it invisible, the BVH may not. The BVH
-                // renders this camera.
+                // The eye lies on a triangle, up to rounding (a camera on a surface, where
+                // the BVH reports hits at t ~ 0): the bins would call it invisible, the
+                // BVH does not. The BVH renders this camera.
                 Prepared::EyeInPlane => return None,
             }
         }
@@ -280,7 +290,7 @@ enum Prepared {
     Binned(BinTriangle, TileRange),
     /// No primary ray can meet it (behind the eye, off the image, or not finite).
     Unseen,
-    /// The eye lies in its plane, up to rounding.
+    /// The eye lies on it, up to rounding.
     EyeInPlane,
 }
 
@@ -293,13 +303,24 @@ fn prepare(a: &[DVec3; 3], plane: &RayPlane, triangle: u32, w: usize, h: usize) 
     }
     // The eye's distance to the triangle's plane is |det| / |ng| (ng = (v1 - v0) x (v2 - v0),
     // twice the area; non-zero for a traceable triangle). Within about 1e-6 of the
-    // corners' distance, the f32 corners and the eye's rounding decide the side, and the
-    // BVH may see the triangle where the bins cannot (or the reverse). Written without the
-    // division; a zero det always counts.
+    // corners' distance, the f32 corners and the eye's rounding decide the side. On the
+    // triangle itself (the eye within its box, with that margin) the BVH then reports hits
+    // at t ~ 0 over half the image, which the bins cannot; the camera goes to the BVH.
+    // Elsewhere in the plane the triangle is seen edge-on: no area, whichever way the
+    // rounding goes (the LBL office's bench camera has its eye 37 nm from the plane of a
+    // triangle across the room). Written without the division.
     let ng = (a[1] - a[0]).cross(a[2] - a[0]);
     let extent = a.iter().map(|v| v.length()).fold(0.0f64, f64::max);
     if det.abs() <= 1e-6 * extent * ng.length() {
-        return Prepared::EyeInPlane;
+        let margin = DVec3::splat(1e-6 * extent);
+        let lo = a[0].min(a[1]).min(a[2]) - margin;
+        let hi = a[0].max(a[1]).max(a[2]) + margin;
+        // The eye is the origin here.
+        return if lo.cmple(DVec3::ZERO).all() && hi.cmpge(DVec3::ZERO).all() {
+            Prepared::EyeInPlane
+        } else {
+            Prepared::Unseen
+        };
     }
     let z = a.map(|v| v.dot(plane.forward));
     // Every point with t > 0 has depth > 0: a triangle wholly at or behind the eye's plane

@@ -209,13 +209,24 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             None
         };
         let bins = bins.as_ref();
-        let mut first = vec![PixelEstimate::default(); w * camera.height() as usize];
-        first
+        let n = w * camera.height() as usize;
+        let mut first = vec![PixelEstimate::default(); n];
+        // Beside each estimate, what its pixel saw, packed (u32::MAX - 1: nothing or
+        // mixed), for the quick test of the second pass: most pixels see one surface, as
+        // do their eight neighbours, and then [`resampling`] has nothing to do. And per
+        // stripe the sum of the pixels' largest channels, for the image's mean (the edge
+        // test's floor; f64, summed stripe by stripe in order, so the same for any thread
+        // count). Both were serial passes over the estimates after this one (5% of a
+        // one-thread render, and more of a two-thread one).
+        let mut seen = vec![0u32; n];
+        let sums: Vec<f64> = first
             .par_chunks_mut(stripe.max(1))
+            .zip(seen.par_chunks_mut(stripe.max(1)))
             .enumerate()
-            .for_each(|(s, rows)| {
+            .map(|(s, (rows, seen_rows))| {
                 let mut scratch = StripeScratch::default();
-                for (k, px) in rows.iter_mut().enumerate() {
+                let mut sum = 0.0f64;
+                for (k, (px, packed)) in rows.iter_mut().zip(seen_rows.iter_mut()).enumerate() {
                     let index = s * stripe + k;
                     let mut rng = Rng::new(p.seed, index as u64, 0);
                     *px = self.estimate(
@@ -227,23 +238,18 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                         &mut rng,
                         &mut scratch,
                     );
+                    sum += px.mean.max_element();
+                    *packed = match px.seen {
+                        // A surface numbered u32::MAX - 1 (none is) would read as mixed:
+                        // resampled by the full test, never skipped.
+                        Seen::Surface(s) => s,
+                        Seen::Nothing | Seen::Mixed => u32::MAX - 1,
+                    };
                 }
-            });
-        // The image's mean, for the edge test's floor (f64: a sum over all pixels).
-        let mean =
-            first.iter().map(|e| e.mean.max_element()).sum::<f64>() / first.len().max(1) as f64;
-        // What each pixel saw, packed (u32::MAX - 1: nothing or mixed), for the quick
-        // test below: most pixels see one surface, as do their eight neighbours, and
-        // then [`resampling`] has nothing to do.
-        let seen: Vec<u32> = first
-            .iter()
-            .map(|e| match e.seen {
-                // A surface numbered u32::MAX - 1 (none is) would read as mixed: resampled
-                // by the full test, never skipped.
-                Seen::Surface(s) => s,
-                Seen::Nothing | Seen::Mixed => u32::MAX - 1,
+                sum
             })
             .collect();
+        let mean = sums.iter().sum::<f64>() / n.max(1) as f64;
         let h = camera.height() as usize;
         let mut img = Image::new(camera.width(), camera.height());
         img.pixels
