@@ -1112,18 +1112,10 @@ impl Solution {
 }
 
 impl IrradianceField for Solution {
-    fn irradiance(&self, surface: u32, front: bool, uv: DVec2, _p: DVec3) -> DVec3 {
-        let Some((g, map)) = &self.surface_map[surface as usize] else {
-            return DVec3::ZERO;
-        };
-        let Some(side) = &self.sides[*g][if front { 0 } else { 1 }] else {
-            return DVec3::ZERO;
-        };
-        let v = match &side.mesh {
-            Some(m) => m.lookup(map.to_group(uv)),
-            None => side.mean,
-        };
-        (v * side.scale).max(DVec3::ZERO)
+    /// [`IrradianceField::irradiance_near`] without a hint (an empty hint makes the mesh
+    /// lookup the plain one).
+    fn irradiance(&self, surface: u32, front: bool, uv: DVec2, p: DVec3) -> DVec3 {
+        self.irradiance_near(surface, front, uv, p, &mut LookupHint::default())
     }
 
     /// The hint names the group and side (`key`) and the mesh triangle (`item`) of the

@@ -150,7 +150,7 @@ impl EyeBins {
                 // The eye lies on a triangle, up to rounding (a camera on a surface, where
                 // the BVH reports hits at t ~ 0): the bins would call it invisible, the
                 // BVH does not. The BVH renders this camera.
-                Prepared::EyeInPlane => return None,
+                Prepared::EyeOnTriangle => return None,
             }
         }
         // Nearest first: the lists are filled in this order.
@@ -291,7 +291,7 @@ enum Prepared {
     /// No primary ray can meet it (behind the eye, off the image, or not finite).
     Unseen,
     /// The eye lies on it, up to rounding.
-    EyeInPlane,
+    EyeOnTriangle,
 }
 
 /// Prepares triangle `a` (corners relative to the eye) for the bins.
@@ -317,7 +317,7 @@ fn prepare(a: &[DVec3; 3], plane: &RayPlane, triangle: u32, w: usize, h: usize) 
         let hi = a[0].max(a[1]).max(a[2]) + margin;
         // The eye is the origin here.
         return if lo.cmple(DVec3::ZERO).all() && hi.cmpge(DVec3::ZERO).all() {
-            Prepared::EyeInPlane
+            Prepared::EyeOnTriangle
         } else {
             Prepared::Unseen
         };

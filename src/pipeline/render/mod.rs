@@ -211,8 +211,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         let bins = bins.as_ref();
         let n = w * camera.height() as usize;
         let mut first = vec![PixelEstimate::default(); n];
-        // Beside each estimate, what its pixel saw, packed (u32::MAX - 1: nothing or
-        // mixed), for the quick test of the second pass: most pixels see one surface, as
+        // Beside each estimate, what its pixel saw, packed ([`Seen::packed`]), for the quick test of the second pass: most pixels see one surface, as
         // do their eight neighbours, and then [`resampling`] has nothing to do. And per
         // stripe the sum of the pixels' largest channels, for the image's mean (the edge
         // test's floor; f64, summed stripe by stripe in order, so the same for any thread
@@ -239,12 +238,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                         &mut scratch,
                     );
                     sum += px.mean.max_element();
-                    *packed = match px.seen {
-                        // A surface numbered u32::MAX - 1 (none is) would read as mixed:
-                        // resampled by the full test, never skipped.
-                        Seen::Surface(s) => s,
-                        Seen::Nothing | Seen::Mixed => u32::MAX - 1,
-                    };
+                    *packed = px.seen.packed();
                 }
                 sum
             })
@@ -603,6 +597,20 @@ enum Seen {
 }
 
 impl Seen {
+    /// [`Seen::packed`] of [`Seen::Nothing`] and [`Seen::Mixed`].
+    const PACKED_MIXED: u32 = u32::MAX - 1;
+
+    /// The surface seen (`u32::MAX`: the background), or [`Seen::PACKED_MIXED`] for
+    /// nothing or mixed, in four bytes for [`one_surface_around`]. A surface numbered
+    /// `u32::MAX - 1` (none is) would read as mixed: resampled by the full test, never
+    /// skipped.
+    fn packed(self) -> u32 {
+        match self {
+            Seen::Surface(s) => s,
+            Seen::Nothing | Seen::Mixed => Seen::PACKED_MIXED,
+        }
+    }
+
     /// What two sets of samples saw together.
     fn and(self, other: Seen) -> Seen {
         match (self, other) {
@@ -691,12 +699,11 @@ fn resampling(
 }
 
 /// Whether pixel (x, y) and its neighbours (`w` x `h` image) all saw one surface first
-/// (`seen`: its index, `u32::MAX` for the background, `u32::MAX - 1` for mixed or
-/// nothing): then [`resampling`] finds no edge there.
+/// (`seen`: [`Seen::packed`] of each pixel): then [`resampling`] finds no edge there.
 #[inline]
 fn one_surface_around(seen: &[u32], w: usize, h: usize, x: usize, y: usize) -> bool {
     let s = seen[y * w + x];
-    if s == u32::MAX - 1 {
+    if s == Seen::PACKED_MIXED {
         return false;
     }
     let (x0, x1) = (x.saturating_sub(1), (x + 2).min(w));
@@ -899,13 +906,7 @@ mod tests {
                     e
                 })
                 .collect();
-            let seen: Vec<u32> = img
-                .iter()
-                .map(|e| match e.seen {
-                    Seen::Surface(s) => s,
-                    _ => u32::MAX - 1,
-                })
-                .collect();
+            let seen: Vec<u32> = img.iter().map(|e| e.seen.packed()).collect();
             for y in 0..h {
                 for x in 0..w {
                     if one_surface_around(&seen, w, h, x, y) {
