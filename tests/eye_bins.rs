@@ -1,13 +1,21 @@
 //! The renderer's camera-ray bins against the BVH: the same first triangle for camera rays
 //! (up to ties between coplanar triangles and rounding on edges), no cracks in a closed
 //! box seen from inside, the BVH asked where the bins cannot answer, and the same images.
+//! And the flat fast path of camera samples against the general one: the same images from
+//! a stored solution, and the fast path taken where it should be.
 
 use glam::{DVec2, DVec3};
 use photonstore::geom::rng::Rng;
 use photonstore::pipeline::render::eye_bins::{EyeBins, EyeHit};
-use photonstore::pipeline::render::{IrradianceField, PinholeCamera, RenderContext, RenderParams};
+use photonstore::pipeline::render::glossy::DirectionalRef;
+use photonstore::pipeline::render::{
+    IrradianceField, LookupHint, PinholeCamera, RenderContext, RenderParams, SideIrradiance,
+};
+use photonstore::pipeline::trace::Budget;
 use photonstore::scene::accel::SceneAccel;
 use photonstore::scene::{Camera, Scene};
+use photonstore::service::solve::{Solution, SolveParams, solve};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 fn scene(name: &str) -> Scene {
     photonstore::scene::load_path(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(name))
@@ -269,6 +277,164 @@ fn renders_with_and_without_bins_agree() {
                 with.pixels.len()
             );
             assert!(with.pixels.iter().flatten().all(|v| v.is_finite()));
+        }
+    }
+}
+
+/// A stored solution seen through the general path only (no
+/// [`IrradianceField::side_irradiance`]), counting its per-sample lookups; or, with
+/// `sides`, with the fast path's access too.
+struct Through<'a> {
+    sol: &'a Solution,
+    sides: bool,
+    lookups: AtomicUsize,
+}
+
+impl IrradianceField for Through<'_> {
+    fn irradiance(&self, surface: u32, front: bool, uv: DVec2, p: DVec3) -> DVec3 {
+        self.lookups.fetch_add(1, Ordering::Relaxed);
+        self.sol.irradiance(surface, front, uv, p)
+    }
+    fn irradiance_near(
+        &self,
+        surface: u32,
+        front: bool,
+        uv: DVec2,
+        p: DVec3,
+        hint: &mut LookupHint,
+    ) -> DVec3 {
+        self.lookups.fetch_add(1, Ordering::Relaxed);
+        self.sol.irradiance_near(surface, front, uv, p, hint)
+    }
+    fn directional(&self, surface: u32, front: bool) -> Option<DirectionalRef<'_>> {
+        self.sol.directional(surface, front)
+    }
+    fn side_irradiance(&self, surface: u32, front: bool) -> Option<SideIrradiance<'_>> {
+        if self.sides {
+            self.sol.side_irradiance(surface, front)
+        } else {
+            None
+        }
+    }
+}
+
+#[test]
+fn the_flat_fast_path_renders_what_the_general_path_renders() {
+    // Solved Cornell boxes, diffuse and with glossy and mirror parts: the same images at 1
+    // and 4 samples per pixel whether flat diffuse triangles take the fast path or not, up
+    // to rounding (the fast path interpolates the mesh's lattice coordinates across a
+    // triangle; the general path maps each hit's world point to its chart). And the fast
+    // path is taken: the diffuse box renders with almost no per-sample lookups, the glossy
+    // one with fewer (none to about half, by the view: its glossy and mirror parts are
+    // shaded generally).
+    for (name, photons) in [
+        ("scenes/cornell-measured.mgf", 100_000),
+        ("scenes/cornell-glossy.mgf", 50_000),
+    ] {
+        let dir = std::env::temp_dir().join(format!(
+            "photonstore-flat-{}-{}",
+            name.replace('/', "-"),
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        solve(
+            &scene(name),
+            &SolveParams::default(),
+            &dir,
+            Budget::All { count: photons },
+            vec![],
+        )
+        .unwrap();
+        let sol = Solution::open(&dir).unwrap();
+        let accel = SceneAccel::new(&sol.scene);
+        for cam in &cornell_cameras()[..3] {
+            for spp in [1, 4] {
+                let params = RenderParams {
+                    spp,
+                    ..RenderParams::default()
+                };
+                let render = |sides| {
+                    let field = Through {
+                        sol: &sol,
+                        sides,
+                        lookups: AtomicUsize::new(0),
+                    };
+                    let img =
+                        RenderContext::new(&sol.scene, &accel, &field, params.clone()).render(cam);
+                    (img, field.lookups.into_inner())
+                };
+                let ((fast, fast_lookups), (general, general_lookups)) =
+                    (render(true), render(false));
+                let n = fast.pixels.len();
+                let differ = fast
+                    .pixels
+                    .iter()
+                    .zip(&general.pixels)
+                    .filter(|(a, b)| {
+                        (0..3).any(|c| (a[c] - b[c]).abs() > 1e-4 * a[c].abs().max(b[c].abs()))
+                    })
+                    .count();
+                assert!(
+                    differ * 1000 <= n,
+                    "{name} spp {spp}: {differ} of {n} pixels differ"
+                );
+                assert!(
+                    fast.pixels
+                        .iter()
+                        .flatten()
+                        .all(|v| v.is_finite() && *v >= 0.0)
+                );
+                assert!(general_lookups >= n, "{name}: {general_lookups} lookups");
+                if name.contains("measured") {
+                    assert!(
+                        fast_lookups * 100 < general_lookups,
+                        "{name}: {fast_lookups} against {general_lookups} lookups"
+                    );
+                } else {
+                    assert!(
+                        fast_lookups * 4 < general_lookups * 3,
+                        "{name}: {fast_lookups} against {general_lookups} lookups"
+                    );
+                }
+            }
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn one_sample_per_pixel_is_the_pixel_centre() {
+    // At 1 sample per pixel the first pass samples each pixel's centre: without the second
+    // pass (adaptive_factor 1) the image does not depend on the seed, and every pixel is
+    // the radiance of the ray through its centre. At 4 samples the positions are random
+    // and the seed shows.
+    let scene = scene("scenes/cornell-measured.mgf");
+    let accel = SceneAccel::new(&scene);
+    let cam = &cornell_cameras()[0];
+    let render = |spp, seed| {
+        let params = RenderParams {
+            spp,
+            seed,
+            adaptive_factor: 1,
+            ..RenderParams::default()
+        };
+        RenderContext::new(&scene, &accel, &Varying, params.clone()).render(cam)
+    };
+    assert_eq!(render(1, 1).pixels, render(1, 2).pixels);
+    assert_ne!(render(4, 1).pixels, render(4, 2).pixels);
+    let img = render(1, 7);
+    let ctx = RenderContext::new(&scene, &accel, &Varying, RenderParams::default());
+    let mut rng = Rng::new(1, 0, 0);
+    let w = cam.width() as usize;
+    for (k, px) in img.pixels.iter().enumerate().step_by(37) {
+        let (o, d) = cam.ray(DVec2::new((k % w) as f64 + 0.5, (k / w) as f64 + 0.5));
+        let want = ctx.radiance(o, d, 0, &mut rng);
+        for c in 0..3 {
+            let (a, b) = (px[c] as f64, want[c]);
+            assert!(
+                (a - b).abs() <= 1e-4 * a.abs().max(b.abs()),
+                "pixel {k}: {px:?} against {want}"
+            );
         }
     }
 }

@@ -31,7 +31,7 @@ use crate::pipeline::reconstruct::groups::{
 };
 use crate::pipeline::reconstruct::{ChartGroup, Reconstruction};
 use crate::pipeline::render::glossy::{DirectionalRef, DirectionalSide};
-use crate::pipeline::render::{IrradianceField, LookupHint};
+use crate::pipeline::render::{IrradianceField, LookupHint, SideIrradiance};
 use crate::pipeline::trace::Budget;
 use crate::pipeline::trace::hit::{self, HIT_BYTES, Hit};
 use crate::scene::Material;
@@ -1128,26 +1128,35 @@ impl IrradianceField for Solution {
         _p: DVec3,
         hint: &mut LookupHint,
     ) -> DVec3 {
-        let Some((g, map)) = &self.surface_map[surface as usize] else {
-            return DVec3::ZERO;
+        match self.side_irradiance(surface, front) {
+            Some(side) => side.at(side.lattice_of(uv), hint),
+            None => DVec3::ZERO,
+        }
+    }
+
+    /// Every side of a surface in a chart group: its mesh, or its mean where it has none
+    /// (scaled, never negative); a surface outside every group, or a side without a
+    /// solution, has zero irradiance.
+    fn side_irradiance(&self, surface: u32, front: bool) -> Option<SideIrradiance<'_>> {
+        let Some((g, map)) = self
+            .surface_map
+            .get(surface as usize)
+            .and_then(|m| m.as_ref())
+        else {
+            return Some(SideIrradiance::Constant(DVec3::ZERO));
         };
         let Some(side) = &self.sides[*g][if front { 0 } else { 1 }] else {
-            return DVec3::ZERO;
+            return Some(SideIrradiance::Constant(DVec3::ZERO));
         };
-        let v = match &side.mesh {
-            Some(m) => {
-                let key = (*g as u64) << 1 | u64::from(!front);
-                if hint.key != key {
-                    *hint = LookupHint {
-                        key,
-                        item: u32::MAX,
-                    };
-                }
-                m.lookup_near(map.to_group(uv), &mut hint.item)
-            }
-            None => side.mean,
-        };
-        (v * side.scale).max(DVec3::ZERO)
+        Some(match &side.mesh {
+            Some(mesh) => SideIrradiance::Mesh {
+                mesh,
+                map: *map,
+                scale: side.scale,
+                key: (*g as u64) << 1 | u64::from(!front),
+            },
+            None => SideIrradiance::Constant((side.mean * side.scale).max(DVec3::ZERO)),
+        })
     }
 
     fn directional(&self, surface: u32, front: bool) -> Option<DirectionalRef<'_>> {

@@ -25,6 +25,14 @@ const MAX_CELLS: f64 = (1u64 << 26) as f64;
 /// counts as inside it (the error it makes is of the same order, ~1e-9 of a value).
 const INSIDE_EPS: f64 = 1e-9;
 
+/// `x` clamped onto `[0, hi]`, NaN to 0: plain comparisons (one `maxsd` and one `minsd`),
+/// not `f64::max`'s NaN handling.
+#[inline(always)]
+fn clamp_lattice(x: f64, hi: f64) -> f64 {
+    let x = if x > 0.0 { x } else { 0.0 };
+    if x < hi { x } else { hi }
+}
+
 /// A triangle ready for lookups: barycentric weights of corners 1 and 2 as planes over
 /// lattice coordinates, `l_k = a_k (x - ox) + b_k (y - oy)`, and the corner values.
 #[derive(Debug, Clone, Copy)]
@@ -195,10 +203,28 @@ impl TriangleIndex {
     /// (within `INSIDE_EPS`), where the interpolation is continuous.
     #[inline]
     pub fn lookup_near(&self, uv: DVec2, hint: &mut u32) -> DVec3 {
-        let (x, y) = self.lattice(uv);
+        self.lookup_lattice_near(self.lattice_unclamped(uv), hint)
+    }
+
+    /// Lattice coordinates of chart point `uv`, not clamped onto the rectangle: an affine
+    /// map, so that a caller may interpolate them (see
+    /// [`super::IrradianceMesh::lattice_of`]).
+    #[inline(always)]
+    pub fn lattice_unclamped(&self, uv: DVec2) -> DVec2 {
+        (uv - self.min) * self.to_lattice
+    }
+
+    /// [`TriangleIndex::lookup_near`] of the point with lattice coordinates `l` (from
+    /// [`TriangleIndex::lattice_unclamped`]), clamped onto the rectangle first (`max`
+    /// first: it maps NaN to 0).
+    #[inline]
+    pub fn lookup_lattice_near(&self, l: DVec2, hint: &mut u32) -> DVec3 {
+        let (x, y) = (clamp_lattice(l.x, self.hi.x), clamp_lattice(l.y, self.hi.y));
         if let Some(tri) = self.tris.get(*hint as usize) {
             let (l0, l1, l2) = tri.weights(x, y);
-            if l0.min(l1).min(l2) >= -INSIDE_EPS {
+            // Three comparisons rather than f64::min's NaN handling (a sixth of a 1 spp
+            // render went to such minima); false for NaN, which goes to the full search.
+            if l0 >= -INSIDE_EPS && l1 >= -INSIDE_EPS && l2 >= -INSIDE_EPS {
                 return tri.interpolate(l0, l1, l2);
             }
         }
@@ -210,13 +236,8 @@ impl TriangleIndex {
     /// `uv` in lattice units, clamped onto the rectangle (`max` first: it maps NaN to 0).
     #[inline(always)]
     fn lattice(&self, uv: DVec2) -> (f64, f64) {
-        let x = ((uv.x - self.min.x) * self.to_lattice.x)
-            .max(0.0)
-            .min(self.hi.x);
-        let y = ((uv.y - self.min.y) * self.to_lattice.y)
-            .max(0.0)
-            .min(self.hi.y);
-        (x, y)
+        let l = self.lattice_unclamped(uv);
+        (clamp_lattice(l.x, self.hi.x), clamp_lattice(l.y, self.hi.y))
     }
 
     /// The value at lattice point (x, y) and the triangle that gave it.

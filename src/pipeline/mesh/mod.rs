@@ -198,6 +198,24 @@ impl IrradianceMesh {
         self.index.lookup_near(uv, hint)
     }
 
+    /// Lattice coordinates of chart point `uv` (metres), not clamped: an affine function
+    /// of `uv`, so that the coordinates of points along a flat triangle may be interpolated
+    /// from its corners' (the renderer's flat fast path). Read the value there with
+    /// [`IrradianceMesh::lookup_lattice_near`].
+    #[inline]
+    pub fn lattice_of(&self, uv: DVec2) -> DVec2 {
+        self.index.lattice_unclamped(uv)
+    }
+
+    /// [`IrradianceMesh::lookup_near`] of the point with lattice coordinates `l` (from
+    /// [`IrradianceMesh::lattice_of`], or interpolated between such): the same value as
+    /// `lookup_near` of the chart point, up to rounding. Clamped onto the rectangle; never
+    /// NaN.
+    #[inline]
+    pub fn lookup_lattice_near(&self, l: DVec2, hint: &mut u32) -> DVec3 {
+        self.index.lookup_lattice_near(l, hint)
+    }
+
     /// Bytes held by the stored form plus the lookup index (an estimate of resident size).
     pub fn memory_bytes(&self) -> usize {
         self.vertices.len() * 4

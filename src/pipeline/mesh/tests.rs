@@ -401,6 +401,37 @@ fn lookup_near_equals_lookup_along_walks_and_jumps() {
 }
 
 #[test]
+fn lattice_coordinates_interpolate_to_the_lookup_of_the_interpolated_point() {
+    // The renderer's flat fast path interpolates lattice coordinates (`lattice_of`)
+    // between a triangle's corners: the value read there is the value at the interpolated
+    // chart point, inside the rectangle and outside it (clamped), and never NaN, also for
+    // NaN coordinates.
+    let g = falloff(97, 113, 3);
+    let (mesh, _) = simplify(&g, &params(0.005));
+    let b = mesh.bounds();
+    let size = b.max - b.min;
+    let zmax = g.max_value() as f64;
+    let mut rng = Rng::new(21, 0, 0);
+    let mut hint = u32::MAX;
+    for _ in 0..20_000 {
+        let a = b.min - 0.1 * size + rng.next_2d_f64() * size * 1.2;
+        let c = b.min - 0.1 * size + rng.next_2d_f64() * size * 1.2;
+        let t = rng.next_f64();
+        let la = mesh.lattice_of(a);
+        let lc = mesh.lattice_of(c);
+        let got = mesh.lookup_lattice_near(la + (lc - la) * t, &mut hint);
+        let want = mesh.lookup(a + (c - a) * t);
+        assert!(
+            (got - want).abs().max_element() <= 1e-9 * zmax,
+            "{a} {c} {t}: {got} vs {want}"
+        );
+    }
+    for l in [DVec2::NAN, DVec2::new(f64::NEG_INFINITY, f64::INFINITY)] {
+        assert!(mesh.lookup_lattice_near(l, &mut hint).is_finite(), "{l}");
+    }
+}
+
+#[test]
 fn a_mesh_is_send_and_sync() {
     fn check<T: Send + Sync>() {}
     check::<IrradianceMesh>();

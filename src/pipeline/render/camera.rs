@@ -67,6 +67,11 @@ impl PinholeCamera {
         })
     }
 
+    /// The eye (world, m).
+    pub fn eye(&self) -> DVec3 {
+        self.eye
+    }
+
     /// Image width, pixels.
     pub fn width(&self) -> u32 {
         self.width

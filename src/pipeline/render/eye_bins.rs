@@ -201,15 +201,34 @@ impl EyeBins {
     /// The first triangle the primary ray through pixel position `p` meets.
     #[inline]
     pub fn query(&self, p: DVec2) -> EyeHit {
+        match self.query_weights(p) {
+            BinsHit::Ask => EyeHit::Ask,
+            BinsHit::Miss => EyeHit::Miss,
+            BinsHit::Hit {
+                triangle,
+                bary,
+                inv_depth,
+            } => EyeHit::Hit {
+                triangle,
+                bary: bary.map(|b| b as f32),
+                t: self.distance(p, inv_depth),
+            },
+        }
+    }
+
+    /// [`EyeBins::query`] without the distance (a square root) and with the weights in
+    /// f64: what the renderer's flat fast path needs.
+    #[inline]
+    pub fn query_weights(&self, p: DVec2) -> BinsHit {
         // Also false for NaN.
         if !(p.x >= 0.0 && p.y >= 0.0 && p.x < self.width && p.y < self.height) {
-            return EyeHit::Ask;
+            return BinsHit::Ask;
         }
         let tx = (p.x as usize / TILE).min(self.tiles_x - 1);
         let ty = (p.y as usize / TILE).min(self.tiles_y - 1);
         let k = ty * self.tiles_x + tx;
         if self.crowded[k] {
-            return EyeHit::Ask;
+            return BinsHit::Ask;
         }
         // The best hit so far: largest 1 / depth, its triangle and edge values.
         let mut best_w = 0.0f64;
@@ -234,18 +253,42 @@ impl EyeBins {
             }
         }
         match best {
-            None => EyeHit::Miss,
-            Some((tri, e, sum)) => {
-                let d = self.plane.d0 + self.plane.dx * p.x + self.plane.dy * p.y;
-                // sum > 0 and best_w > 0 here (guarded above).
-                EyeHit::Hit {
-                    triangle: tri.triangle,
-                    bary: [(e[1] / sum) as f32, (e[2] / sum) as f32],
-                    t: d.length() / best_w,
-                }
-            }
+            None => BinsHit::Miss,
+            // sum > 0 and best_w > 0 here (guarded above).
+            Some((tri, e, sum)) => BinsHit::Hit {
+                triangle: tri.triangle,
+                bary: [e[1] / sum, e[2] / sum],
+                inv_depth: best_w,
+            },
         }
     }
+
+    /// Distance from the eye (metres) of the hit at pixel position `p` whose
+    /// [`BinsHit::Hit::inv_depth`] is `inv_depth` (> 0).
+    #[inline]
+    pub fn distance(&self, p: DVec2, inv_depth: f64) -> f64 {
+        let d = self.plane.d0 + self.plane.dx * p.x + self.plane.dy * p.y;
+        d.length() / inv_depth
+    }
+}
+
+/// [`EyeBins::query_weights`]: [`EyeHit`] with f64 weights and the depth left implicit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum BinsHit {
+    /// The bins cannot answer: ask the BVH.
+    Ask,
+    /// The ray meets no triangle.
+    Miss,
+    /// The ray meets `triangle` first.
+    Hit {
+        /// Index into the BVH's triangles.
+        triangle: u32,
+        /// Weights of `v1` and `v2`.
+        bary: [f64; 2],
+        /// 1 / depth along the view axis, in units of the ray plane's direction (> 0);
+        /// [`EyeBins::distance`] turns it into metres.
+        inv_depth: f64,
+    },
 }
 
 /// The tiles a triangle's screen box covers: `x0..x1`, `y0..y1` (tile indices).

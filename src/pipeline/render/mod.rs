@@ -2,8 +2,14 @@
 //! from the stored solution: emitters show their radiance, diffuse parts show
 //! `rho_d / pi * E` (E interpolated in the mesh), mirrors and glass shoot recursive rays
 //! (Fresnel-weighted for dielectrics) up to a depth limit. Image stripes render in parallel
-//! (rayon); every pixel's samples draw from `Rng::new(seed, pixel, 0)`, so the image does not
-//! depend on the thread count.
+//! (rayon); every pixel's samples draw from `Rng::new(seed, pixel, pass)` (one sample per
+//! pixel takes its centre and draws none), so the image does not depend on the thread
+//! count.
+//!
+//! Camera samples on a flat, plainly diffuse triangle (most of an MGF scene) take a fast
+//! path (`FlatTriangle`): the irradiance mesh's coordinates are interpolated across the
+//! triangle from its corners', with no world point, chart point or material test per
+//! sample.
 
 pub mod camera;
 pub mod eye_bins;
@@ -17,9 +23,11 @@ use serde::{Deserialize, Serialize};
 use crate::geom::rng::Rng;
 use crate::material::Bsdf;
 use crate::material::dielectric::{fresnel_dielectric, refract};
+use crate::pipeline::mesh::IrradianceMesh;
+use crate::pipeline::reconstruct::groups::MemberMap;
 use crate::scene::Scene;
 use crate::scene::accel::{SceneAccel, SurfaceHit};
-use eye_bins::{EyeBins, EyeHit};
+use eye_bins::{BinsHit, EyeBins};
 
 pub use camera::PinholeCamera;
 pub use image::Image;
@@ -50,6 +58,76 @@ pub trait IrradianceField: Sync {
     fn directional(&self, _surface: u32, _front: bool) -> Option<glossy::DirectionalRef<'_>> {
         None
     }
+
+    /// The irradiance of side `front` of `surface` as a function of coordinates that are
+    /// affine in the surface's chart ([`SideIrradiance`]), if the field can say; `None`
+    /// (the default) leaves every lookup to [`IrradianceField::irradiance_near`]. The
+    /// renderer's flat fast path interpolates those coordinates across a triangle instead
+    /// of finding each pixel's world point and chart point.
+    fn side_irradiance(&self, _surface: u32, _front: bool) -> Option<SideIrradiance<'_>> {
+        None
+    }
+}
+
+/// `v` with negative and NaN channels set to 0: `v.max(DVec3::ZERO)` by plain comparisons
+/// (one `maxsd` a channel), not `f64::max`'s NaN handling.
+#[inline(always)]
+fn non_negative(v: DVec3) -> DVec3 {
+    let c = |x: f64| if x > 0.0 { x } else { 0.0 };
+    DVec3::new(c(v.x), c(v.y), c(v.z))
+}
+
+/// The irradiance of one side of one surface ([`IrradianceField::side_irradiance`]): E at
+/// chart point `uv` is `at(lattice_of(uv))`, the same value as
+/// [`IrradianceField::irradiance_near`] up to rounding. `lattice_of` is affine, so along a
+/// flat triangle its value may be interpolated from the corners'.
+#[derive(Clone, Copy, Debug)]
+pub enum SideIrradiance<'a> {
+    /// The same irradiance everywhere (a side without a mesh, or with no stored hits).
+    Constant(DVec3),
+    /// A mesh over the chart group's chart.
+    Mesh {
+        /// The mesh.
+        mesh: &'a IrradianceMesh,
+        /// The map of the surface's chart into the mesh's (group) chart.
+        map: MemberMap,
+        /// Multiplies mesh values into irradiance (W/m^2).
+        scale: DVec3,
+        /// The field's name for this side, for [`LookupHint::key`].
+        key: u64,
+    },
+}
+
+impl SideIrradiance<'_> {
+    /// Coordinates of chart point `uv` in which [`SideIrradiance::at`] reads the value:
+    /// the mesh's lattice coordinates (not clamped), affine in `uv`.
+    #[inline]
+    pub fn lattice_of(&self, uv: DVec2) -> DVec2 {
+        match self {
+            SideIrradiance::Constant(_) => DVec2::ZERO,
+            SideIrradiance::Mesh { mesh, map, .. } => mesh.lattice_of(map.to_group(uv)),
+        }
+    }
+
+    /// The irradiance at coordinates `l` ([`SideIrradiance::lattice_of`], or interpolated
+    /// between such), never negative; `hint` as for [`IrradianceField::irradiance_near`].
+    #[inline]
+    pub fn at(&self, l: DVec2, hint: &mut LookupHint) -> DVec3 {
+        match *self {
+            SideIrradiance::Constant(e) => e,
+            SideIrradiance::Mesh {
+                mesh, scale, key, ..
+            } => {
+                if hint.key != key {
+                    *hint = LookupHint {
+                        key,
+                        item: u32::MAX,
+                    };
+                }
+                non_negative(mesh.lookup_lattice_near(l, &mut hint.item) * scale)
+            }
+        }
+    }
 }
 
 /// What an [`IrradianceField`] keeps between the lookups of one thread
@@ -76,8 +154,8 @@ impl Default for LookupHint {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RenderParams {
-    /// Samples per pixel (stratified jittered on a sqrt(spp) x sqrt(spp) grid when spp is a
-    /// square, jittered otherwise), box filter.
+    /// Samples per pixel (multi-jittered, see [`multi_jitter`]; one sample: the pixel's
+    /// centre), box filter.
     pub spp: u32,
     /// Seed of the pixel jitter and of glossy sampling.
     pub seed: u64,
@@ -210,78 +288,88 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         };
         let bins = bins.as_ref();
         let n = w * camera.height() as usize;
-        let mut first = vec![PixelEstimate::default(); n];
-        // Beside each estimate, what its pixel saw, packed ([`Seen::packed`]), for the quick test of the second pass: most pixels see one surface, as
-        // do their eight neighbours, and then [`resampling`] has nothing to do. And per
-        // stripe the sum of the pixels' largest channels, for the image's mean (the edge
-        // test's floor; f64, summed stripe by stripe in order, so the same for any thread
-        // count). Both were serial passes over the estimates after this one (5% of a
-        // one-thread render, and more of a two-thread one).
+        // The first pass writes every pixel's estimate into the image, and beside it the
+        // pixel's smallest and largest sample (`bounds`) and what it saw, packed
+        // ([`Seen::packed`]), which is all the second pass reads of its neighbours: most
+        // pixels see one surface, as do their eight neighbours, and the second pass then
+        // leaves them as they are without touching them. And per stripe the sum of the
+        // pixels' largest channels, for the image's mean (the edge test's floor; f64,
+        // summed stripe by stripe in order, so the same for any thread count). A full
+        // estimate per pixel (40 bytes; 10 MB at 512x512) read back by the second pass cost
+        // a seventh of a 1 spp render in memory traffic alone.
+        let mut img = Image::new(camera.width(), camera.height());
+        let mut bounds = vec![[0.0f32; 2]; n];
         let mut seen = vec![0u32; n];
-        let sums: Vec<f64> = first
+        let sums: Vec<f64> = img
+            .pixels
             .par_chunks_mut(stripe.max(1))
+            .zip(bounds.par_chunks_mut(stripe.max(1)))
             .zip(seen.par_chunks_mut(stripe.max(1)))
             .enumerate()
-            .map(|(s, (rows, seen_rows))| {
+            .map(|(s, ((rows, bound_rows), seen_rows))| {
                 let mut scratch = StripeScratch::default();
                 let mut sum = 0.0f64;
-                for (k, (px, packed)) in rows.iter_mut().zip(seen_rows.iter_mut()).enumerate() {
+                // The pixel's column and row, stepped rather than divided out of the index.
+                let (mut x, mut y) = (0, s * stripe / w.max(1));
+                for (k, ((px, bound), packed)) in rows
+                    .iter_mut()
+                    .zip(bound_rows.iter_mut())
+                    .zip(seen_rows.iter_mut())
+                    .enumerate()
+                {
                     let index = s * stripe + k;
-                    let mut rng = Rng::new(p.seed, index as u64, 0);
-                    *px = self.estimate(
-                        camera,
-                        bins,
-                        index % w,
-                        index / w,
-                        spp,
-                        &mut rng,
-                        &mut scratch,
-                    );
-                    sum += px.mean.max_element();
-                    *packed = px.seen.packed();
+                    let mut rng = PixelRng::new(p.seed, index as u64, 0);
+                    let e = self.estimate(camera, bins, x, y, spp, &mut rng, &mut scratch);
+                    sum += e.mean.max_element();
+                    *px = pixel_value(e.mean);
+                    *bound = [e.lo, e.hi];
+                    *packed = e.seen.packed();
+                    x += 1;
+                    if x == w {
+                        (x, y) = (0, y + 1);
+                    }
                 }
                 sum
             })
             .collect();
         let mean = sums.iter().sum::<f64>() / n.max(1) as f64;
         let h = camera.height() as usize;
-        let mut img = Image::new(camera.width(), camera.height());
         img.pixels
             .par_chunks_mut(stripe.max(1))
             .enumerate()
             .for_each(|(s, rows)| {
                 let mut scratch = StripeScratch::default();
+                let (mut x, mut y) = (0, s * stripe / w.max(1));
                 for (k, px) in rows.iter_mut().enumerate() {
                     let index = s * stripe + k;
-                    let (x, y) = (index % w, index / w);
-                    let mut l = first[index].mean;
-                    if !one_surface_around(&seen, w, h, x, y)
-                        && let Some(edge) = resampling(&first, w, x, y, p, mean)
-                    {
-                        let mut rng = Rng::new(p.seed, index as u64, 1);
+                    if let Some(edge) = resampling(&bounds, &seen, w, h, x, y, p, mean) {
+                        let mut rng = PixelRng::new(p.seed, index as u64, 1);
                         if self.edge_inside(
                             camera,
                             bins,
                             x,
                             y,
-                            &first[index],
+                            bounds[index],
                             edge.contrast,
                             &mut rng,
-                            &mut scratch.hint,
+                            &mut scratch,
                         ) {
-                            l = self
-                                .estimate(camera, bins, x, y, edge.samples, &mut rng, &mut scratch)
-                                .mean;
+                            let e = self.estimate(
+                                camera,
+                                bins,
+                                x,
+                                y,
+                                edge.samples,
+                                &mut rng,
+                                &mut scratch,
+                            );
+                            *px = pixel_value(e.mean);
                         }
                     }
-                    // No NaN or Inf may reach a pixel: a non-finite sample means a defect
-                    // upstream; black is the safe value and keeps the image usable.
-                    let l = if l.is_finite() {
-                        l.max(DVec3::ZERO)
-                    } else {
-                        DVec3::ZERO
-                    };
-                    *px = l.to_array().map(|c| c as f32);
+                    x += 1;
+                    if x == w {
+                        (x, y) = (0, y + 1);
+                    }
                 }
             });
         img
@@ -300,8 +388,8 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         x: usize,
         y: usize,
         count: usize,
-        rng: &mut Rng,
-        scratch: &mut StripeScratch,
+        rng: &mut PixelRng,
+        scratch: &mut StripeScratch<'a>,
     ) -> PixelEstimate {
         // Lobe samples per camera sample of a traced glossy side: glossy_trace_samples at
         // `spp` camera samples, fewer (at least one) at more, so that a resampled pixel keeps
@@ -316,29 +404,32 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         let mut seen = Seen::Nothing;
         // The positions go into the stripe's buffer rather than a new Vec (an allocation)
         // per pixel.
-        let StripeScratch { offsets, hint } = scratch;
-        multi_jitter_into(count, rng, offsets);
+        let mut offsets = std::mem::take(&mut scratch.offsets);
+        if count == 1 {
+            // One sample: the pixel's centre (the midpoint rule). Within a surface the
+            // irradiance is smooth at the scale of a pixel, and the centre's error is of
+            // second order in the pixel's size where a random position's is of first: the
+            // Cornell reference view at 1 spp went from relative RMSE 0.0292 to 0.0267.
+            // Edges are the second pass's, which resamples them at random positions. And a
+            // flat sample then draws no random number at all, so the pixel's generator is
+            // never made (6% of a 1 spp render).
+            offsets.clear();
+            offsets.push(DVec2::splat(0.5));
+        } else {
+            multi_jitter_into(count, rng.get(), &mut offsets);
+        }
         for &offset in offsets.iter() {
             let pos = DVec2::new(x as f64, y as f64) + offset;
-            let (o, d) = camera.ray(pos);
-            let (l, first) = match self.camera_visible(bins, pos, o, d) {
-                Some(h) => {
-                    let m = self.scene.surfaces[h.surface as usize].material as usize;
-                    let seen = if self.specular[m] {
-                        Seen::Mixed
-                    } else {
-                        Seen::Surface(h.surface)
-                    };
-                    (self.shade(&h, d, 0, lobe, rng, hint), seen)
-                }
-                None => (DVec3::ZERO, Seen::Surface(u32::MAX)),
-            };
+            let (l, first) = self.camera_sample(camera, bins, pos, lobe, rng, scratch);
             seen = seen.and(first);
+            // Plain comparisons (a NaN sample leaves both as they were, as f64::min and
+            // max would, without their NaN handling).
             let v = l.max_element();
-            lo = lo.min(v);
-            hi = hi.max(v);
+            lo = if v < lo { v } else { lo };
+            hi = if v > hi { v } else { hi };
             sum += l;
         }
+        scratch.offsets = offsets;
         PixelEstimate {
             mean: sum / count.max(1) as f64,
             lo: lo as f32,
@@ -348,7 +439,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     }
 
     /// Whether an edge (`contrast` between the largest and smallest sample) may cross pixel
-    /// (x, y): its first-pass samples `first` and its four corners, probed now, disagree.
+    /// (x, y): its first-pass samples (smallest and largest, `bounds`) and its four corners, probed now, disagree.
     /// Three in four of the pixels [`resampling`] marks are only next to an edge; four rays
     /// spare them the resampling. A straight edge that crosses the pixel puts at least one
     /// corner on its other side, so only an edge that enters and leaves through the same
@@ -361,12 +452,12 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         bins: Option<&EyeBins>,
         x: usize,
         y: usize,
-        first: &PixelEstimate,
+        bounds: [f32; 2],
         contrast: f64,
-        rng: &mut Rng,
-        hint: &mut LookupHint,
+        rng: &mut PixelRng,
+        scratch: &mut StripeScratch<'a>,
     ) -> bool {
-        let (mut lo, mut hi) = (f64::from(first.lo), f64::from(first.hi));
+        let (mut lo, mut hi) = (f64::from(bounds[0]), f64::from(bounds[1]));
         for (cx, cy) in [
             (0.001, 0.001),
             (0.999, 0.001),
@@ -374,12 +465,11 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             (0.999, 0.999),
         ] {
             let pos = DVec2::new(x as f64 + cx, y as f64 + cy);
-            let (o, d) = camera.ray(pos);
             // One lobe sample: the corner only has to tell the sides of an edge apart.
-            let v = match self.camera_visible(bins, pos, o, d) {
-                Some(h) => self.shade(&h, d, 0, 1, rng, hint).max_element(),
-                None => 0.0,
-            };
+            let v = self
+                .camera_sample(camera, bins, pos, 1, rng, scratch)
+                .0
+                .max_element();
             lo = lo.min(v);
             hi = hi.max(v);
         }
@@ -412,32 +502,138 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         }
     }
 
-    /// The first surface the camera ray `(o, d)` through pixel position `pos` sees: from
-    /// the bins where they answer and the surface exists on the side seen (else the BVH,
-    /// which skips one-sided backs).
-    fn camera_visible(
+    /// The radiance of the camera sample at pixel position `pos`, and what it saw first.
+    /// Its first surface comes from the bins where they answer and the surface exists on
+    /// the side seen, else from the BVH (which skips one-sided backs); a flat, plainly
+    /// diffuse triangle is shaded by the fast path ([`FlatTriangle`]), anything else by
+    /// [`RenderContext::shade`] (`lobe` samples of a traced glossy lobe).
+    #[inline]
+    fn camera_sample(
         &self,
+        camera: &PinholeCamera,
         bins: Option<&EyeBins>,
         pos: DVec2,
-        o: DVec3,
-        d: DVec3,
-    ) -> Option<SurfaceHit> {
-        match bins.map(|b| b.query(pos)) {
-            Some(EyeHit::Miss) => return None,
-            Some(EyeHit::Hit { triangle, bary, t }) => {
-                if let Some(h) = self
-                    .accel
-                    .hit_on_triangle(self.scene, d, triangle, bary, t as f32)
-                {
-                    let m = self.scene.surfaces[h.surface as usize].material as usize;
-                    if self.bsdfs[m].exists_from(h.front) {
-                        return Some(h);
-                    }
+        lobe: u32,
+        rng: &mut PixelRng,
+        scratch: &mut StripeScratch<'a>,
+    ) -> (DVec3, Seen) {
+        let from_bins = match bins.map(|b| (b, b.query_weights(pos))) {
+            Some((_, BinsHit::Miss)) => return (DVec3::ZERO, Seen::Surface(u32::MAX)),
+            Some((
+                b,
+                BinsHit::Hit {
+                    triangle,
+                    bary,
+                    inv_depth,
+                },
+            )) => {
+                let slot = triangle as usize % FIRST_HIT_SLOTS;
+                let known = match &scratch.first_hits[slot] {
+                    FirstHit::General(t) => *t == triangle,
+                    FirstHit::Flat(f) => f.triangle == triangle,
+                    FirstHit::Empty => false,
+                };
+                if !known {
+                    scratch.first_hits[slot] = self.first_hit(camera.eye(), triangle);
                 }
+                if let FirstHit::Flat(f) = &scratch.first_hits[slot] {
+                    return (
+                        f.radiance(bary, &mut scratch.hint),
+                        Seen::Surface(f.surface),
+                    );
+                }
+                let (o, d) = camera.ray(pos);
+                let h = self
+                    .accel
+                    .hit_on_triangle(
+                        self.scene,
+                        d,
+                        triangle,
+                        bary.map(|b| b as f32),
+                        b.distance(pos, inv_depth) as f32,
+                    )
+                    .filter(|h| {
+                        let m = self.scene.surfaces[h.surface as usize].material as usize;
+                        self.bsdfs[m].exists_from(h.front)
+                    });
+                Some((h, o, d))
             }
-            Some(EyeHit::Ask) | None => {}
+            Some((_, BinsHit::Ask)) | None => None,
+        };
+        let (h, o, d) = from_bins.unwrap_or_else(|| {
+            let (o, d) = camera.ray(pos);
+            (None, o, d)
+        });
+        match h.or_else(|| self.first_visible(o, d, u32::MAX)) {
+            Some(h) => {
+                let m = self.scene.surfaces[h.surface as usize].material as usize;
+                let seen = if self.specular[m] {
+                    Seen::Mixed
+                } else {
+                    Seen::Surface(h.surface)
+                };
+                (
+                    self.shade(&h, d, 0, lobe, rng.get(), &mut scratch.hint),
+                    seen,
+                )
+            }
+            None => (DVec3::ZERO, Seen::Surface(u32::MAX)),
         }
-        self.first_visible(o, d, u32::MAX)
+    }
+
+    /// How camera samples on `triangle` (binned, so traceable) from `eye` are shaded: by
+    /// the flat fast path where [`FlatTriangle`]'s conditions hold, else generally.
+    fn first_hit(&self, eye: DVec3, triangle: u32) -> FirstHit<'a> {
+        let general = FirstHit::General(triangle);
+        let field: &'a F = self.field;
+        let s = self.accel.bvh().tag(triangle as usize);
+        let surface = &self.scene.surfaces[s as usize];
+        if !matches!(surface.shape, crate::scene::surface::Shape::Polygon(_)) {
+            return general;
+        }
+        let material = surface.material as usize;
+        let m = &self.scene.materials[material];
+        if m.rs.max_element() > 0.0 || m.ts.max_element() > 0.0 || m.td.max_element() > 0.0 {
+            return general;
+        }
+        let corners = self.accel.triangle(triangle as usize);
+        let frame = self.accel.frame(s as usize);
+        let uv = corners.map(|c| surface.shape.uv_of_in(frame, c));
+        let normal = surface.shape.normal_at_in(frame, uv[0]);
+        // The side every camera ray meets it on: the eye is off the triangle's plane (the
+        // bins drop a triangle seen edge-on), so the centroid tells.
+        let centroid = (corners[0] + corners[1] + corners[2]) / 3.0;
+        let front = (centroid - eye).dot(normal) < 0.0;
+        if !self.bsdfs[material].exists_from(front) {
+            return general;
+        }
+        let emission = if m.is_emitter() && (front || m.two_sided) {
+            m.emission
+        } else {
+            DVec3::ZERO
+        };
+        let (rd_pi, side) = if m.rd.max_element() > 0.0 {
+            match field.side_irradiance(s, front) {
+                Some(side) => (Some(m.rd / std::f64::consts::PI), side),
+                None => return general,
+            }
+        } else {
+            (None, SideIrradiance::Constant(DVec3::ZERO))
+        };
+        let l = uv.map(|uv| side.lattice_of(uv));
+        if !l.iter().all(|l| l.is_finite()) {
+            return general;
+        }
+        FirstHit::Flat(FlatTriangle {
+            triangle,
+            surface: s,
+            emission,
+            rd_pi,
+            side,
+            l0: l[0],
+            l1: l[1] - l[0],
+            l2: l[2] - l[0],
+        })
     }
 
     /// The first surface the ray `o + t d` sees, leaving triangle `from` (`u32::MAX`: none):
@@ -552,12 +748,109 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
 }
 
 /// What one stripe's pixels share: the sample positions' buffer (not a new Vec per
-/// pixel) and the irradiance lookups' hint (neighbouring pixels mostly fall in one mesh
-/// triangle).
-#[derive(Default)]
-struct StripeScratch {
+/// pixel), the irradiance lookups' hint (neighbouring pixels mostly fall in one mesh
+/// triangle), and the triangles camera rays met last ([`FirstHit`]; neighbouring pixels
+/// mostly see one).
+struct StripeScratch<'f> {
     offsets: Vec<DVec2>,
     hint: LookupHint,
+    /// Direct-mapped by triangle index ([`FIRST_HIT_SLOTS`] slots).
+    first_hits: [FirstHit<'f>; FIRST_HIT_SLOTS],
+}
+
+impl Default for StripeScratch<'_> {
+    fn default() -> Self {
+        StripeScratch {
+            offsets: Vec::new(),
+            hint: LookupHint::default(),
+            first_hits: [FirstHit::Empty; FIRST_HIT_SLOTS],
+        }
+    }
+}
+
+/// Slots of [`StripeScratch::first_hits`]: a row of a stripe crosses a few surfaces, each
+/// of a few triangles.
+const FIRST_HIT_SLOTS: usize = 16;
+
+/// What a stripe knows of a triangle that camera rays met (from the bins). Kept inline, not
+/// boxed, whatever the variants' sizes: the slots live in a stripe's fixed array and are
+/// read for every camera sample.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy, Debug)]
+enum FirstHit<'f> {
+    /// Nothing cached in this slot.
+    Empty,
+    /// Shaded by the general path ([`RenderContext::shade`]).
+    General(u32),
+    /// Flat and plainly diffuse: shaded by [`FlatTriangle::radiance`].
+    Flat(FlatTriangle<'f>),
+}
+
+/// A triangle whose camera samples take the flat fast path: its surface is a polygon (its
+/// chart is affine in the point, so the irradiance's lattice coordinates are affine in
+/// the barycentric weights) seen from a side that exists, and its material only emits and
+/// reflects diffusely (no specular or glossy part, no transmission). Then a sample's
+/// radiance is `emission + rd / pi * E`, E read at coordinates interpolated from the
+/// corners': the same value as [`RenderContext::shade`] up to rounding, without the
+/// sample's world point, chart point, normal and material tests (two fifths of a 1 spp
+/// render of the Cornell box).
+#[derive(Clone, Copy, Debug)]
+struct FlatTriangle<'f> {
+    triangle: u32,
+    surface: u32,
+    /// The radiance it emits toward the eye (zero unless an emitter seen from an emitting
+    /// side).
+    emission: DVec3,
+    /// `rd / pi` (None without a diffuse part).
+    rd_pi: Option<DVec3>,
+    /// The irradiance of the side seen.
+    side: SideIrradiance<'f>,
+    /// The side's coordinates at corner 0, and their change toward corners 1 and 2.
+    l0: DVec2,
+    l1: DVec2,
+    l2: DVec2,
+}
+
+impl FlatTriangle<'_> {
+    /// The radiance toward the eye at barycentric weights `bary` (of corners 1 and 2).
+    #[inline]
+    fn radiance(&self, bary: [f64; 2], hint: &mut LookupHint) -> DVec3 {
+        let mut l = self.emission;
+        if let Some(rd_pi) = self.rd_pi {
+            let at = self.l0 + self.l1 * bary[0] + self.l2 * bary[1];
+            l += rd_pi * self.side.at(at, hint);
+        }
+        l
+    }
+}
+
+/// A pixel's random numbers: the stream `Rng::new(seed, pixel, pass)`, made when first
+/// asked for. A pixel whose samples are all flat ([`FlatTriangle`]) at its centre draws
+/// none, and then the generator (five rounds of mixing) is never made. Made later, it is
+/// the same stream, so its numbers do not depend on whether or when it was made.
+struct PixelRng {
+    seed: u64,
+    pixel: u64,
+    pass: u64,
+    rng: Option<Rng>,
+}
+
+impl PixelRng {
+    fn new(seed: u64, pixel: u64, pass: u64) -> PixelRng {
+        PixelRng {
+            seed,
+            pixel,
+            pass,
+            rng: None,
+        }
+    }
+
+    /// The generator, made on first use.
+    #[inline]
+    fn get(&mut self) -> &mut Rng {
+        let (seed, pixel, pass) = (self.seed, self.pixel, self.pass);
+        self.rng.get_or_insert_with(|| Rng::new(seed, pixel, pass))
+    }
 }
 
 /// A pixel's first-pass estimate: the mean of its samples, and the smallest and largest
@@ -631,7 +924,8 @@ struct NearEdge {
 
 /// Whether pixel (x, y) lies near an edge after the first pass, and which: over the pixel
 /// and its eight neighbours the largest sample exceeds the smallest by a contrast that
-/// marks an edge. Looking at the neighbours, and not only at the pixel's own samples,
+/// marks an edge (`bounds`: every pixel's smallest and largest sample, largest channel;
+/// `seen`: what it saw, [`Seen::packed`]). Looking at the neighbours, and not only at the pixel's own samples,
 /// catches the pixels whose samples all fell on one side of the edge (at 1 sample per
 /// pixel, every pixel): the neighbour across the edge disagrees.
 ///
@@ -646,38 +940,52 @@ struct NearEdge {
 ///   box at 1 sample per pixel went from 0.056 to 0.032.
 ///
 /// Both need the pixel and its neighbours to have seen more than one surface first, or a
-/// mirror or glass ([`Seen`]): within one surface the irradiance is interpolated in a
-/// mesh and smooth at the scale of a pixel, and contrast there is noise (a glossy lobe
-/// traced at a few samples), which made the LBL office's 1 spp render 6 times slower.
+/// mirror or glass ([`Seen`]; tested first, by [`one_surface_around`]): within one
+/// surface the irradiance is interpolated in a mesh and smooth at the scale of a pixel,
+/// and contrast there is noise (a glossy lobe traced at a few samples), which made the LBL
+/// office's 1 spp render 6 times slower.
 ///
 /// Comparisons are written so that a NaN sample never triggers anything (they are false
 /// for NaN); a zero smallest sample is handled by the multiplications (no division).
+#[allow(clippy::too_many_arguments)]
+#[inline]
 fn resampling(
-    first: &[PixelEstimate],
+    bounds: &[[f32; 2]],
+    seen: &[u32],
     w: usize,
+    h: usize,
+    x: usize,
+    y: usize,
+    p: &RenderParams,
+    mean: f64,
+) -> Option<NearEdge> {
+    // One surface seen everywhere, and no mirror or glass: no edge can cross the pixel.
+    if p.adaptive_factor <= 1 || one_surface_around(seen, w, h, x, y) {
+        return None;
+    }
+    resampling_near_edge(bounds, w, h, x, y, p, mean)
+}
+
+/// [`resampling`] of a pixel whose neighbourhood saw more than one surface.
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn resampling_near_edge(
+    bounds: &[[f32; 2]],
+    w: usize,
+    h: usize,
     x: usize,
     y: usize,
     p: &RenderParams,
     mean: f64,
 ) -> Option<NearEdge> {
     let spp = p.spp.max(1) as usize;
-    if p.adaptive_factor <= 1 {
-        return None;
-    }
-    let h = first.len() / w.max(1);
     let (mut lo, mut hi) = (f32::INFINITY, 0.0f32);
-    let mut seen = Seen::Nothing;
     for yy in y.saturating_sub(1)..(y + 2).min(h) {
         for xx in x.saturating_sub(1)..(x + 2).min(w) {
-            let e = &first[yy * w + xx];
-            lo = lo.min(e.lo);
-            hi = hi.max(e.hi);
-            seen = seen.and(e.seen);
+            let [l, u] = bounds[yy * w + xx];
+            lo = lo.min(l);
+            hi = hi.max(u);
         }
-    }
-    // One surface seen everywhere, and no mirror or glass: no edge can cross the pixel.
-    if matches!(seen, Seen::Surface(_)) {
-        return None;
     }
     let (lo, hi) = (f64::from(lo), f64::from(hi));
     if hi > p.adaptive_min_radiance && hi > p.adaptive_contrast * lo {
@@ -698,13 +1006,38 @@ fn resampling(
     }
 }
 
+/// A pixel's value from the mean of its samples. No NaN or Inf may reach a pixel: a
+/// non-finite sample means a defect upstream; black is the safe value and keeps the
+/// image usable. (Checked after the conversion to f32, so that a finite f64 beyond
+/// f32's range cannot become an infinite pixel either.)
+#[inline]
+fn pixel_value(mean: DVec3) -> [f32; 3] {
+    let l = mean.as_vec3();
+    if l.is_finite() {
+        l.max(glam::Vec3::ZERO).to_array()
+    } else {
+        [0.0; 3]
+    }
+}
+
 /// Whether pixel (x, y) and its neighbours (`w` x `h` image) all saw one surface first
 /// (`seen`: [`Seen::packed`] of each pixel): then [`resampling`] finds no edge there.
-#[inline]
+/// Called for every pixel by the second pass: an interior pixel is nine loads and an OR
+/// of XORs, with no branch per neighbour (the general form below, for the border, took
+/// a sixth of a 1 spp render's instructions when it served every pixel).
+#[inline(always)]
 fn one_surface_around(seen: &[u32], w: usize, h: usize, x: usize, y: usize) -> bool {
-    let s = seen[y * w + x];
+    let i = y * w + x;
+    let s = seen[i];
     if s == Seen::PACKED_MIXED {
         return false;
+    }
+    if x > 0 && x + 1 < w && y > 0 && y + 1 < h {
+        let row = |k: usize| {
+            let r = &seen[k - 1..k + 2];
+            (r[0] ^ s) | (r[1] ^ s) | (r[2] ^ s)
+        };
+        return (row(i - w) | row(i) | row(i + w)) == 0;
     }
     let (x0, x1) = (x.saturating_sub(1), (x + 2).min(w));
     (y.saturating_sub(1)..(y + 2).min(h))
@@ -795,6 +1128,38 @@ mod tests {
         vec![px(v, 0); w * h]
     }
 
+    /// [`resampling`] of an image of estimates (split into what the render keeps).
+    fn resampling_of(
+        img: &[PixelEstimate],
+        w: usize,
+        x: usize,
+        y: usize,
+        p: &RenderParams,
+        mean: f64,
+    ) -> Option<NearEdge> {
+        let bounds: Vec<[f32; 2]> = img.iter().map(|e| [e.lo, e.hi]).collect();
+        let seen: Vec<u32> = img.iter().map(|e| e.seen.packed()).collect();
+        resampling(&bounds, &seen, w, img.len() / w.max(1), x, y, p, mean)
+    }
+
+    #[test]
+    fn pixel_values_are_finite_and_not_negative() {
+        // The guard of every pixel: NaN, infinities, a finite f64 beyond f32's range and
+        // negative values become black (per pixel, or per channel for negatives).
+        assert_eq!(pixel_value(DVec3::new(0.5, 2.0, 0.0)), [0.5, 2.0, 0.0]);
+        assert_eq!(pixel_value(DVec3::new(-1.0, 2.0, -0.0)), [0.0, 2.0, 0.0]);
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e300] {
+            assert_eq!(pixel_value(DVec3::new(1.0, bad, 1.0)), [0.0; 3], "{bad}");
+        }
+    }
+
+    #[test]
+    fn non_negative_sets_negative_and_nan_channels_to_zero() {
+        let v = non_negative(DVec3::new(-2.0, f64::NAN, 3.0));
+        assert_eq!(v, DVec3::new(0.0, 0.0, 3.0));
+        assert_eq!(non_negative(DVec3::splat(-0.0)), DVec3::ZERO);
+    }
+
     #[test]
     fn seen_combines_to_one_surface_or_mixed() {
         let a = Seen::Surface(3);
@@ -827,47 +1192,47 @@ mod tests {
         let img = flat(w, h, 0.5);
         for y in 0..h {
             for x in 0..w {
-                assert_eq!(resampling(&img, w, x, y, &p, 0.5), None);
+                assert_eq!(resampling_of(&img, w, x, y, &p, 0.5), None);
             }
         }
         // One bright pixel (an emitter's edge): it and its eight neighbours are near the
         // edge, to get 256 samples; a pixel two away is not.
         let mut img = flat(w, h, 0.5);
         img[w + 1] = px(16.0, 1);
-        assert_eq!(resampling(&img, w, 0, 0, &p, 1.0), bright(256));
-        assert_eq!(resampling(&img, w, 2, 2, &p, 1.0), bright(256));
-        assert_eq!(resampling(&img, w, 3, 2, &p, 1.0), None);
+        assert_eq!(resampling_of(&img, w, 0, 0, &p, 1.0), bright(256));
+        assert_eq!(resampling_of(&img, w, 2, 2, &p, 1.0), bright(256));
+        assert_eq!(resampling_of(&img, w, 3, 2, &p, 1.0), None);
         // With spp 32 the bright edge gets spp * factor.
         let p32 = RenderParams {
             spp: 32,
             ..p.clone()
         };
-        assert_eq!(resampling(&img, w, 1, 1, &p32, 1.0), bright(512));
+        assert_eq!(resampling_of(&img, w, 1, 1, &p32, 1.0), bright(512));
         // A dim geometric edge (contrast 4, above the floor): 16 samples at 1 spp, none
         // at 16 spp or more; below the floor, nothing.
         let mut img = flat(w, h, 0.1);
         img[2] = px(0.4, 2);
-        assert_eq!(resampling(&img, w, 1, 1, &p, 0.2), dim);
-        assert_eq!(resampling(&img, w, 1, 1, &p32, 0.2), None);
-        assert_eq!(resampling(&img, w, 1, 1, &p, 10.0), None);
+        assert_eq!(resampling_of(&img, w, 1, 1, &p, 0.2), dim);
+        assert_eq!(resampling_of(&img, w, 1, 1, &p32, 0.2), None);
+        assert_eq!(resampling_of(&img, w, 1, 1, &p, 10.0), None);
         // A zero neighbour (black background) is an infinite contrast, not a division.
         img[3] = px(0.0, u32::MAX);
-        assert_eq!(resampling(&img, w, 3, 1, &p, 0.2), dim);
+        assert_eq!(resampling_of(&img, w, 3, 1, &p, 0.2), dim);
         // Contrast within one surface (noise of a traced glossy lobe) is no edge, bright
         // or not; on a mirror it may be one.
         let mut img = flat(w, h, 0.1);
         img[6] = px(16.0, 0);
         img[7] = px(0.4, 0);
-        assert_eq!(resampling(&img, w, 1, 1, &p, 0.1), None);
-        assert_eq!(resampling(&img, w, 2, 2, &p, 0.1), None);
+        assert_eq!(resampling_of(&img, w, 1, 1, &p, 0.1), None);
+        assert_eq!(resampling_of(&img, w, 2, 2, &p, 0.1), None);
         img[12].seen = Seen::Mixed;
-        assert_eq!(resampling(&img, w, 2, 2, &p, 0.1), bright(256));
+        assert_eq!(resampling_of(&img, w, 2, 2, &p, 0.1), bright(256));
         // NaN samples trigger nothing.
         let mut img = flat(w, h, 0.1);
         img[6] = px(0.1, 1);
         img[6].lo = f32::NAN;
         img[6].hi = f32::NAN;
-        assert_eq!(resampling(&img, w, 1, 1, &p, 0.1), None);
+        assert_eq!(resampling_of(&img, w, 1, 1, &p, 0.1), None);
         // adaptive_factor 1 turns it all off.
         let off = RenderParams {
             adaptive_factor: 1,
@@ -875,48 +1240,51 @@ mod tests {
         };
         let mut img = flat(w, h, 0.5);
         img[0] = px(100.0, 1);
-        assert_eq!(resampling(&img, w, 1, 1, &off, 0.5), None);
+        assert_eq!(resampling_of(&img, w, 1, 1, &off, 0.5), None);
     }
 
     #[test]
-    fn one_surface_around_implies_no_resampling() {
-        // Random images of a few surfaces, the background, mixed pixels and bright
-        // values: wherever the quick test says "one surface around", the full test finds
-        // no edge; and it says so often enough to matter.
-        let p = RenderParams {
-            spp: 1,
-            ..RenderParams::default()
-        };
+    fn one_surface_around_is_what_the_seen_sets_say() {
+        // Random images of a few surfaces, the background and mixed pixels: the quick test
+        // on packed values says "one surface around" exactly where the pixel's and its
+        // neighbours' sets of surfaces seen combine ([`Seen::and`]) to one surface; and it
+        // says so often enough to matter, and not always.
         let mut rng = Rng::new(11, 0, 0);
-        let mut skipped = 0;
+        let (mut one, mut all) = (0, 0);
         for _ in 0..200 {
             let (w, h) = (
                 1 + (rng.next_f64() * 9.0) as usize,
                 1 + (rng.next_f64() * 9.0) as usize,
             );
-            let img: Vec<PixelEstimate> = (0..w * h)
+            let img: Vec<Seen> = (0..w * h)
                 .map(|_| {
-                    let mut e = px(rng.next_f64() * 50.0, (rng.next_f64() * 1.3) as u32);
                     let r = rng.next_f64();
                     if r < 0.05 {
-                        e.seen = Seen::Mixed;
+                        Seen::Mixed
                     } else if r < 0.1 {
-                        e.seen = Seen::Surface(u32::MAX);
+                        Seen::Surface(u32::MAX)
+                    } else {
+                        Seen::Surface((rng.next_f64() * 1.3) as u32)
                     }
-                    e
                 })
                 .collect();
-            let seen: Vec<u32> = img.iter().map(|e| e.seen.packed()).collect();
+            let packed: Vec<u32> = img.iter().map(|e| e.packed()).collect();
             for y in 0..h {
                 for x in 0..w {
-                    if one_surface_around(&seen, w, h, x, y) {
-                        skipped += 1;
-                        assert_eq!(resampling(&img, w, x, y, &p, 1.0), None);
+                    let mut around = Seen::Nothing;
+                    for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                        for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                            around = around.and(img[yy * w + xx]);
+                        }
                     }
+                    let quick = one_surface_around(&packed, w, h, x, y);
+                    assert_eq!(quick, matches!(around, Seen::Surface(_)), "{x} {y}");
+                    one += usize::from(quick);
+                    all += 1;
                 }
             }
         }
-        assert!(skipped > 100, "{skipped}");
+        assert!(one > 100 && one < all, "{one} of {all}");
     }
 
     #[test]
