@@ -84,7 +84,13 @@ pub(crate) struct TriangleIndex {
     cell_start: Vec<u32>,
     cell_tris: Vec<u32>,
     tris: Vec<FastTri>,
+    /// Per triangle, the neighbour across the edge opposite each corner (`u32::MAX` on the
+    /// rectangle's border), for the hinted lookup's walk.
+    adjacent: Vec<[u32; 3]>,
 }
+
+/// Steps a hinted lookup walks toward its point before it asks the cell index.
+const WALK_STEPS: usize = 3;
 
 impl TriangleIndex {
     /// Builds the index of a mesh that satisfies the [`super::IrradianceMesh`] invariants.
@@ -175,6 +181,25 @@ impl TriangleIndex {
             }
         }
 
+        // Neighbours: each edge's two triangles, found by sorting the edges by their
+        // corners (an edge on the border has one).
+        let mut adjacent = vec![[u32::MAX; 3]; triangles.len()];
+        let mut edges: Vec<(u32, u32, u32, u8)> = Vec::with_capacity(3 * triangles.len());
+        for (t, tri) in triangles.iter().enumerate() {
+            for k in 0..3 {
+                let (a, b) = (tri[(k + 1) % 3], tri[(k + 2) % 3]);
+                edges.push((a.min(b), a.max(b), t as u32, k as u8));
+            }
+        }
+        edges.sort_unstable();
+        for pair in edges.windows(2) {
+            let ((a0, b0, t0, k0), (a1, b1, t1, k1)) = (pair[0], pair[1]);
+            if (a0, b0) == (a1, b1) {
+                adjacent[t0 as usize][k0 as usize] = t1;
+                adjacent[t1 as usize][k1 as usize] = t0;
+            }
+        }
+
         TriangleIndex {
             min: b.min,
             to_lattice,
@@ -185,6 +210,7 @@ impl TriangleIndex {
             cell_start,
             cell_tris,
             tris,
+            adjacent,
         }
     }
 
@@ -220,13 +246,28 @@ impl TriangleIndex {
     #[inline]
     pub fn lookup_lattice_near(&self, l: DVec2, hint: &mut u32) -> DVec3 {
         let (x, y) = (clamp_lattice(l.x, self.hi.x), clamp_lattice(l.y, self.hi.y));
-        if let Some(tri) = self.tris.get(*hint as usize) {
+        // The hinted triangle, then a few steps toward the point, each across the edge
+        // opposite the most negative weight: a fifth of a 1 spp render's lookups missed
+        // their hint, and each asked the cell index (a cell's list, cold in cache), where
+        // the point is mostly in a neighbour.
+        let mut t = *hint as usize;
+        for _ in 0..=WALK_STEPS {
+            let Some(tri) = self.tris.get(t) else { break };
             let (l0, l1, l2) = tri.weights(x, y);
             // Three comparisons rather than f64::min's NaN handling (a sixth of a 1 spp
             // render went to such minima); false for NaN, which goes to the full search.
             if l0 >= -INSIDE_EPS && l1 >= -INSIDE_EPS && l2 >= -INSIDE_EPS {
+                *hint = t as u32;
                 return tri.interpolate(l0, l1, l2);
             }
+            let k = if l0 <= l1 && l0 <= l2 {
+                0
+            } else if l1 <= l2 {
+                1
+            } else {
+                2
+            };
+            t = self.adjacent[t][k] as usize;
         }
         let (v, t) = self.locate(x, y);
         *hint = t;
@@ -286,7 +327,13 @@ impl TriangleIndex {
     pub fn memory_bytes(&self) -> usize {
         self.cell_start.len() * 4
             + self.cell_tris.len() * 4
-            + self.tris.len() * size_of::<FastTri>()
+            + self.tris.len() * (size_of::<FastTri>() + 12)
+    }
+
+    /// Per triangle, the neighbour across the edge opposite each corner (tests).
+    #[cfg(test)]
+    pub fn adjacent(&self) -> &[[u32; 3]] {
+        &self.adjacent
     }
 
     /// Mean triangles listed per cell (for tuning and the bench report).

@@ -432,6 +432,47 @@ fn lattice_coordinates_interpolate_to_the_lookup_of_the_interpolated_point() {
 }
 
 #[test]
+fn neighbours_share_the_edge_opposite_each_corner() {
+    // The hinted lookup walks across edges: every triangle's neighbour across the edge
+    // opposite corner k holds that edge's two corners and names the triangle back; an edge
+    // without a neighbour lies on the rectangle's border.
+    let g = falloff(97, 113, 3);
+    let (mesh, _) = simplify(&g, &params(0.005));
+    let tris = mesh.triangles();
+    let (nu, nv) = mesh.lattice();
+    let adjacent = mesh.index.adjacent();
+    let mut inner = 0;
+    for (t, tri) in tris.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (tri[(k + 1) % 3], tri[(k + 2) % 3]);
+            match adjacent[t][k] {
+                u32::MAX => {
+                    let [pa, pb] = [a, b].map(|v| mesh.vertices()[v as usize]);
+                    let on =
+                        |i: u16, j: u16| (pa[0] == i && pb[0] == i) || (pa[1] == j && pb[1] == j);
+                    assert!(
+                        on(0, 0) || on((nu - 1) as u16, (nv - 1) as u16),
+                        "{t}/{k}: {pa:?}-{pb:?} is not on the border"
+                    );
+                }
+                n => {
+                    let other = tris[n as usize];
+                    assert!(other.contains(&a) && other.contains(&b), "{t}/{k} -> {n}");
+                    let back = (0..3).find(|&j| !other[j..=j].iter().any(|v| *v == a || *v == b));
+                    assert_eq!(adjacent[n as usize][back.unwrap()], t as u32, "{t}/{k}");
+                    inner += 1;
+                }
+            }
+        }
+    }
+    assert!(
+        inner > tris.len(),
+        "{inner} inner edges of {} triangles",
+        tris.len()
+    );
+}
+
+#[test]
 fn a_mesh_is_send_and_sync() {
     fn check<T: Send + Sync>() {}
     check::<IrradianceMesh>();

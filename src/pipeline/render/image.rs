@@ -158,26 +158,39 @@ impl Image {
     }
 
     /// The exposure that maps the 99th percentile of pixel luminance to 1 (automatic
-    /// exposure); 1 for a black image.
+    /// exposure); 1 for a black image. The percentile is exact (the k-th smallest of the
+    /// positive finite luminances), found by a radix select: a histogram of the values'
+    /// top bits (for positive f64 the bit pattern grows with the value, so the buckets are
+    /// in order), then a selection among the few values of the bucket that holds the k-th
+    /// (a selection among all of them was a third of this function's time).
     pub fn auto_exposure(&self) -> f64 {
-        let mut lum: Vec<f64> = self
-            .pixels
-            .iter()
-            .map(|p| {
-                crate::scene::colour::rgb_luminance(glam::DVec3::new(
-                    p[0] as f64,
-                    p[1] as f64,
-                    p[2] as f64,
-                ))
-            })
-            .filter(|l| l.is_finite() && *l > 0.0)
-            .collect();
+        let y = crate::scene::colour::nominal_crt_rgb_to_xyz().row(1);
+        // 16 buckets per binade (the exponent and 4 mantissa bits); a positive finite f64's
+        // top 16 bits are below 0x7ff0.
+        let bucket = |l: f64| (l.to_bits() >> AUTO_EXPOSURE_SHIFT) as usize;
+        let mut hist = vec![0u32; 0x7ff0];
+        // Only positive finite luminances count.
+        let mut lum = Vec::with_capacity(self.pixels.len());
+        for p in &self.pixels {
+            let l = y.dot(glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+            if l.is_finite() && l > 0.0 {
+                hist[bucket(l)] += 1;
+                lum.push(l);
+            }
+        }
         if lum.is_empty() {
             return 1.0;
         }
-        // The k-th smallest in O(n) (a full sort took 17 ms of a 512x512 request).
         let k = ((lum.len() - 1) as f64 * 0.99) as usize;
-        let p99 = *lum.select_nth_unstable_by(k, f64::total_cmp).1;
+        // The bucket that holds the k-th smallest, and how many lie below it. Ends within
+        // the histogram: its counts sum to more than k.
+        let (mut below, mut b) = (0usize, 0usize);
+        while below + hist[b] as usize <= k {
+            below += hist[b] as usize;
+            b += 1;
+        }
+        let mut inside: Vec<f64> = lum.into_iter().filter(|&l| bucket(l) == b).collect();
+        let p99 = *inside.select_nth_unstable_by(k - below, f64::total_cmp).1;
         // Guard: p99 > 0 by the filter above.
         1.0 / p99
     }
@@ -208,6 +221,9 @@ impl Image {
         Ok(out)
     }
 }
+
+/// Bits of an f64 below [`Image::auto_exposure`]'s histogram buckets.
+const AUTO_EXPOSURE_SHIFT: u32 = 48;
 
 /// The PNG row filter. Measured on a 512x512 Cornell render (`CompressionType::Fast`):
 /// `Adaptive` (all five per row) 2.0 ms and 206 kB, `Paeth` 1.7 ms and 212 kB, no filter
@@ -339,6 +355,54 @@ pub fn relative_rmse(a: &Image, r: &Image) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn auto_exposure_is_the_exact_99th_percentile() {
+        // Against a full sort of the positive finite luminances, on images with values
+        // over many binades, ties, and pixels that do not count (zero, negative, NaN,
+        // infinite); one pixel; a black image.
+        let mut r = crate::geom::rng::Rng::new(4, 0, 0);
+        for (w, h) in [(64u32, 48u32), (1, 1), (7, 3), (200, 100)] {
+            let mut img = Image::new(w, h);
+            for p in img.pixels.iter_mut() {
+                let u = r.next_f64();
+                *p = if u < 0.05 {
+                    [0.0; 3]
+                } else if u < 0.07 {
+                    [f32::NAN, 1.0, 1.0]
+                } else if u < 0.08 {
+                    [f32::INFINITY, 0.0, 0.0]
+                } else if u < 0.1 {
+                    [-1.0, -2.0, 0.0]
+                } else if u < 0.2 {
+                    [0.25, 0.5, 0.125]
+                } else {
+                    let v = (r.next_f64() * 20.0 - 12.0).exp2() as f32;
+                    [v, v * 0.5, v * 2.0]
+                };
+            }
+            let mut lum: Vec<f64> = img
+                .pixels
+                .iter()
+                .map(|p| {
+                    crate::scene::colour::rgb_luminance(glam::DVec3::new(
+                        p[0] as f64,
+                        p[1] as f64,
+                        p[2] as f64,
+                    ))
+                })
+                .filter(|l| l.is_finite() && *l > 0.0)
+                .collect();
+            lum.sort_by(f64::total_cmp);
+            let want = if lum.is_empty() {
+                1.0
+            } else {
+                1.0 / lum[((lum.len() - 1) as f64 * 0.99) as usize]
+            };
+            assert_eq!(img.auto_exposure(), want, "{w}x{h}");
+        }
+        assert_eq!(Image::new(5, 5).auto_exposure(), 1.0);
+    }
 
     #[test]
     fn srgb_table_matches_the_transfer_function() {

@@ -111,7 +111,8 @@ impl SideIrradiance<'_> {
 
     /// The irradiance at coordinates `l` ([`SideIrradiance::lattice_of`], or interpolated
     /// between such), never negative; `hint` as for [`IrradianceField::irradiance_near`].
-    #[inline]
+    /// Always inlined: the server's build had left it a call per camera sample.
+    #[inline(always)]
     pub fn at(&self, l: DVec2, hint: &mut LookupHint) -> DVec3 {
         match *self {
             SideIrradiance::Constant(e) => e,
@@ -399,25 +400,34 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         let p = &self.params;
         let lobe = (p.glossy_trace_samples as usize * p.spp.max(1) as usize / count.max(1))
             .clamp(1, p.glossy_trace_samples.max(1) as usize) as u32;
-        let mut sum = DVec3::ZERO;
         let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-        let mut seen = Seen::Nothing;
-        // The positions go into the stripe's buffer rather than a new Vec (an allocation)
-        // per pixel.
-        let mut offsets = std::mem::take(&mut scratch.offsets);
-        if count == 1 {
+        if count <= 1 {
             // One sample: the pixel's centre (the midpoint rule). Within a surface the
             // irradiance is smooth at the scale of a pixel, and the centre's error is of
             // second order in the pixel's size where a random position's is of first: the
             // Cornell reference view at 1 spp went from relative RMSE 0.0292 to 0.0267.
             // Edges are the second pass's, which resamples them at random positions. And a
             // flat sample then draws no random number at all, so the pixel's generator is
-            // never made (6% of a 1 spp render).
-            offsets.clear();
-            offsets.push(DVec2::splat(0.5));
-        } else {
-            multi_jitter_into(count, rng.get(), &mut offsets);
+            // never made (6% of a 1 spp render). The loop below for one sample, without
+            // its buffer (the same numbers: the sum of one sample is the sample).
+            let pos = DVec2::new(x as f64 + 0.5, y as f64 + 0.5);
+            let (l, seen) = self.camera_sample(camera, bins, pos, lobe, rng, scratch);
+            let v = l.max_element();
+            lo = if v < lo { v } else { lo };
+            hi = if v > hi { v } else { hi };
+            return PixelEstimate {
+                mean: l,
+                lo: lo as f32,
+                hi: hi as f32,
+                seen,
+            };
         }
+        let mut sum = DVec3::ZERO;
+        let mut seen = Seen::Nothing;
+        // The positions go into the stripe's buffer rather than a new Vec (an allocation)
+        // per pixel.
+        let mut offsets = std::mem::take(&mut scratch.offsets);
+        multi_jitter_into(count, rng.get(), &mut offsets);
         for &offset in offsets.iter() {
             let pos = DVec2::new(x as f64, y as f64) + offset;
             let (l, first) = self.camera_sample(camera, bins, pos, lobe, rng, scratch);
