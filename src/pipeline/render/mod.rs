@@ -1079,12 +1079,34 @@ pub fn multi_jitter_into(count: usize, rng: &mut Rng, p: &mut Vec<DVec2>) {
     let m = ((count as f64).sqrt().floor() as usize).max(1);
     let n = count.div_ceil(m);
     p.resize(m * n, DVec2::ZERO);
+    // 32 random bits at a time, two from each draw: the offsets within a fine cell need no
+    // more than 2^-32 resolution, and an index below `bound` is `r * bound / 2^32`
+    // (Lemire's multiply-shift; its bias, below bound / 2^32 per index, 6e-8 at 256
+    // samples, is left in). Four full draws and two divisions a sample made this a tenth of
+    // a 1 spp render, in its second pass.
+    let mut spare: Option<u32> = None;
+    let mut bits = |rng: &mut Rng| -> u32 {
+        match spare.take() {
+            Some(v) => v,
+            None => {
+                let r = rng.next_u64();
+                spare = Some(r as u32);
+                (r >> 32) as u32
+            }
+        }
+    };
+    const TWO_M32: f64 = 1.0 / 4_294_967_296.0;
+    let below = |r: u32, bound: usize| ((r as u64 * bound as u64) >> 32) as usize;
+    // Guard: m, n >= 1. Each coordinate stays below 1: (j + u) / n < 1 for u < 1, and the
+    // reciprocals' rounding (1e-16) is far below the 2^-32 margin.
+    let (inv_m, inv_n) = (1.0 / m as f64, 1.0 / n as f64);
     // Canonical arrangement: cell (i, j) with i < m along x, j < n along y.
     for j in 0..n {
         for i in 0..m {
+            let (u, v) = (bits(rng) as f64 * TWO_M32, bits(rng) as f64 * TWO_M32);
             p[j * m + i] = DVec2::new(
-                (i as f64 + (j as f64 + rng.next_f64()) / n as f64) / m as f64,
-                (j as f64 + (i as f64 + rng.next_f64()) / m as f64) / n as f64,
+                (i as f64 + (j as f64 + u) * inv_n) * inv_m,
+                (j as f64 + (i as f64 + v) * inv_m) * inv_n,
             );
         }
     }
@@ -1092,8 +1114,8 @@ pub fn multi_jitter_into(count: usize, rng: &mut Rng, p: &mut Vec<DVec2>) {
     // of each row j.
     for i in 0..m {
         for j in (1..n).rev() {
-            let k = (rng.next_f64() * (j + 1) as f64) as usize;
-            let (a, b) = (j * m + i, k.min(j) * m + i);
+            let k = below(bits(rng), j + 1);
+            let (a, b) = (j * m + i, k * m + i);
             let t = p[a].x;
             p[a].x = p[b].x;
             p[b].x = t;
@@ -1101,8 +1123,8 @@ pub fn multi_jitter_into(count: usize, rng: &mut Rng, p: &mut Vec<DVec2>) {
     }
     for j in 0..n {
         for i in (1..m).rev() {
-            let k = (rng.next_f64() * (i + 1) as f64) as usize;
-            let (a, b) = (j * m + i, j * m + k.min(i));
+            let k = below(bits(rng), i + 1);
+            let (a, b) = (j * m + i, j * m + k);
             let t = p[a].y;
             p[a].y = p[b].y;
             p[b].y = t;
@@ -1115,7 +1137,7 @@ pub fn multi_jitter_into(count: usize, rng: &mut Rng, p: &mut Vec<DVec2>) {
     // off and the image's relative RMSE 0.098 (0.032 now).
     for k in 0..(m * n - count) {
         let last = m * n - 1 - k;
-        let j = ((rng.next_f64() * (last + 1) as f64) as usize).min(last);
+        let j = below(bits(rng), last + 1);
         p.swap(j, last);
     }
     p.truncate(count);
