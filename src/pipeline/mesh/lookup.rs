@@ -254,7 +254,7 @@ impl TriangleIndex {
         for _ in 0..=WALK_STEPS {
             let Some(tri) = self.tris.get(t) else { break };
             let (l0, l1, l2) = tri.weights(x, y);
-            // Three comparisons rather than f64::min's NaN handling (a sixth of a 1 spp
+            // Three comparisons rather than f64::min's NaN handling (an eighth of a 1 spp
             // render went to such minima); false for NaN, which goes to the full search.
             if l0 >= -INSIDE_EPS && l1 >= -INSIDE_EPS && l2 >= -INSIDE_EPS {
                 *hint = t as u32;

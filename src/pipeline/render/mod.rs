@@ -296,8 +296,8 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         // leaves them as they are without touching them. And per stripe the sum of the
         // pixels' largest channels, for the image's mean (the edge test's floor; f64,
         // summed stripe by stripe in order, so the same for any thread count). A full
-        // estimate per pixel (40 bytes; 10 MB at 512x512) read back by the second pass cost
-        // a seventh of a 1 spp render in memory traffic alone.
+        // estimate per pixel (40 bytes; 10 MB at 512x512) was written, then read back by the
+        // second pass for every pixel.
         let mut img = Image::new(camera.width(), camera.height());
         let mut bounds = vec![[0.0f32; 2]; n];
         let mut seen = vec![0u32; n];
@@ -802,8 +802,8 @@ enum FirstHit<'f> {
 /// reflects diffusely (no specular or glossy part, no transmission). Then a sample's
 /// radiance is `emission + rd / pi * E`, E read at coordinates interpolated from the
 /// corners': the same value as [`RenderContext::shade`] up to rounding, without the
-/// sample's world point, chart point, normal and material tests (two fifths of a 1 spp
-/// render of the Cornell box).
+/// sample's world point, chart point, normal and material tests (the first pass of a
+/// 512x512 Cornell render at 1 spp went from 41 to 30 ms on one thread).
 #[derive(Clone, Copy, Debug)]
 struct FlatTriangle<'f> {
     triangle: u32,
