@@ -327,7 +327,7 @@ impl TriangleIndex {
     pub fn memory_bytes(&self) -> usize {
         self.cell_start.len() * 4
             + self.cell_tris.len() * 4
-            + self.tris.len() * (size_of::<FastTri>() + 12)
+            + self.tris.len() * (size_of::<FastTri>() + size_of::<[u32; 3]>())
     }
 
     /// Per triangle, the neighbour across the edge opposite each corner (tests).

@@ -622,15 +622,18 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         } else {
             DVec3::ZERO
         };
-        let (rd_pi, side) = if m.rd.max_element() > 0.0 {
+        let diffuse = if m.rd.max_element() > 0.0 {
             match field.side_irradiance(s, front) {
-                Some(side) => (Some(m.rd / std::f64::consts::PI), side),
+                Some(side) => Some((m.rd / std::f64::consts::PI, side)),
                 None => return general,
             }
         } else {
-            (None, SideIrradiance::Constant(DVec3::ZERO))
+            None
         };
-        let l = uv.map(|uv| side.lattice_of(uv));
+        let l = match &diffuse {
+            Some((_, side)) => uv.map(|uv| side.lattice_of(uv)),
+            None => [DVec2::ZERO; 3],
+        };
         if !l.iter().all(|l| l.is_finite()) {
             return general;
         }
@@ -638,8 +641,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             triangle,
             surface: s,
             emission,
-            rd_pi,
-            side,
+            diffuse,
             l0: l[0],
             l1: l[1] - l[0],
             l2: l[2] - l[0],
@@ -811,11 +813,10 @@ struct FlatTriangle<'f> {
     /// The radiance it emits toward the eye (zero unless an emitter seen from an emitting
     /// side).
     emission: DVec3,
-    /// `rd / pi` (None without a diffuse part).
-    rd_pi: Option<DVec3>,
-    /// The irradiance of the side seen.
-    side: SideIrradiance<'f>,
-    /// The side's coordinates at corner 0, and their change toward corners 1 and 2.
+    /// `rd / pi` and the irradiance of the side seen (None without a diffuse part).
+    diffuse: Option<(DVec3, SideIrradiance<'f>)>,
+    /// The side's coordinates at corner 0, and their change toward corners 1 and 2 (zero
+    /// without a diffuse part).
     l0: DVec2,
     l1: DVec2,
     l2: DVec2,
@@ -826,9 +827,9 @@ impl FlatTriangle<'_> {
     #[inline]
     fn radiance(&self, bary: [f64; 2], hint: &mut LookupHint) -> DVec3 {
         let mut l = self.emission;
-        if let Some(rd_pi) = self.rd_pi {
+        if let Some((rd_pi, side)) = &self.diffuse {
             let at = self.l0 + self.l1 * bary[0] + self.l2 * bary[1];
-            l += rd_pi * self.side.at(at, hint);
+            l += *rd_pi * side.at(at, hint);
         }
         l
     }
@@ -872,17 +873,6 @@ struct PixelEstimate {
     hi: f32,
     /// What the pixel's samples saw first.
     seen: Seen,
-}
-
-impl Default for PixelEstimate {
-    fn default() -> Self {
-        PixelEstimate {
-            mean: DVec3::ZERO,
-            lo: f32::INFINITY,
-            hi: 0.0,
-            seen: Seen::Nothing,
-        }
-    }
 }
 
 /// What a pixel's samples saw first, for the edge test: an edge can only cross a pixel
@@ -935,9 +925,9 @@ struct NearEdge {
 /// Whether pixel (x, y) lies near an edge after the first pass, and which: over the pixel
 /// and its eight neighbours the largest sample exceeds the smallest by a contrast that
 /// marks an edge (`bounds`: every pixel's smallest and largest sample, largest channel;
-/// `seen`: what it saw, [`Seen::packed`]). Looking at the neighbours, and not only at the pixel's own samples,
-/// catches the pixels whose samples all fell on one side of the edge (at 1 sample per
-/// pixel, every pixel): the neighbour across the edge disagrees.
+/// `seen`: what it saw, [`Seen::packed`]). Looking at the neighbours, and not only at the
+/// pixel's own samples, catches the pixels whose samples all fell on one side of the edge
+/// (at 1 sample per pixel, every pixel): the neighbour across the edge disagrees.
 ///
 /// - The edge of something bright (the largest sample above `adaptive_min_radiance` and
 ///   `adaptive_contrast` times the smallest): max(`spp * adaptive_factor`,
