@@ -6,7 +6,7 @@
 
 use glam::{DVec2, DVec3};
 use photonstore::geom::rng::Rng;
-use photonstore::pipeline::render::eye_bins::{EyeBins, EyeHit};
+use photonstore::pipeline::render::eye_bins::{BinsHit, EyeBins, EyeHit};
 use photonstore::pipeline::render::glossy::DirectionalRef;
 use photonstore::pipeline::render::{
     IrradianceField, LookupHint, PinholeCamera, RenderContext, RenderParams, SideIrradiance,
@@ -144,6 +144,97 @@ fn bins_find_the_bvh_hit_for_every_cornell_camera() {
         assert_eq!(a.asked, 0, "camera {k}: {a:?}");
         assert_eq!(a.wrong, 0, "camera {k}: {a:?}");
         assert!(a.ties + a.edges <= 4, "camera {k}: {a:?}");
+    }
+}
+
+/// A solid tile's triangle is what the per-pixel query finds at every position of the
+/// tile, with the same weights, and the BVH agrees there; and nearly every tile whose
+/// positions all see one triangle is found solid.
+#[test]
+fn a_solid_tile_is_what_the_query_finds_at_every_position() {
+    let scene = scene("scenes/cornell-measured.mgf");
+    let accel = SceneAccel::new(&scene);
+    let mut rng = Rng::new(8, 0, 0);
+    for (k, cam) in cornell_cameras().iter().enumerate() {
+        let bins = EyeBins::new(&accel, cam.ray_plane(), cam.width(), cam.height()).unwrap();
+        let (tx, ty) = bins.tiles();
+        let (w, h) = (cam.width() as f64, cam.height() as f64);
+        let tile = photonstore::pipeline::render::eye_bins::TILE as f64;
+        let (mut solid, mut mixed_tiles, mut one_not_solid, mut checked) = (0, 0, 0, 0);
+        for j in 0..ty {
+            for i in 0..tx {
+                let (x0, y0) = (i as f64 * tile, j as f64 * tile);
+                let (x1, y1) = ((x0 + tile).min(w), (y0 + tile).min(h));
+                // Pixel centres, the tile's corners (just inside) and random positions.
+                let mut ps: Vec<DVec2> = Vec::new();
+                let mut y = y0 + 0.5;
+                while y < y1 {
+                    let mut x = x0 + 0.5;
+                    while x < x1 {
+                        ps.push(DVec2::new(x, y));
+                        x += 1.0;
+                    }
+                    y += 1.0;
+                }
+                let e = 1e-9;
+                ps.extend([
+                    DVec2::new(x0, y0),
+                    DVec2::new(x1 - e, y0),
+                    DVec2::new(x0, y1 - e),
+                    DVec2::new(x1 - e, y1 - e),
+                ]);
+                for _ in 0..32 {
+                    ps.push(DVec2::new(
+                        x0 + rng.next_f64() * (x1 - x0),
+                        y0 + rng.next_f64() * (y1 - y0),
+                    ));
+                }
+                let seen: Vec<_> = ps.iter().map(|&p| bins.query_weights(p)).collect();
+                let first = |b: &BinsHit| match b {
+                    BinsHit::Hit { triangle, .. } => Some(*triangle),
+                    _ => None,
+                };
+                let one = seen
+                    .iter()
+                    .all(|b| first(b).is_some() && first(b) == first(&seen[0]));
+                match bins.solid_tile(i, j) {
+                    Some(t) => {
+                        solid += 1;
+                        for (p, b) in ps.iter().zip(&seen) {
+                            let BinsHit::Hit { triangle, bary, .. } = *b else {
+                                panic!("camera {k} tile ({i}, {j}) at {p}: {b:?}");
+                            };
+                            assert_eq!(triangle, t.triangle(), "camera {k} at {p}");
+                            assert_eq!(t.weights(*p), Some(bary), "camera {k} at {p}");
+                            checked += 1;
+                        }
+                        // And the BVH sees that triangle at the tile's centre.
+                        let (o, d) = cam.ray(DVec2::new(0.5 * (x0 + x1), 0.5 * (y0 + y1)));
+                        let hit = accel.closest_hit(&scene, o, d, 0.0, f64::INFINITY).unwrap();
+                        assert_eq!(hit.triangle, t.triangle(), "camera {k} tile ({i}, {j})");
+                    }
+                    None => {
+                        if one {
+                            one_not_solid += 1;
+                        } else {
+                            mixed_tiles += 1;
+                        }
+                    }
+                }
+                // Outside its tile a solid tile answers nothing it was not asked.
+                if let Some(t) = bins.solid_tile(i, j) {
+                    assert_eq!(t.weights(DVec2::NAN), None);
+                }
+            }
+        }
+        // The test is sufficient, not necessary, but misses few of the tiles whose
+        // positions all saw one triangle.
+        assert!(
+            solid > 0 && one_not_solid * 20 <= solid,
+            "camera {k}: {solid} solid tiles, {one_not_solid} more saw one triangle"
+        );
+        assert!(mixed_tiles > 0 && checked > 0, "camera {k}");
+        assert!(bins.solid_tile(tx, 0).is_none() && bins.solid_tile(0, ty).is_none());
     }
 }
 

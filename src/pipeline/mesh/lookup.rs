@@ -274,6 +274,24 @@ impl TriangleIndex {
         v
     }
 
+    /// Lattice point `l` clamped onto the rectangle, as [`TriangleIndex::lookup_lattice_near`]
+    /// clamps it.
+    #[inline(always)]
+    pub fn clamped_lattice(&self, l: DVec2) -> DVec2 {
+        DVec2::new(clamp_lattice(l.x, self.hi.x), clamp_lattice(l.y, self.hi.y))
+    }
+
+    /// Whether triangle `t` holds the clamped lattice point `l` as the hinted lookup tests
+    /// it first: then the lookup with hint `t` reads `t`'s interpolation at `l`, which is
+    /// affine in `l`. False for a `t` that names no triangle and for NaN.
+    #[inline(always)]
+    pub fn holds_lattice(&self, t: u32, l: DVec2) -> bool {
+        self.tris.get(t as usize).is_some_and(|tri| {
+            let (l0, l1, l2) = tri.weights(l.x, l.y);
+            l0 >= -INSIDE_EPS && l1 >= -INSIDE_EPS && l2 >= -INSIDE_EPS
+        })
+    }
+
     /// `uv` in lattice units, clamped onto the rectangle (`max` first: it maps NaN to 0).
     #[inline(always)]
     fn lattice(&self, uv: DVec2) -> (f64, f64) {

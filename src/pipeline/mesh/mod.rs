@@ -216,6 +216,19 @@ impl IrradianceMesh {
         self.index.lookup_lattice_near(l, hint)
     }
 
+    /// [`TriangleIndex::clamped_lattice`].
+    #[inline]
+    pub fn clamped_lattice(&self, l: DVec2) -> DVec2 {
+        self.index.clamped_lattice(l)
+    }
+
+    /// [`TriangleIndex::holds_lattice`]: whether the lookup of clamped lattice point `l`
+    /// with hint `t` reads triangle `t` (whose interpolation is affine in `l`).
+    #[inline]
+    pub fn holds_lattice(&self, t: u32, l: DVec2) -> bool {
+        self.index.holds_lattice(t, l)
+    }
+
     /// Bytes held by the stored form plus the lookup index (an estimate of resident size).
     pub fn memory_bytes(&self) -> usize {
         self.vertices.len() * 4

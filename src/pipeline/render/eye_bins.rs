@@ -263,12 +263,138 @@ impl EyeBins {
         }
     }
 
+    /// Tiles across and down.
+    pub fn tiles(&self) -> (usize, usize) {
+        (self.tiles_x, self.tiles_y)
+    }
+
+    /// Whether every sample position of tile (`tx`, `ty`) (the square of its pixels, within
+    /// the image) sees one triangle first, and which: then [`SolidTile::weights`] answers
+    /// [`EyeBins::query_weights`] there without the tile's list. Sufficient, not necessary
+    /// (a tile that fails is queried pixel by pixel, as before):
+    ///
+    /// - a listed triangle T holds the square: its three edge functions exceed a rounding
+    ///   margin at the four corners, so (affine) everywhere in it;
+    /// - every other listed triangle U either misses the square (one edge function below
+    ///   minus the margin at all four corners) or lies behind T there: the 1 / depth of
+    ///   U's plane is below T's at the four corners. Both are affine in the position (the
+    ///   sum of the edge values times `1 / |det|`), so then over the whole square.
+    ///
+    /// Then the per-pixel query, which returns the listed triangle of largest 1 / depth
+    /// among those that hold the position, returns T at every position of the square.
+    pub fn solid_tile(&self, tx: usize, ty: usize) -> Option<SolidTile<'_>> {
+        self.solid_block(tx * TILE, ty * TILE, (tx + 1) * TILE, (ty + 1) * TILE)
+    }
+
+    /// [`EyeBins::solid_tile`] for the pixels `x0..x1` x `y0..y1` of one tile (clipped to
+    /// the image): a part of a tile across an edge may still see one triangle.
+    pub fn solid_block(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Option<SolidTile<'_>> {
+        let (tx, ty) = (x0 / TILE, y0 / TILE);
+        if tx >= self.tiles_x || ty >= self.tiles_y || x1 <= x0 || y1 <= y0 {
+            return None;
+        }
+        if x1 > (tx + 1) * TILE || y1 > (ty + 1) * TILE {
+            return None;
+        }
+        let k = ty * self.tiles_x + tx;
+        if self.crowded[k] {
+            return None;
+        }
+        let (x0, y0) = (x0 as f64, y0 as f64);
+        let (x1, y1) = ((x1 as f64).min(self.width), (y1 as f64).min(self.height));
+        let corners = [
+            DVec2::new(x0, y0),
+            DVec2::new(x1, y0),
+            DVec2::new(x0, y1),
+            DVec2::new(x1, y1),
+        ];
+        // Rounding margin of an edge function over the square: a relative 1e-9 of the size
+        // of its terms, far above the rounding of one evaluation (about 1e-16 of it).
+        let margin = |&[a, b, c]: &[f64; 3]| 1e-9 * (c.abs() + a.abs() * x1 + b.abs() * y1);
+        let list = &self.list[self.start[k] as usize..self.start[k + 1] as usize];
+        let holds = |tri: &BinTriangle| {
+            tri.edges.iter().all(|edge| {
+                let m = margin(edge);
+                corners
+                    .iter()
+                    .all(|&p| edge[0] * p.x + edge[1] * p.y + edge[2] > m)
+            })
+        };
+        let misses = |tri: &BinTriangle| {
+            tri.edges.iter().any(|edge| {
+                let m = margin(edge);
+                corners
+                    .iter()
+                    .all(|&p| edge[0] * p.x + edge[1] * p.y + edge[2] < -m)
+            })
+        };
+        // 1 / depth of a triangle's plane at the corners (affine in the position; not
+        // positive where the plane lies behind the eye or is parallel to the ray).
+        let inv_depth =
+            |u: &BinTriangle| corners.map(|p| u.values(p).iter().sum::<f64>() * u.inv_det);
+        // U is behind T wherever U could be seen: T's 1 / depth exceeds that of U's plane
+        // at the four corners (the difference is affine, so over the whole square).
+        let behind = |u: &BinTriangle, w_t: &[f64; 4]| {
+            inv_depth(u)
+                .iter()
+                .zip(w_t)
+                .all(|(&wu, &wt)| wt - wu > 1e-9 * (wt.abs() + wu.abs()))
+        };
+        // Every triangle that holds the square is a candidate (a nearer one may hold it
+        // too: the list is sorted by smallest depth, not by depth here).
+        list.iter().enumerate().find_map(|(cover, &c)| {
+            let t = &self.tris[c as usize];
+            if !holds(t) {
+                return None;
+            }
+            let w_t = inv_depth(t);
+            // Guard: also false for NaN.
+            if !w_t.iter().all(|&w| w > 0.0) {
+                return None;
+            }
+            let alone = list.iter().enumerate().all(|(j, &i)| {
+                let u = &self.tris[i as usize];
+                j == cover || misses(u) || behind(u, &w_t)
+            });
+            alone.then_some(SolidTile { tri: t })
+        })
+    }
+
     /// Distance from the eye (metres) of the hit at pixel position `p` whose
     /// [`BinsHit::Hit::inv_depth`] is `inv_depth` (> 0).
     #[inline]
     pub fn distance(&self, p: DVec2, inv_depth: f64) -> f64 {
         let d = self.plane.d0 + self.plane.dx * p.x + self.plane.dy * p.y;
         d.length() / inv_depth
+    }
+}
+
+/// A tile whose sample positions all see one triangle first ([`EyeBins::solid_tile`]).
+#[derive(Clone, Copy, Debug)]
+pub struct SolidTile<'b> {
+    tri: &'b BinTriangle,
+}
+
+impl SolidTile<'_> {
+    /// The triangle (index into the BVH's triangles).
+    pub fn triangle(&self) -> u32 {
+        self.tri.triangle
+    }
+
+    /// The weights of corners 1 and 2 at position `p` of the tile: what
+    /// [`EyeBins::query_weights`] gives there, from the same numbers. `None` only where
+    /// the position is not inside (outside the tile, or NaN): ask the bins then.
+    #[inline]
+    pub fn weights(&self, p: DVec2) -> Option<[f64; 2]> {
+        let e = self.tri.values(p);
+        if e[0] >= 0.0 && e[1] >= 0.0 && e[2] >= 0.0 {
+            let sum = e[0] + e[1] + e[2];
+            // Guard: as in the query, a positive 1 / depth (false for NaN) means sum > 0.
+            if sum * self.tri.inv_det > 0.0 {
+                return Some([e[1] / sum, e[2] / sum]);
+            }
+        }
+        None
     }
 }
 

@@ -204,13 +204,17 @@ impl Image {
         use image::{ExtendedColorType, ImageEncoder};
         use rayon::prelude::*;
         let table = srgb8_table();
+        let exposed = ExposedSrgb8::new(table, exposure);
         let mut rgb8 = vec![0u8; self.pixels.len() * 3];
         rgb8.par_chunks_mut(3 * 4096)
             .zip(self.pixels.par_chunks(4096))
             .for_each(|(out, px)| {
                 for (o, p) in out.chunks_exact_mut(3).zip(px) {
                     for (oc, c) in o.iter_mut().zip(p) {
-                        *oc = srgb8_from_table(table, *c as f64 * exposure);
+                        *oc = match &exposed {
+                            Some(e) => e.code(table, *c),
+                            None => srgb8_from_table(table, *c as f64 * exposure),
+                        };
                     }
                 }
             });
@@ -318,6 +322,65 @@ fn srgb8_from_table(table: &Srgb8Table, x: f64) -> u8 {
         k += 1;
     }
     k as u8
+}
+
+/// [`srgb8_from_table`] of `c * exposure` for every f32 `c`, for one positive finite
+/// exposure: the code of the smallest value of `c`'s bucket (its top 16 bits: sign,
+/// exponent and 7 mantissa bits), then steps up while the product reaches the next
+/// threshold. The product is monotone in `c`, so the start is never above the answer and
+/// the steps end on it: the same code for every input (tested). A channel then costs a
+/// load and a comparison or two; the bucketed lookup of the product was 29 instructions a
+/// channel, more than the PNG encoder's deflate. Building it costs one lookup per bucket
+/// (32,641), an eighth of a 512x512 image's channels.
+struct ExposedSrgb8 {
+    exposure: f64,
+    /// Per bucket of a non-negative `c` (bucket [`EXPOSED_INF_BUCKET`] holds infinity and
+    /// NaNs: start 0, so that NaN stays 0 and infinity steps up to 255).
+    start: Vec<u8>,
+}
+
+/// The bucket of +infinity, whose top 16 bits some NaNs share; above it only NaNs and
+/// negative values (sign bit set), whose code is 0.
+const EXPOSED_INF_BUCKET: u32 = 0x7f80;
+
+impl ExposedSrgb8 {
+    /// `None` unless `exposure` is positive and finite (the product must grow with `c`).
+    fn new(table: &Srgb8Table, exposure: f64) -> Option<ExposedSrgb8> {
+        if !(exposure > 0.0 && exposure.is_finite()) {
+            return None;
+        }
+        let start = (0..=EXPOSED_INF_BUCKET)
+            .map(|b| {
+                if b == EXPOSED_INF_BUCKET {
+                    0
+                } else {
+                    srgb8_from_table(table, f32::from_bits(b << 16) as f64 * exposure)
+                }
+            })
+            .collect();
+        Some(ExposedSrgb8 { exposure, start })
+    }
+
+    /// The code of `c * exposure`.
+    #[inline]
+    fn code(&self, table: &Srgb8Table, c: f32) -> u8 {
+        let b = c.to_bits() >> 16;
+        let Some(&start) = self.start.get(b as usize) else {
+            // Negative or NaN.
+            return 0;
+        };
+        let x = c as f64 * self.exposure;
+        let t = &table.thresholds;
+        let mut k = start as usize;
+        // False for NaN. A bucket's products span at most 2^-7 of their smallest, and
+        // the code grows by at most 255 * 1.055 / 2.4 = 112 per unit of ln x (at x = 1),
+        // so by under 0.9 within a bucket: at most one step. Up to 255 for infinity,
+        // which no rendered pixel holds.
+        while k < 255 && x >= t[k + 1] {
+            k += 1;
+        }
+        k as u8
+    }
 }
 
 /// Linear value to an 8-bit sRGB code (IEC 61966-2-1 transfer), clamped; NaN maps to 0.
@@ -484,6 +547,55 @@ mod tests {
             let last = f64::from_bits(srgb8_bucket_lowest(b + 1).to_bits() - 1);
             let steps = srgb8_by_search(t, last) - table.start[b as usize];
             assert!(steps <= 1, "bucket {b}: {steps} steps");
+        }
+    }
+
+    /// The per-exposure table gives the bucketed lookup's code of the product for every
+    /// channel value: random bit patterns (every sign, binade, NaN payload, subnormals),
+    /// the values at and around every bucket's start, and those whose product lies at and
+    /// around every threshold; for exposures of many sizes. It refuses exposures the
+    /// product would not grow with.
+    #[test]
+    fn exposed_srgb_table_equals_the_lookup_of_the_product() {
+        let table = srgb8_table();
+        let t = &table.thresholds;
+        let mut r = crate::geom::rng::Rng::new(5, 0, 0);
+        for exposure in [1.0, 0.37, 2.5e-3, 17.0, 1e-30, 3.3e30, 0.99] {
+            let e = ExposedSrgb8::new(table, exposure).unwrap();
+            let mut cs: Vec<f32> = vec![
+                0.0,
+                -0.0,
+                f32::MIN_POSITIVE,
+                f32::MAX,
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                f32::NAN,
+                f32::from_bits(0x7f80_0001),
+                f32::from_bits(0xffc0_0000),
+            ];
+            for b in 0..=EXPOSED_INF_BUCKET {
+                let c = f32::from_bits(b << 16);
+                cs.extend([c, f32::from_bits((b << 16).saturating_sub(1))]);
+            }
+            for &tk in &t[1..] {
+                let c = (tk / exposure) as f32;
+                let bits = c.to_bits();
+                cs.extend([f32::from_bits(bits - 1), c, f32::from_bits(bits + 1)]);
+            }
+            for _ in 0..200_000 {
+                cs.push(f32::from_bits((r.next_f64() * 4294967296.0) as u32));
+                cs.push((r.next_f64() * 1.5 / exposure) as f32);
+            }
+            for c in cs {
+                assert_eq!(
+                    e.code(table, c),
+                    srgb8_from_table(table, c as f64 * exposure),
+                    "{c:e} at {exposure}"
+                );
+            }
+        }
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(ExposedSrgb8::new(table, bad).is_none());
         }
     }
 

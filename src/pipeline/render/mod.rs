@@ -27,7 +27,7 @@ use crate::pipeline::mesh::IrradianceMesh;
 use crate::pipeline::reconstruct::groups::MemberMap;
 use crate::scene::Scene;
 use crate::scene::accel::{SceneAccel, SurfaceHit};
-use eye_bins::{BinsHit, EyeBins};
+use eye_bins::{BinsHit, EyeBins, SolidTile, TILE};
 
 pub use camera::PinholeCamera;
 pub use image::Image;
@@ -106,6 +106,27 @@ impl SideIrradiance<'_> {
         match self {
             SideIrradiance::Constant(_) => DVec2::ZERO,
             SideIrradiance::Mesh { mesh, map, .. } => mesh.lattice_of(map.to_group(uv)),
+        }
+    }
+
+    /// Coordinates `l` as [`SideIrradiance::at`] reads them (clamped onto the mesh's
+    /// rectangle).
+    #[inline]
+    pub fn clamped(&self, l: DVec2) -> DVec2 {
+        match self {
+            SideIrradiance::Constant(_) => DVec2::ZERO,
+            SideIrradiance::Mesh { mesh, .. } => mesh.clamped_lattice(l),
+        }
+    }
+
+    /// Whether [`SideIrradiance::at`] of the clamped coordinates `l` is read from the part
+    /// of the field that `item` names (a hint's item after a lookup), where the value is
+    /// affine in `l`: always for a constant side, else where that mesh triangle holds `l`.
+    #[inline]
+    pub fn affine_at(&self, l: DVec2, item: u32) -> bool {
+        match self {
+            SideIrradiance::Constant(_) => true,
+            SideIrradiance::Mesh { mesh, .. } => mesh.holds_lattice(item, l),
         }
     }
 
@@ -308,29 +329,64 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             .zip(seen.par_chunks_mut(stripe.max(1)))
             .enumerate()
             .map(|(s, ((rows, bound_rows), seen_rows))| {
-                let mut scratch = StripeScratch::default();
-                let mut sum = 0.0f64;
-                // The pixel's column and row, stepped rather than divided out of the index.
-                let (mut x, mut y) = (0, s * stripe / w.max(1));
-                for (k, ((px, bound), packed)) in rows
-                    .iter_mut()
-                    .zip(bound_rows.iter_mut())
-                    .zip(seen_rows.iter_mut())
-                    .enumerate()
-                {
-                    let index = s * stripe + k;
-                    let mut rng = PixelRng::new(p.seed, index as u64, 0);
-                    let e = self.estimate(camera, bins, x, y, spp, &mut rng, &mut scratch);
-                    sum += e.mean.max_element();
-                    *px = pixel_value(e.mean);
-                    *bound = [e.lo, e.hi];
-                    *packed = e.seen.packed();
-                    x += 1;
-                    if x == w {
-                        (x, y) = (0, y + 1);
+                let r0 = s * stripe / w.max(1);
+                let mut out = FirstPassStripe {
+                    rows,
+                    bounds: bound_rows,
+                    seen: seen_rows,
+                    r0,
+                    first_index: s * stripe,
+                    w,
+                    scratch: StripeScratch::default(),
+                    sum: 0.0,
+                };
+                let r1 = r0 + out.rows.len() / w.max(1);
+                // Block by block: the stripe's rows within one row of bins tiles, one tile
+                // wide, so that a tile that sees one triangle ([`EyeBins::solid_tile`]) is
+                // shaded without asking the bins pixel by pixel; and a tile that does not,
+                // by its quarters, which may.
+                let mut y0 = r0;
+                while y0 < r1 {
+                    let y1 = ((y0 / TILE + 1) * TILE).min(r1);
+                    for x0 in (0..w).step_by(TILE) {
+                        let x1 = (x0 + TILE).min(w);
+                        let Some(b) = bins.filter(|_| spp == 1) else {
+                            self.first_pass_block(camera, bins, &mut out, [x0, x1, y0, y1], None);
+                            continue;
+                        };
+                        if let Some(t) = b.solid_block(x0, y0, x1, y1) {
+                            let flat = self.flat_first_hit(camera, t, &mut out.scratch);
+                            self.first_pass_block(camera, bins, &mut out, [x0, x1, y0, y1], flat);
+                            continue;
+                        }
+                        let (xm, ym) = (
+                            (x0 + TILE / 2).min(x1),
+                            (y0 / TILE * TILE + TILE / 2).clamp(y0, y1),
+                        );
+                        for [bx0, bx1, by0, by1] in [
+                            [x0, xm, y0, ym],
+                            [xm, x1, y0, ym],
+                            [x0, xm, ym, y1],
+                            [xm, x1, ym, y1],
+                        ] {
+                            if bx0 >= bx1 || by0 >= by1 {
+                                continue;
+                            }
+                            let flat = b
+                                .solid_block(bx0, by0, bx1, by1)
+                                .and_then(|t| self.flat_first_hit(camera, t, &mut out.scratch));
+                            self.first_pass_block(
+                                camera,
+                                bins,
+                                &mut out,
+                                [bx0, bx1, by0, by1],
+                                flat,
+                            );
+                        }
                     }
+                    y0 = y1;
                 }
-                sum
+                out.sum
             })
             .collect();
         let mean = sums.iter().sum::<f64>() / n.max(1) as f64;
@@ -355,7 +411,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                             &mut rng,
                             &mut scratch,
                         ) {
-                            let e = self.estimate(
+                            let resampled = self.resampled_mean(
                                 camera,
                                 bins,
                                 x,
@@ -364,7 +420,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                                 &mut rng,
                                 &mut scratch,
                             );
-                            *px = pixel_value(e.mean);
+                            *px = pixel_value(resampled);
                         }
                     }
                     x += 1;
@@ -392,14 +448,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         rng: &mut PixelRng,
         scratch: &mut StripeScratch<'a>,
     ) -> PixelEstimate {
-        // Lobe samples per camera sample of a traced glossy side: glossy_trace_samples at
-        // `spp` camera samples, fewer (at least one) at more, so that a resampled pixel keeps
-        // about the same number of lobe rays per camera sample as the whole pixel had: a
-        // pixel resampled at 256 samples with 8 lobe rays each made the LBL office's
-        // second pass four times as costly as the first.
-        let p = &self.params;
-        let lobe = (p.glossy_trace_samples as usize * p.spp.max(1) as usize / count.max(1))
-            .clamp(1, p.glossy_trace_samples.max(1) as usize) as u32;
+        let lobe = self.lobe_samples(count);
         let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
         if count <= 1 {
             // One sample: the pixel's centre (the midpoint rule). Within a surface the
@@ -446,6 +495,90 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             hi: hi as f32,
             seen,
         }
+    }
+
+    /// Lobe samples per camera sample of a traced glossy side for a pixel of `count`
+    /// camera samples: glossy_trace_samples at `spp` camera samples, fewer (at least one)
+    /// at more, so that a resampled pixel keeps about the same number of lobe rays per
+    /// camera sample as the whole pixel had: a pixel resampled at 256 samples with 8 lobe
+    /// rays each made the LBL office's second pass four times as costly as the first.
+    fn lobe_samples(&self, count: usize) -> u32 {
+        let p = &self.params;
+        (p.glossy_trace_samples as usize * p.spp.max(1) as usize / count.max(1))
+            .clamp(1, p.glossy_trace_samples.max(1) as usize) as u32
+    }
+
+    /// The mean radiance of pixel (x, y) from `count` multi-jittered samples, as
+    /// [`RenderContext::estimate`] gives it, for the second pass (which needs only the
+    /// mean). Samples on one flat triangle whose irradiance is read from one triangle of
+    /// its side's mesh are shaded once, at the mean of their coordinates, times their
+    /// number: the radiance is affine in the coordinates there, so that is their sum up to
+    /// rounding. A resampled pixel is an edge across a few triangles, so its 16 to 256
+    /// full lookups become a few, and the rest are a containment test each.
+    #[allow(clippy::too_many_arguments)]
+    fn resampled_mean(
+        &self,
+        camera: &PinholeCamera,
+        bins: Option<&EyeBins>,
+        x: usize,
+        y: usize,
+        count: usize,
+        rng: &mut PixelRng,
+        scratch: &mut StripeScratch<'a>,
+    ) -> DVec3 {
+        let lobe = self.lobe_samples(count);
+        let mut sum = DVec3::ZERO;
+        let mut groups: [Option<SampleGroup<'a>>; RESAMPLED_GROUPS] = [None; RESAMPLED_GROUPS];
+        let mut offsets = std::mem::take(&mut scratch.offsets);
+        multi_jitter_into(count, rng.get(), &mut offsets);
+        for &offset in offsets.iter() {
+            let pos = DVec2::new(x as f64, y as f64) + offset;
+            let (slot, bary) =
+                match self.camera_sample_or_flat(camera, bins, pos, lobe, rng, scratch) {
+                    CameraSample::Flat { slot, bary } => (slot, bary),
+                    CameraSample::Shaded(l, _) => {
+                        sum += l;
+                        continue;
+                    }
+                };
+            let FirstHit::Flat(f) = &scratch.first_hits[slot] else {
+                continue;
+            };
+            let l = f.lattice(bary);
+            let grouped = groups.iter_mut().flatten().any(|g| {
+                if g.flat.triangle != f.triangle {
+                    return false;
+                }
+                let (c, affine) = g.flat.clamped_affine(l, g.item);
+                if affine {
+                    g.at += c;
+                    g.samples += 1;
+                }
+                affine
+            });
+            if grouped {
+                continue;
+            }
+            // A sample outside every group's mesh triangle: shaded now, and its triangle
+            // starts a group (while there is room) for the samples after it.
+            sum += f.radiance_at(l, &mut scratch.hint);
+            let item = scratch.hint.item;
+            if let Some(g) = groups.iter_mut().find(|g| g.is_none()) {
+                *g = Some(SampleGroup {
+                    flat: *f,
+                    item,
+                    at: DVec2::ZERO,
+                    samples: 0,
+                });
+            }
+        }
+        scratch.offsets = offsets;
+        for g in groups.iter().flatten().filter(|g| g.samples > 0) {
+            // Guard: samples >= 1 here.
+            let n = g.samples as f64;
+            sum += g.flat.radiance_at(g.at / n, &mut scratch.hint) * n;
+        }
+        sum / count.max(1) as f64
     }
 
     /// Whether an edge (`contrast` between the largest and smallest sample) may cross pixel
@@ -527,8 +660,35 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         rng: &mut PixelRng,
         scratch: &mut StripeScratch<'a>,
     ) -> (DVec3, Seen) {
+        match self.camera_sample_or_flat(camera, bins, pos, lobe, rng, scratch) {
+            CameraSample::Flat { slot, bary } => match &scratch.first_hits[slot] {
+                FirstHit::Flat(f) => (
+                    f.radiance(bary, &mut scratch.hint),
+                    Seen::Surface(f.surface),
+                ),
+                // A flat sample names a flat slot.
+                _ => (DVec3::ZERO, Seen::Mixed),
+            },
+            CameraSample::Shaded(l, seen) => (l, seen),
+        }
+    }
+
+    /// [`RenderContext::camera_sample`], but a sample on a flat triangle is left to the
+    /// caller: the slot of the stripe's cache that holds it, and the weights.
+    #[inline(always)]
+    fn camera_sample_or_flat(
+        &self,
+        camera: &PinholeCamera,
+        bins: Option<&EyeBins>,
+        pos: DVec2,
+        lobe: u32,
+        rng: &mut PixelRng,
+        scratch: &mut StripeScratch<'a>,
+    ) -> CameraSample {
         let from_bins = match bins.map(|b| (b, b.query_weights(pos))) {
-            Some((_, BinsHit::Miss)) => return (DVec3::ZERO, Seen::Surface(u32::MAX)),
+            Some((_, BinsHit::Miss)) => {
+                return CameraSample::Shaded(DVec3::ZERO, Seen::Surface(u32::MAX));
+            }
             Some((
                 b,
                 BinsHit::Hit {
@@ -537,20 +697,9 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                     inv_depth,
                 },
             )) => {
-                let slot = triangle as usize % FIRST_HIT_SLOTS;
-                let known = match &scratch.first_hits[slot] {
-                    FirstHit::General(t) => *t == triangle,
-                    FirstHit::Flat(f) => f.triangle == triangle,
-                    FirstHit::Empty => false,
-                };
-                if !known {
-                    scratch.first_hits[slot] = self.first_hit(camera.eye(), triangle);
-                }
-                if let FirstHit::Flat(f) = &scratch.first_hits[slot] {
-                    return (
-                        f.radiance(bary, &mut scratch.hint),
-                        Seen::Surface(f.surface),
-                    );
+                let slot = self.cached_first_hit(camera, triangle, scratch);
+                if let FirstHit::Flat(_) = &scratch.first_hits[slot] {
+                    return CameraSample::Flat { slot, bary };
                 }
                 let (o, d) = camera.ray(pos);
                 let h = self
@@ -582,13 +731,93 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                 } else {
                     Seen::Surface(h.surface)
                 };
-                (
+                CameraSample::Shaded(
                     self.shade(&h, d, 0, lobe, rng.get(), &mut scratch.hint),
                     seen,
                 )
             }
-            None => (DVec3::ZERO, Seen::Surface(u32::MAX)),
+            None => CameraSample::Shaded(DVec3::ZERO, Seen::Surface(u32::MAX)),
         }
+    }
+
+    /// The first pass over pixels `x0..x1` x `y0..y1` of a stripe: by the flat fast path
+    /// at the pixel centres where `flat` gives the block's one triangle (one sample per
+    /// pixel), else by [`RenderContext::estimate`].
+    #[inline]
+    fn first_pass_block(
+        &self,
+        camera: &PinholeCamera,
+        bins: Option<&EyeBins>,
+        out: &mut FirstPassStripe<'_, 'a>,
+        [x0, x1, y0, y1]: [usize; 4],
+        flat: Option<(SolidTile<'_>, FlatTriangle<'a>)>,
+    ) {
+        let spp = self.params.spp.max(1) as usize;
+        for y in y0..y1 {
+            for x in x0..x1 {
+                let k = (y - out.r0) * out.w + x;
+                let fast = flat.as_ref().and_then(|(tile, f)| {
+                    let b = tile.weights(DVec2::new(x as f64 + 0.5, y as f64 + 0.5))?;
+                    let l = f.radiance(b, &mut out.scratch.hint);
+                    let v = l.max_element();
+                    // As the one-sample estimate keeps them (a NaN leaves both unset).
+                    Some(PixelEstimate {
+                        mean: l,
+                        lo: if v < f64::INFINITY { v } else { f64::INFINITY } as f32,
+                        hi: if v > 0.0 { v } else { 0.0 } as f32,
+                        seen: Seen::Surface(f.surface),
+                    })
+                });
+                let e = fast.unwrap_or_else(|| {
+                    let index = (out.first_index + k) as u64;
+                    let mut rng = PixelRng::new(self.params.seed, index, 0);
+                    self.estimate(camera, bins, x, y, spp, &mut rng, &mut out.scratch)
+                });
+                out.sum += e.mean.max_element();
+                out.rows[k] = pixel_value(e.mean);
+                out.bounds[k] = [e.lo, e.hi];
+                out.seen[k] = e.seen.packed();
+            }
+        }
+    }
+
+    /// The flat shading of a solid tile's triangle ([`EyeBins::solid_tile`]), from the
+    /// stripe's cache of first hits; `None` where the triangle takes the general path.
+    #[inline]
+    fn flat_first_hit<'b>(
+        &self,
+        camera: &PinholeCamera,
+        tile: SolidTile<'b>,
+        scratch: &mut StripeScratch<'a>,
+    ) -> Option<(SolidTile<'b>, FlatTriangle<'a>)> {
+        let slot = self.cached_first_hit(camera, tile.triangle(), scratch);
+        match scratch.first_hits[slot] {
+            FirstHit::Flat(f) => Some((tile, f)),
+            _ => None,
+        }
+    }
+
+    /// The slot of the stripe's cache that says how camera samples on `triangle` are
+    /// shaded ([`RenderContext::first_hit`]), filled if it held another triangle.
+    /// A slot index rather than a reference, so that the caller can borrow the slot and
+    /// the lookup hint together; always inlined (a call per camera sample otherwise).
+    #[inline(always)]
+    fn cached_first_hit(
+        &self,
+        camera: &PinholeCamera,
+        triangle: u32,
+        scratch: &mut StripeScratch<'a>,
+    ) -> usize {
+        let slot = triangle as usize % FIRST_HIT_SLOTS;
+        let known = match &scratch.first_hits[slot] {
+            FirstHit::General(t) => *t == triangle,
+            FirstHit::Flat(f) => f.triangle == triangle,
+            FirstHit::Empty => false,
+        };
+        if !known {
+            scratch.first_hits[slot] = self.first_hit(camera.eye(), triangle);
+        }
+        slot
     }
 
     /// How camera samples on `triangle` (binned, so traceable) from `eye` are shaded: by
@@ -759,6 +988,46 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     }
 }
 
+/// What the first pass writes for one stripe, and what its pixels share.
+struct FirstPassStripe<'o, 'f> {
+    /// The stripe's pixels, smallest and largest samples and what they saw (row-major,
+    /// `w` wide, from row `r0`; its first pixel is `first_index` of the image).
+    rows: &'o mut [[f32; 3]],
+    bounds: &'o mut [[f32; 2]],
+    seen: &'o mut [u32],
+    r0: usize,
+    first_index: usize,
+    w: usize,
+    scratch: StripeScratch<'f>,
+    /// Sum of the pixels' largest channels.
+    sum: f64,
+}
+
+/// A camera sample as [`RenderContext::camera_sample_or_flat`] leaves it.
+enum CameraSample {
+    /// On the flat triangle in slot `slot` of the stripe's cache, at weights `bary`; not
+    /// shaded yet.
+    Flat { slot: usize, bary: [f64; 2] },
+    /// Shaded: its radiance and what it saw first.
+    Shaded(DVec3, Seen),
+}
+
+/// Samples of a resampled pixel on one flat triangle whose radiance is affine in the
+/// coordinates there ([`RenderContext::resampled_mean`]).
+#[derive(Clone, Copy)]
+struct SampleGroup<'f> {
+    flat: FlatTriangle<'f>,
+    /// The part of the side's field (mesh triangle) the group's samples read.
+    item: u32,
+    /// Sum of the samples' clamped coordinates, and their number.
+    at: DVec2,
+    samples: u32,
+}
+
+/// Groups a resampled pixel keeps ([`SampleGroup`]); samples in none are shaded one by
+/// one.
+const RESAMPLED_GROUPS: usize = 4;
+
 /// What one stripe's pixels share: the sample positions' buffer (not a new Vec per
 /// pixel), the irradiance lookups' hint (neighbouring pixels mostly fall in one mesh
 /// triangle), and the triangles camera rays met last ([`FirstHit`]; neighbouring pixels
@@ -826,12 +1095,37 @@ impl FlatTriangle<'_> {
     /// The radiance toward the eye at barycentric weights `bary` (of corners 1 and 2).
     #[inline]
     fn radiance(&self, bary: [f64; 2], hint: &mut LookupHint) -> DVec3 {
-        let mut l = self.emission;
+        self.radiance_at(self.lattice(bary), hint)
+    }
+
+    /// The side's coordinates at weights `bary` (zero without a diffuse part).
+    #[inline(always)]
+    fn lattice(&self, bary: [f64; 2]) -> DVec2 {
+        self.l0 + self.l1 * bary[0] + self.l2 * bary[1]
+    }
+
+    /// The radiance toward the eye where the side's coordinates are `l`.
+    #[inline]
+    fn radiance_at(&self, l: DVec2, hint: &mut LookupHint) -> DVec3 {
+        let mut r = self.emission;
         if let Some((rd_pi, side)) = &self.diffuse {
-            let at = self.l0 + self.l1 * bary[0] + self.l2 * bary[1];
-            l += *rd_pi * side.at(at, hint);
+            r += *rd_pi * side.at(l, hint);
         }
-        l
+        r
+    }
+
+    /// Coordinates `l` clamped as the lookup clamps them, and whether the radiance there
+    /// is the affine function of the part `item` names ([`SideIrradiance::affine_at`];
+    /// always without a diffuse part, where it is the constant emission).
+    #[inline(always)]
+    fn clamped_affine(&self, l: DVec2, item: u32) -> (DVec2, bool) {
+        match &self.diffuse {
+            Some((_, side)) => {
+                let c = side.clamped(l);
+                (c, side.affine_at(c, item))
+            }
+            None => (DVec2::ZERO, true),
+        }
     }
 }
 
