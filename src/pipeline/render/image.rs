@@ -160,28 +160,40 @@ impl Image {
     /// The exposure that maps the 99th percentile of pixel luminance to 1 (automatic
     /// exposure); 1 for a black image. The percentile is exact (the k-th smallest of the
     /// positive finite luminances), found by a radix select: a histogram of the values'
-    /// top bits (for positive f64 the bit pattern grows with the value, so the buckets are
-    /// in order), then a selection among the few values of the bucket that holds the k-th
-    /// (a selection among all of them was a third of this function's time).
+    /// top bits (for a positive float the bit pattern grows with the value, so the buckets
+    /// are in order), then a selection among the few values of the bucket that holds the
+    /// k-th (a selection among all of them was a third of this function's time).
     pub fn auto_exposure(&self) -> f64 {
         let y = crate::scene::colour::nominal_crt_rgb_to_xyz().row(1);
-        // 16 buckets per binade (the exponent and 4 mantissa bits); a positive finite f64's
-        // top 16 bits are below 0x7ff0.
-        let bucket = |l: f64| (l.to_bits() >> AUTO_EXPOSURE_SHIFT) as usize;
-        let mut hist = vec![0u32; 0x7ff0];
-        // Only positive finite luminances count.
-        let mut lum = Vec::with_capacity(self.pixels.len());
+        let luminance =
+            |p: &[f32; 3]| y.dot(glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+        // Buckets by the luminance rounded to f32, its bits above the lowest 19 (exponent
+        // and 4 mantissa bits; rounding is monotone, so the buckets are ordered as the
+        // values): 4096 counts, 16 kB, which stay in the first-level cache. Each pixel's
+        // bucket is kept (4 bytes; the luminances themselves were 8 and were read back in
+        // full), and only the pixels of the one bucket that holds the percentile have
+        // their luminance computed again.
+        let mut hist = [0u32; AUTO_EXPOSURE_BUCKETS];
+        let mut buckets = Vec::with_capacity(self.pixels.len());
+        let mut counted = 0usize;
+        // Only positive finite luminances count (a finite f64 beyond f32's range rounds
+        // to infinity, the top bucket); the others get a bucket no count has.
         for p in &self.pixels {
-            let l = y.dot(glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
-            if l.is_finite() && l > 0.0 {
-                hist[bucket(l)] += 1;
-                lum.push(l);
-            }
+            let l = luminance(p);
+            let b = if l.is_finite() && l > 0.0 {
+                let b = ((l as f32).to_bits() >> AUTO_EXPOSURE_SHIFT) as usize;
+                hist[b] += 1;
+                counted += 1;
+                b as u32
+            } else {
+                u32::MAX
+            };
+            buckets.push(b);
         }
-        if lum.is_empty() {
+        if counted == 0 {
             return 1.0;
         }
-        let k = ((lum.len() - 1) as f64 * 0.99) as usize;
+        let k = ((counted - 1) as f64 * 0.99) as usize;
         // The bucket that holds the k-th smallest, and how many lie below it. Ends within
         // the histogram: its counts sum to more than k.
         let (mut below, mut b) = (0usize, 0usize);
@@ -189,7 +201,12 @@ impl Image {
             below += hist[b] as usize;
             b += 1;
         }
-        let mut inside: Vec<f64> = lum.into_iter().filter(|&l| bucket(l) == b).collect();
+        let mut inside: Vec<f64> = Vec::with_capacity(hist[b] as usize);
+        for (p, &pb) in self.pixels.iter().zip(&buckets) {
+            if pb as usize == b {
+                inside.push(luminance(p));
+            }
+        }
         let p99 = *inside.select_nth_unstable_by(k - below, f64::total_cmp).1;
         // Guard: p99 > 0 by the filter above.
         1.0 / p99
@@ -212,7 +229,7 @@ impl Image {
                 for (o, p) in out.chunks_exact_mut(3).zip(px) {
                     for (oc, c) in o.iter_mut().zip(p) {
                         *oc = match &exposed {
-                            Some(e) => e.code(table, *c),
+                            Some(e) => e.code(*c),
                             None => srgb8_from_table(table, *c as f64 * exposure),
                         };
                     }
@@ -226,13 +243,18 @@ impl Image {
     }
 }
 
-/// Bits of an f64 below [`Image::auto_exposure`]'s histogram buckets.
-const AUTO_EXPOSURE_SHIFT: u32 = 48;
+/// Bits of an f32 below [`Image::auto_exposure`]'s histogram buckets.
+const AUTO_EXPOSURE_SHIFT: u32 = 19;
 
-/// The PNG row filter. Measured on a 512x512 Cornell render (`CompressionType::Fast`):
-/// `Adaptive` (all five per row) 2.0 ms and 206 kB, `Paeth` 1.7 ms and 212 kB, no filter
-/// 1.2 ms and 787 kB; the encoder is not where a request's time goes.
-const PNG_FILTER: image::codecs::png::FilterType = image::codecs::png::FilterType::Adaptive;
+/// [`Image::auto_exposure`]'s buckets: every non-negative f32 bit pattern up to infinity
+/// (`0x7f80_0000 >> 19` = 4080) has one.
+const AUTO_EXPOSURE_BUCKETS: usize = 4096;
+
+/// The PNG row filter. Measured on a 512x512 Cornell render (`CompressionType::Fast`,
+/// medians of 21, two runs): `Adaptive` (all five per row) 1.80-2.06 ms and 169.9 kB,
+/// `Paeth` 1.61-1.81 ms and 171.9 kB, `Up` 1.32-1.58 ms and 208.1 kB, no filter 0.9 ms
+/// and 787 kB. Paeth: a tenth of the encoder's time for 1% more bytes.
+const PNG_FILTER: image::codecs::png::FilterType = image::codecs::png::FilterType::Paeth;
 
 /// The linear-to-sRGB table of [`Image::to_png`]: the 256 code thresholds, and where to
 /// start looking among them for a value in each of [`SRGB8_BUCKETS`] buckets.
@@ -325,15 +347,18 @@ fn srgb8_from_table(table: &Srgb8Table, x: f64) -> u8 {
 }
 
 /// [`srgb8_from_table`] of `c * exposure` for every f32 `c`, for one positive finite
-/// exposure: the code of the smallest value of `c`'s bucket (its top 16 bits: sign,
-/// exponent and 7 mantissa bits), then steps up while the product reaches the next
-/// threshold. The product is monotone in `c`, so the start is never above the answer and
-/// the steps end on it: the same code for every input (tested). A channel then costs a
-/// load and a comparison or two; the bucketed lookup of the product was 29 instructions a
-/// channel, more than the PNG encoder's deflate. Building it costs one lookup per bucket
-/// (32,641), an eighth of a 512x512 image's channels.
+/// exposure, without the product: the thresholds are carried over to `c` itself
+/// (`above[k]`, the smallest non-negative f32 whose product reaches the code's threshold
+/// `t[k]`; the product is monotone in `c`, so `c >= above[k]` exactly when
+/// `c * exposure >= t[k]`). A channel takes the code of its bucket's smallest value (the
+/// top 16 bits of `c`: sign, exponent and 7 mantissa bits), then steps up while it
+/// reaches the next threshold: the same code for every input (tested). The bucketed
+/// lookup of the product was 29 instructions a channel, more than the PNG encoder's
+/// deflate. Building it costs 255 binary searches of 31 steps and one pass over the
+/// buckets (32,641), an eighth of a 512x512 image's channels.
 struct ExposedSrgb8 {
-    exposure: f64,
+    /// `above[k]` for k in 1..=255 (`above[0]` = 0, never read).
+    above: [f32; 256],
     /// Per bucket of a non-negative `c` (bucket [`EXPOSED_INF_BUCKET`] holds infinity and
     /// NaNs: start 0, so that NaN stays 0 and infinity steps up to 255).
     start: Vec<u8>,
@@ -349,34 +374,53 @@ impl ExposedSrgb8 {
         if !(exposure > 0.0 && exposure.is_finite()) {
             return None;
         }
+        let t = &table.thresholds;
+        let mut above = [0.0f32; 256];
+        for (k, a) in above.iter_mut().enumerate().skip(1) {
+            // The smallest bit pattern in [0, +inf] whose value times the exposure reaches
+            // t[k]: +inf always does (t[k] is finite), so the search ends inside.
+            let (mut lo, mut hi) = (0u32, f32::INFINITY.to_bits());
+            while lo < hi {
+                let mid = lo + (hi - lo) / 2;
+                if f32::from_bits(mid) as f64 * exposure >= t[k] {
+                    hi = mid;
+                } else {
+                    lo = mid + 1;
+                }
+            }
+            *a = f32::from_bits(lo);
+        }
+        // Buckets in order, each starting from the code of its smallest value.
+        let mut k = 0usize;
         let start = (0..=EXPOSED_INF_BUCKET)
             .map(|b| {
                 if b == EXPOSED_INF_BUCKET {
-                    0
-                } else {
-                    srgb8_from_table(table, f32::from_bits(b << 16) as f64 * exposure)
+                    return 0;
                 }
+                let lowest = f32::from_bits(b << 16);
+                while k < 255 && lowest >= above[k + 1] {
+                    k += 1;
+                }
+                k as u8
             })
             .collect();
-        Some(ExposedSrgb8 { exposure, start })
+        Some(ExposedSrgb8 { above, start })
     }
 
     /// The code of `c * exposure`.
     #[inline]
-    fn code(&self, table: &Srgb8Table, c: f32) -> u8 {
+    fn code(&self, c: f32) -> u8 {
         let b = c.to_bits() >> 16;
         let Some(&start) = self.start.get(b as usize) else {
             // Negative or NaN.
             return 0;
         };
-        let x = c as f64 * self.exposure;
-        let t = &table.thresholds;
         let mut k = start as usize;
         // False for NaN. A bucket's products span at most 2^-7 of their smallest, and
         // the code grows by at most 255 * 1.055 / 2.4 = 112 per unit of ln x (at x = 1),
         // so by under 0.9 within a bucket: at most one step. Up to 255 for infinity,
         // which no rendered pixel holds.
-        while k < 255 && x >= t[k + 1] {
+        while k < 255 && c >= self.above[k + 1] {
             k += 1;
         }
         k as u8
@@ -422,8 +466,8 @@ mod tests {
     #[test]
     fn auto_exposure_is_the_exact_99th_percentile() {
         // Against a full sort of the positive finite luminances, on images with values
-        // over many binades, ties, and pixels that do not count (zero, negative, NaN,
-        // infinite); one pixel; a black image.
+        // over many binades (subnormal to beyond f32's range), ties, and pixels that do
+        // not count (zero, negative, NaN, infinite); one pixel; a black image.
         let mut r = crate::geom::rng::Rng::new(4, 0, 0);
         for (w, h) in [(64u32, 48u32), (1, 1), (7, 3), (200, 100)] {
             let mut img = Image::new(w, h);
@@ -439,6 +483,13 @@ mod tests {
                     [-1.0, -2.0, 0.0]
                 } else if u < 0.2 {
                     [0.25, 0.5, 0.125]
+                } else if u < 0.23 {
+                    // Luminances at and beyond f32's range (the top bucket), where the 99th
+                    // percentile then lies.
+                    [f32::MAX, f32::MAX * (r.next_f64() as f32), f32::MAX]
+                } else if u < 0.25 {
+                    // Subnormal.
+                    [1e-42, 3e-43 * (r.next_f64() as f32), 0.0]
                 } else {
                     let v = (r.next_f64() * 20.0 - 12.0).exp2() as f32;
                     [v, v * 0.5, v * 2.0]
@@ -588,7 +639,7 @@ mod tests {
             }
             for c in cs {
                 assert_eq!(
-                    e.code(table, c),
+                    e.code(c),
                     srgb8_from_table(table, c as f64 * exposure),
                     "{c:e} at {exposure}"
                 );

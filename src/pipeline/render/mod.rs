@@ -396,10 +396,21 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             .enumerate()
             .for_each(|(s, rows)| {
                 let mut scratch = StripeScratch::default();
-                let (mut x, mut y) = (0, s * stripe / w.max(1));
-                for (k, px) in rows.iter_mut().enumerate() {
-                    let index = s * stripe + k;
-                    if let Some(edge) = resampling(&bounds, &seen, w, h, x, y, p, mean) {
+                let mut mixed = Vec::new();
+                let y0 = s * stripe / w.max(1);
+                for (r, row) in rows.chunks_mut(w.max(1)).enumerate() {
+                    let y = y0 + r;
+                    // Which pixels of the row saw more than one surface around them (or a
+                    // mirror or glass): only those may need resampling ([`resampling`]).
+                    mixed_around_row(&seen, w, h, y, &mut mixed);
+                    for (x, px) in row.iter_mut().enumerate() {
+                        if mixed[x] == 0 || p.adaptive_factor <= 1 {
+                            continue;
+                        }
+                        let Some(edge) = resampling_near_edge(&bounds, w, h, x, y, p, mean) else {
+                            continue;
+                        };
+                        let index = y * w + x;
                         let mut rng = PixelRng::new(p.seed, index as u64, 1);
                         if self.edge_inside(
                             camera,
@@ -422,10 +433,6 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                             );
                             *px = pixel_value(resampled);
                         }
-                    }
-                    x += 1;
-                    if x == w {
-                        (x, y) = (0, y + 1);
                     }
                 }
             });
@@ -752,33 +759,40 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         [x0, x1, y0, y1]: [usize; 4],
         flat: Option<(SolidTile<'_>, FlatTriangle<'a>)>,
     ) {
-        let spp = self.params.spp.max(1) as usize;
         for y in y0..y1 {
             for x in x0..x1 {
-                let k = (y - out.r0) * out.w + x;
-                let fast = flat.as_ref().and_then(|(tile, f)| {
-                    let b = tile.weights(DVec2::new(x as f64 + 0.5, y as f64 + 0.5))?;
-                    let l = f.radiance(b, &mut out.scratch.hint);
-                    let v = l.max_element();
-                    // As the one-sample estimate keeps them (a NaN leaves both unset).
-                    Some(PixelEstimate {
-                        mean: l,
-                        lo: if v < f64::INFINITY { v } else { f64::INFINITY } as f32,
-                        hi: if v > 0.0 { v } else { 0.0 } as f32,
-                        seen: Seen::Surface(f.surface),
-                    })
-                });
-                let e = fast.unwrap_or_else(|| {
-                    let index = (out.first_index + k) as u64;
-                    let mut rng = PixelRng::new(self.params.seed, index, 0);
-                    self.estimate(camera, bins, x, y, spp, &mut rng, &mut out.scratch)
-                });
-                out.sum += e.mean.max_element();
-                out.rows[k] = pixel_value(e.mean);
-                out.bounds[k] = [e.lo, e.hi];
-                out.seen[k] = e.seen.packed();
+                self.first_pass_pixel(camera, bins, out, x, y, flat.as_ref());
             }
         }
+    }
+
+    /// The first pass at pixel (x, y): the flat fast path at its centre where `flat` gives
+    /// the block's one triangle, else [`RenderContext::estimate`].
+    #[inline(always)]
+    fn first_pass_pixel(
+        &self,
+        camera: &PinholeCamera,
+        bins: Option<&EyeBins>,
+        out: &mut FirstPassStripe<'_, 'a>,
+        x: usize,
+        y: usize,
+        flat: Option<&(SolidTile<'_>, FlatTriangle<'a>)>,
+    ) {
+        let k = (y - out.r0) * out.w + x;
+        let fast = flat.and_then(|(tile, f)| {
+            let b = tile.weights(DVec2::new(x as f64 + 0.5, y as f64 + 0.5))?;
+            Some(PixelEstimate::flat(
+                f.radiance(b, &mut out.scratch.hint),
+                f.surface,
+            ))
+        });
+        let e = fast.unwrap_or_else(|| {
+            let index = (out.first_index + k) as u64;
+            let mut rng = PixelRng::new(self.params.seed, index, 0);
+            let spp = self.params.spp.max(1) as usize;
+            self.estimate(camera, bins, x, y, spp, &mut rng, &mut out.scratch)
+        });
+        out.write(k, e);
     }
 
     /// The flat shading of a solid tile's triangle ([`EyeBins::solid_tile`]), from the
@@ -1028,6 +1042,17 @@ struct SampleGroup<'f> {
 /// one.
 const RESAMPLED_GROUPS: usize = 4;
 
+impl FirstPassStripe<'_, '_> {
+    /// Writes pixel `k` of the stripe from its estimate.
+    #[inline(always)]
+    fn write(&mut self, k: usize, e: PixelEstimate) {
+        self.sum += e.mean.max_element();
+        self.rows[k] = pixel_value(e.mean);
+        self.bounds[k] = [e.lo, e.hi];
+        self.seen[k] = e.seen.packed();
+    }
+}
+
 /// What one stripe's pixels share: the sample positions' buffer (not a new Vec per
 /// pixel), the irradiance lookups' hint (neighbouring pixels mostly fall in one mesh
 /// triangle), and the triangles camera rays met last ([`FirstHit`]; neighbouring pixels
@@ -1169,6 +1194,21 @@ struct PixelEstimate {
     seen: Seen,
 }
 
+impl PixelEstimate {
+    /// The estimate of one sample of radiance `l` on `surface` (a flat triangle's): as
+    /// [`RenderContext::estimate`] keeps one sample (a NaN leaves both bounds unset).
+    #[inline(always)]
+    fn flat(l: DVec3, surface: u32) -> PixelEstimate {
+        let v = l.max_element();
+        PixelEstimate {
+            mean: l,
+            lo: if v < f64::INFINITY { v } else { f64::INFINITY } as f32,
+            hi: if v > 0.0 { v } else { 0.0 } as f32,
+            seen: Seen::Surface(surface),
+        }
+    }
+}
+
 /// What a pixel's samples saw first, for the edge test: an edge can only cross a pixel
 /// where the first surface changes, or where a mirror or glass shows other surfaces.
 /// Noise within one surface (a glossy lobe traced at a few samples) is no edge, and more
@@ -1241,7 +1281,11 @@ struct NearEdge {
 ///
 /// Comparisons are written so that a NaN sample never triggers anything (they are false
 /// for NaN); a zero smallest sample is handled by the multiplications (no division).
+///
+/// The second pass evaluates this row by row: [`mixed_around_row`] for the first test,
+/// then [`resampling_near_edge`]; this form is the reference the tests hold them to.
 #[allow(clippy::too_many_arguments)]
+#[cfg_attr(not(test), allow(dead_code))]
 #[inline]
 fn resampling(
     bounds: &[[f32; 2]],
@@ -1336,6 +1380,46 @@ fn one_surface_around(seen: &[u32], w: usize, h: usize, x: usize, y: usize) -> b
     let (x0, x1) = (x.saturating_sub(1), (x + 2).min(w));
     (y.saturating_sub(1)..(y + 2).min(h))
         .all(|yy| seen[yy * w + x0..yy * w + x1].iter().all(|&t| t == s))
+}
+
+/// Per pixel of row `y` (`w` x `h` image, `seen` as for [`one_surface_around`]): 1 where
+/// the pixel and its neighbours did not all see one surface, 0 where they did (the
+/// negation of [`one_surface_around`]), into `mixed`. The interior of the row is one pass
+/// of XORs over three rows with no branch per pixel; the second pass's test of every
+/// pixel, one at a time, was about 30 instructions a pixel.
+fn mixed_around_row(seen: &[u32], w: usize, h: usize, y: usize, mixed: &mut Vec<u8>) {
+    mixed.clear();
+    mixed.resize(w, 0);
+    if w < 3 || y == 0 || y + 1 >= h {
+        for (x, m) in mixed.iter_mut().enumerate() {
+            *m = u8::from(!one_surface_around(seen, w, h, x, y));
+        }
+        return;
+    }
+    let (up, row, down) = (
+        &seen[(y - 1) * w..y * w],
+        &seen[y * w..(y + 1) * w],
+        &seen[(y + 1) * w..(y + 2) * w],
+    );
+    for ((((m, u), r), d), &s) in mixed[1..w - 1]
+        .iter_mut()
+        .zip(up.windows(3))
+        .zip(row.windows(3))
+        .zip(down.windows(3))
+        .zip(&row[1..w - 1])
+    {
+        let d = (u[0] ^ s)
+            | (u[1] ^ s)
+            | (u[2] ^ s)
+            | (r[0] ^ s)
+            | (r[2] ^ s)
+            | (d[0] ^ s)
+            | (d[1] ^ s)
+            | (d[2] ^ s);
+        *m = u8::from(d != 0 || s == Seen::PACKED_MIXED);
+    }
+    mixed[0] = u8::from(!one_surface_around(seen, w, h, 0, y));
+    mixed[w - 1] = u8::from(!one_surface_around(seen, w, h, w - 1, y));
 }
 
 /// `count` multi-jittered sample positions in the unit square. With m = floor(sqrt(count))
@@ -1563,8 +1647,9 @@ mod tests {
     fn one_surface_around_is_what_the_seen_sets_say() {
         // Random images of a few surfaces, the background and mixed pixels: the quick test
         // on packed values says "one surface around" exactly where the pixel's and its
-        // neighbours' sets of surfaces seen combine ([`Seen::and`]) to one surface; and it
-        // says so often enough to matter, and not always.
+        // neighbours' sets of surfaces seen combine ([`Seen::and`]) to one surface, and
+        // the row form ([`mixed_around_row`]) says the opposite; and it says so often
+        // enough to matter, and not always.
         let mut rng = Rng::new(11, 0, 0);
         let (mut one, mut all) = (0, 0);
         for _ in 0..200 {
@@ -1585,7 +1670,17 @@ mod tests {
                 })
                 .collect();
             let packed: Vec<u32> = img.iter().map(|e| e.packed()).collect();
+            let mut mixed = Vec::new();
             for y in 0..h {
+                // The row form says the same of every pixel of the row.
+                mixed_around_row(&packed, w, h, y, &mut mixed);
+                for (x, &m) in mixed.iter().enumerate() {
+                    assert_eq!(
+                        m == 1,
+                        !one_surface_around(&packed, w, h, x, y),
+                        "{x} {y} of {w}x{h}"
+                    );
+                }
                 for x in 0..w {
                     let mut around = Seen::Nothing;
                     for yy in y.saturating_sub(1)..(y + 2).min(h) {
