@@ -87,6 +87,20 @@ pub(crate) struct TriangleIndex {
     /// Per triangle, the neighbour across the edge opposite each corner (`u32::MAX` on the
     /// rectangle's border), for the hinted lookup's walk.
     adjacent: Vec<[u32; 3]>,
+    /// Per triangle of the index, its number in the mesh (the index keeps them in another
+    /// order, see [`TriangleIndex::new`]; for tests).
+    #[cfg(test)]
+    order: Vec<u32>,
+}
+
+/// Bits of `v` (below 2^32) spread to the even bit positions of a u64.
+fn interleave(v: u32) -> u64 {
+    let mut x = v as u64;
+    x = (x | (x << 16)) & 0x0000_ffff_0000_ffff;
+    x = (x | (x << 8)) & 0x00ff_00ff_00ff_00ff;
+    x = (x | (x << 4)) & 0x0f0f_0f0f_0f0f_0f0f;
+    x = (x | (x << 2)) & 0x3333_3333_3333_3333;
+    (x | (x << 1)) & 0x5555_5555_5555_5555
 }
 
 /// Steps a hinted lookup walks toward its point before it asks the cell index.
@@ -102,6 +116,22 @@ impl TriangleIndex {
         values: &[[f32; 3]],
         triangles: &[[u32; 3]],
     ) -> TriangleIndex {
+        // The triangles in the Morton order of their centroids: a renderer's lookups walk
+        // from each triangle to its neighbours, which are then mostly near it in memory
+        // too (the mesh's own order is its simplification's). Everything below numbers
+        // the triangles in this order; `order` maps back.
+        let mut order: Vec<u32> = (0..triangles.len() as u32).collect();
+        let morton = |t: &[u32; 3]| {
+            let c = t.iter().fold([0u32; 2], |a, &k| {
+                let [i, j] = vertices[k as usize];
+                [a[0] + i as u32, a[1] + j as u32]
+            });
+            // Sums of three u16 coordinates fit 18 bits; interleaved, 36.
+            interleave(c[0]) | (interleave(c[1]) << 1)
+        };
+        order.sort_by_key(|&t| morton(&triangles[t as usize]));
+        let sorted: Vec<[u32; 3]> = order.iter().map(|&t| triangles[t as usize]).collect();
+        let triangles = &sorted[..];
         let hi = DVec2::new((nu - 1) as f64, (nv - 1) as f64);
         let ext = b.max - b.min;
         let to_lattice = DVec2::new(
@@ -211,6 +241,8 @@ impl TriangleIndex {
             cell_tris,
             tris,
             adjacent,
+            #[cfg(test)]
+            order,
         }
     }
 
@@ -352,6 +384,12 @@ impl TriangleIndex {
     #[cfg(test)]
     pub fn adjacent(&self) -> &[[u32; 3]] {
         &self.adjacent
+    }
+
+    /// Per triangle of the index, its number in the mesh (tests).
+    #[cfg(test)]
+    pub fn order(&self) -> &[u32] {
+        &self.order
     }
 
     /// Mean triangles listed per cell (for tuning and the bench report).

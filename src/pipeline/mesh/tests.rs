@@ -440,6 +440,9 @@ fn neighbours_share_the_edge_opposite_each_corner() {
     let (mesh, _) = simplify(&g, &params(0.005));
     let tris = mesh.triangles();
     let (nu, nv) = mesh.lattice();
+    // The index numbers the triangles in its own order: `order` maps them to the mesh's.
+    let order = mesh.index.order();
+    let tris: Vec<[u32; 3]> = order.iter().map(|&t| tris[t as usize]).collect();
     let adjacent = mesh.index.adjacent();
     let mut inner = 0;
     for (t, tri) in tris.iter().enumerate() {
