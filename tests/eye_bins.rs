@@ -161,6 +161,7 @@ fn a_solid_tile_is_what_the_query_finds_at_every_position() {
         let (w, h) = (cam.width() as f64, cam.height() as f64);
         let tile = photonstore::pipeline::render::eye_bins::TILE as f64;
         let (mut solid, mut mixed_tiles, mut one_not_solid, mut checked) = (0, 0, 0, 0);
+        let mut quarters = 0;
         for j in 0..ty {
             for i in 0..tx {
                 let (x0, y0) = (i as f64 * tile, j as f64 * tile);
@@ -221,9 +222,35 @@ fn a_solid_tile_is_what_the_query_finds_at_every_position() {
                         }
                     }
                 }
-                // Outside its tile a solid tile answers nothing it was not asked.
+                // A NaN position gets no weights.
                 if let Some(t) = bins.solid_tile(i, j) {
                     assert_eq!(t.weights(DVec2::NAN), None);
+                }
+                // The quarters of the tile (the blocks the renderer tries when the tile is
+                // not solid) hold to the same: where one is solid, every position in it
+                // sees its triangle.
+                let (xi, yi) = (i * tile as usize, j * tile as usize);
+                let half = tile as usize / 2;
+                for (qx, qy) in [(0, 0), (half, 0), (0, half), (half, half)] {
+                    let (bx0, by0) = (xi + qx, yi + qy);
+                    let Some(t) = bins.solid_block(bx0, by0, bx0 + half, by0 + half) else {
+                        continue;
+                    };
+                    quarters += 1;
+                    for (p, b) in ps.iter().zip(&seen) {
+                        let inside = p.x >= bx0 as f64
+                            && p.x < (bx0 + half) as f64
+                            && p.y >= by0 as f64
+                            && p.y < (by0 + half) as f64;
+                        if !inside {
+                            continue;
+                        }
+                        let BinsHit::Hit { triangle, bary, .. } = *b else {
+                            panic!("camera {k} quarter at {p}: {b:?}");
+                        };
+                        assert_eq!(triangle, t.triangle(), "camera {k} at {p}");
+                        assert_eq!(t.weights(*p), Some(bary), "camera {k} at {p}");
+                    }
                 }
             }
         }
@@ -234,6 +261,11 @@ fn a_solid_tile_is_what_the_query_finds_at_every_position() {
             "camera {k}: {solid} solid tiles, {one_not_solid} more saw one triangle"
         );
         assert!(mixed_tiles > 0 && checked > 0, "camera {k}");
+        // Every solid tile's quarters are solid too, and some more.
+        assert!(
+            quarters > 4 * solid,
+            "camera {k}: {quarters} solid quarters"
+        );
         assert!(bins.solid_tile(tx, 0).is_none() && bins.solid_tile(0, ty).is_none());
     }
 }
