@@ -391,6 +391,10 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             .collect();
         let mean = sums.iter().sum::<f64>() / n.max(1) as f64;
         let h = camera.height() as usize;
+        // No second pass without adaptive sampling.
+        if p.adaptive_factor <= 1 {
+            return img;
+        }
         img.pixels
             .par_chunks_mut(stripe.max(1))
             .enumerate()
@@ -404,7 +408,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                     // mirror or glass): only those may need resampling ([`resampling`]).
                     mixed_around_row(&seen, w, h, y, &mut mixed);
                     for (x, px) in row.iter_mut().enumerate() {
-                        if mixed[x] == 0 || p.adaptive_factor <= 1 {
+                        if mixed[x] == 0 {
                             continue;
                         }
                         let Some(edge) = resampling_near_edge(&bounds, w, h, x, y, p, mean) else {
