@@ -46,34 +46,49 @@ impl DigitTable {
     }
 
     #[inline]
-    fn radical_inverse(&self, mut index: u64) -> f64 {
-        let mut r = 0.0;
-        let mut f = 1.0;
-        while index > 0 {
-            r += self.values[(index % self.size) as usize] * f;
-            index /= self.size;
-            f *= self.inv_size;
-        }
+    fn radical_inverse(&self, index: u64) -> f64 {
         // Guard: rounding can give exactly 1 for huge indices; keep the half-open interval.
-        r.min(1.0 - f64::EPSILON / 2.0)
+        self.unclamped(index, self.size).min(ONE_BELOW)
+    }
+
+    /// The radical inverse before the clamp below 1, evaluated from the highest digit group
+    /// down: `r(k) = values[k % size] + r(k / size) / size`, `r(0) = 0`. That order lets
+    /// [`HaltonRun`] keep `r(k / size)` of consecutive indices and add one group per point,
+    /// with the same bits as this full evaluation. `size` is `self.size` (a constant where
+    /// the caller knows it, which turns the divisions into multiplications).
+    #[inline]
+    fn unclamped(&self, index: u64, size: u64) -> f64 {
+        // Digit groups, lowest first (at most 64 for size >= 2).
+        let mut groups = [0u16; 64];
+        let mut n = 0;
+        let mut k = index;
+        while k > 0 {
+            groups[n] = (k % size) as u16;
+            k /= size;
+            n += 1;
+        }
+        let mut r = 0.0;
+        for &g in groups[..n].iter().rev() {
+            r = self.values[g as usize] + r * self.inv_size;
+        }
+        r
     }
 
     /// [`DigitTable::radical_inverse`] with the chunk size `SIZE` (= `self.size`) known to
     /// the compiler, which turns its divisions into multiplications: the same integer
     /// arithmetic, so the same result.
     #[inline]
-    fn radical_inverse_by<const SIZE: u64>(&self, mut index: u64) -> f64 {
+    fn radical_inverse_by<const SIZE: u64>(&self, index: u64) -> f64 {
         debug_assert_eq!(self.size, SIZE);
-        let mut r = 0.0;
-        let mut f = 1.0;
-        while index > 0 {
-            r += self.values[(index % SIZE) as usize] * f;
-            index /= SIZE;
-            f *= self.inv_size;
-        }
-        r.min(1.0 - f64::EPSILON / 2.0)
+        self.unclamped(index, SIZE).min(ONE_BELOW)
     }
 }
+
+/// The largest f64 below 1, which a radical inverse is clamped to.
+const ONE_BELOW: f64 = 1.0 - f64::EPSILON / 2.0;
+
+/// Digit-group size of dimension `d`'s table (the largest power of its base up to 1024).
+const GROUP_SIZES: [u64; MAX_DIMENSIONS] = [1024, 729, 625, 343, 121, 169, 289, 361];
 
 /// [`radical_inverse`] of dimension `d` (base `PRIMES[d]`) through its digit table, the
 /// chunk size a constant per dimension (`base^digits <= 1024`, as [`DigitTable::new`]
@@ -114,6 +129,54 @@ fn radical_inverse_dyn(base: u64, mut index: u64) -> f64 {
         f *= inv;
     }
     r.min(1.0 - f64::EPSILON / 2.0)
+}
+
+/// Points of one shifted Halton sequence at increasing indices: [`halton`]'s values bit for
+/// bit, cheaper where consecutive indices share their high digits. Per dimension it keeps
+/// `r(k / size)` of the last index (see `DigitTable::unclamped`), so that a point whose
+/// high digit groups did not change costs one table lookup and one multiply-add per
+/// dimension instead of a division and a lookup per digit group (the full evaluation was
+/// 7% of a photon trace's instructions).
+#[derive(Debug, Clone)]
+pub struct HaltonRun<const N: usize> {
+    shift: [f64; N],
+    /// Per dimension: `k / size` of the cached high part (`u64::MAX`: none yet; no index
+    /// divided by a size >= 2 reaches it).
+    high_index: [u64; N],
+    /// Per dimension: `r(high_index)`.
+    high: [f64; N],
+}
+
+impl<const N: usize> HaltonRun<N> {
+    /// A run of the sequence with Cranley-Patterson shift `shift` (as [`halton`] takes it).
+    pub fn new(shift: [f64; N]) -> HaltonRun<N> {
+        HaltonRun {
+            shift,
+            high_index: [u64::MAX; N],
+            high: [0.0; N],
+        }
+    }
+
+    /// `halton(index, shift)`.
+    #[inline]
+    pub fn point(&mut self, index: u64) -> [f64; N] {
+        let tables = tables();
+        let mut out = [0.0; N];
+        for (d, o) in out.iter_mut().enumerate() {
+            let dim = d % MAX_DIMENSIONS;
+            let t = &tables[dim];
+            let size = GROUP_SIZES[dim];
+            let (hi, lo) = (index / size, index % size);
+            if hi != self.high_index[d] {
+                self.high_index[d] = hi;
+                self.high[d] = t.unclamped(hi, size);
+            }
+            let r = (t.values[lo as usize] + self.high[d] * t.inv_size).min(ONE_BELOW);
+            let x = r + self.shift[d];
+            *o = if x >= 1.0 { x - 1.0 } else { x };
+        }
+        out
+    }
 }
 
 /// Dimensions `0..N` of Halton point `index`, each shifted by `shift[d]` modulo 1 (the
@@ -162,6 +225,34 @@ mod tests {
         }
         assert_eq!(radical_inverse(4, 1), 0.25);
         assert_eq!(radical_inverse(1, 5), 0.0);
+    }
+
+    /// A run gives `halton`'s bits for increasing, repeated, decreasing and far-apart
+    /// indices, and the group sizes are the tables'.
+    #[test]
+    fn a_run_gives_the_points_bit_for_bit() {
+        for (d, t) in tables().iter().enumerate() {
+            assert_eq!(GROUP_SIZES[d], t.size);
+        }
+        let shift = [0.1, 0.9, 0.5, 0.0, 0.77, 0.3, 0.2, 0.6, 0.45];
+        let mut run = HaltonRun::new(shift);
+        let indices = (0..3000u64)
+            .chain([
+                3000,
+                3000,
+                2999,
+                0,
+                1 << 40,
+                (1 << 40) + 1,
+                u64::MAX - 1,
+                u64::MAX,
+                7,
+            ])
+            .chain(1_000_000..1_002_000);
+        for k in indices {
+            let (a, b) = (run.point(k), halton(k, &shift));
+            assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "index {k}");
+        }
     }
 
     #[test]

@@ -6,25 +6,67 @@
 //! input outside `[0, 1]^2` is a precondition violation: it never panics or produces NaN,
 //! but the result may leave the target domain.
 
-use std::f64::consts::{FRAC_1_PI, FRAC_PI_2, FRAC_PI_4, TAU};
+use std::f64::consts::{FRAC_1_PI, FRAC_PI_4, TAU};
 
 use glam::{DVec2, DVec3};
 
 /// Uniform point on the unit disk by Shirley & Chiu's concentric map (1997, "A
 /// Low-Distortion Map Between Disk and Square"); area pdf `1 / pi`.
+///
+/// The wedge angle is `pi/4 * q` with `|q| <= 1` in the first branch and `pi/2` minus
+/// such an angle in the second, so both take [`sin_cos_eighth_turn`] (cosine and sine
+/// swapped in the second): libm's general `sin_cos` was 4% of a photon trace's time.
 pub fn square_to_uniform_disk_concentric(u: DVec2) -> DVec2 {
     let o = 2.0 * u - DVec2::ONE;
     if o.x == 0.0 && o.y == 0.0 {
         return DVec2::ZERO;
     }
     // Guard: in the first branch |o.x| > |o.y| >= 0, so o.x != 0; in the second
-    // |o.y| >= |o.x| and not both are zero, so o.y != 0.
-    let (r, theta) = if o.x.abs() > o.y.abs() {
-        (o.x, FRAC_PI_4 * (o.y / o.x))
+    // |o.y| >= |o.x| and not both are zero, so o.y != 0. Either quotient is in [-1, 1].
+    if o.x.abs() > o.y.abs() {
+        let (s, c) = sin_cos_eighth_turn(FRAC_PI_4 * (o.y / o.x));
+        o.x * DVec2::new(c, s)
     } else {
-        (o.y, FRAC_PI_2 - FRAC_PI_4 * (o.x / o.y))
-    };
-    r * DVec2::new(theta.cos(), theta.sin())
+        // theta = pi/2 - phi: cos theta = sin phi, sin theta = cos phi.
+        let (s, c) = sin_cos_eighth_turn(FRAC_PI_4 * (o.x / o.y));
+        o.y * DVec2::new(s, c)
+    }
+}
+
+/// `(sin x, cos x)` for `|x| <= pi/4` (an eighth of a turn) by their Taylor series to
+/// `x^15` and `x^16`: the next terms are below `5e-17` and `3e-18` there, so the results
+/// are within a few ULPs of libm's and a concentric-disk point never leaves the disk by
+/// more than rounding (tests `eighth_turn_sin_cos_matches_libm`,
+/// `directions_are_unit_and_in_their_region`). Outside the range the error grows
+/// quickly: callers reduce their angle first.
+#[inline]
+pub fn sin_cos_eighth_turn(x: f64) -> (f64, f64) {
+    let x2 = x * x;
+    // Horner in x^2; the coefficients are (-1)^k / (2k + 1)! and (-1)^k / (2k)!.
+    const SIN: [f64; 8] = [
+        1.0,
+        -1.0 / 6.0,
+        1.0 / 120.0,
+        -1.0 / 5040.0,
+        1.0 / 362_880.0,
+        -1.0 / 39_916_800.0,
+        1.0 / 6_227_020_800.0,
+        -1.0 / 1_307_674_368_000.0,
+    ];
+    const COS: [f64; 9] = [
+        1.0,
+        -0.5,
+        1.0 / 24.0,
+        -1.0 / 720.0,
+        1.0 / 40_320.0,
+        -1.0 / 3_628_800.0,
+        1.0 / 479_001_600.0,
+        -1.0 / 87_178_291_200.0,
+        1.0 / 20_922_789_888_000.0,
+    ];
+    let s = SIN.iter().rev().fold(0.0, |acc, &k| acc * x2 + k);
+    let c = COS.iter().rev().fold(0.0, |acc, &k| acc * x2 + k);
+    (x * s, c)
 }
 
 /// Area pdf of [`square_to_uniform_disk_concentric`] at `p`: `1 / pi` inside the unit
@@ -145,6 +187,28 @@ pub fn cone_solid_angle(cos_max: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The series agree with libm over the whole eighth turn (its ends included), and the
+    /// concentric map's points stay on the unit disk.
+    #[test]
+    fn eighth_turn_sin_cos_matches_libm() {
+        let n = 200_000;
+        let mut worst = 0.0f64;
+        for i in 0..=n {
+            let x = FRAC_PI_4 * (2.0 * i as f64 / n as f64 - 1.0);
+            let (s, c) = sin_cos_eighth_turn(x);
+            let (ws, wc) = x.sin_cos();
+            worst = worst.max((s - ws).abs()).max((c - wc).abs());
+            assert!((s * s + c * c - 1.0).abs() < 1e-15, "{x}");
+        }
+        assert!(worst < 4e-16, "worst {worst:e}");
+        for i in 0..=400 {
+            for j in [0.0, 1e-300, 0.25, 0.5, 0.75, 1.0] {
+                let p = square_to_uniform_disk_concentric(DVec2::new(i as f64 / 400.0, j));
+                assert!(p.length() <= 1.0 + 1e-15 && p.is_finite(), "{i} {j}: {p}");
+            }
+        }
+    }
     use std::f64::consts::PI;
 
     use crate::geom::chi2::{chi2_critical, chi2_statistic};

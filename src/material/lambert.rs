@@ -5,7 +5,7 @@
 //! Chiu 1997), pdf `cos(theta) / pi`, so the sample weight `f cos / pdf` is exactly `rho`.
 //! Transmission uses the same hemisphere mirrored to the other side (`z -> -z`).
 
-use std::f64::consts::{FRAC_1_PI, FRAC_PI_2, FRAC_PI_4};
+use std::f64::consts::FRAC_1_PI;
 
 use glam::{DVec2, DVec3};
 
@@ -25,23 +25,11 @@ pub fn eval_transmit(wi: DVec3, wo: DVec3) -> f64 {
 
 /// Cosine-weighted unit direction on the `+z` hemisphere from `u` in `[0, 1)^2`; pdf
 /// [`cosine_hemisphere_pdf`]. `z >= 0`; `z = 0` only on the rim of the disk (measure zero).
-///
-/// Guards: the concentric map divides by the larger of `|o.x|`, `|o.y|`, which is non-zero
-/// because the centre `o = 0` returns early; `1 - r^2` is clamped to `>= 0` before the square
-/// root (rounding can push the disk point a hair outside the unit circle).
+/// It is [`crate::geom::sampling::square_to_cosine_hemisphere`] (one concentric map for
+/// the emitters and the lobes); its guards are stated there.
+#[inline]
 pub fn sample_cosine_hemisphere(u: DVec2) -> DVec3 {
-    let o = 2.0 * u - DVec2::ONE;
-    if o.x == 0.0 && o.y == 0.0 {
-        return DVec3::Z;
-    }
-    let (r, t) = if o.x.abs() > o.y.abs() {
-        (o.x, FRAC_PI_4 * (o.y / o.x))
-    } else {
-        (o.y, FRAC_PI_2 - FRAC_PI_4 * (o.x / o.y))
-    };
-    let (s, c) = t.sin_cos();
-    let (x, y) = (r * c, r * s);
-    DVec3::new(x, y, (1.0 - x * x - y * y).max(0.0).sqrt())
+    crate::geom::sampling::square_to_cosine_hemisphere(u)
 }
 
 /// Solid-angle pdf (sr^-1) of [`sample_cosine_hemisphere`]: `max(w.z, 0) / pi`.

@@ -38,6 +38,25 @@ pub struct SurfaceHit {
     pub triangle: u32,
 }
 
+/// A ray's hit as the photon tracer needs it: what [`SurfaceHit`] holds, with the hit point
+/// in the BVH's local f32 coordinates (where the next ray starts) and no world point,
+/// exact normal or distance, which the tracer does not read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceHit {
+    /// Index of the surface hit.
+    pub surface: u32,
+    /// Index of the triangle hit in the triangulation.
+    pub triangle: u32,
+    /// Chart coordinates of the hit, metres.
+    pub uv: DVec2,
+    /// `true` when the ray arrived from the front side (against the exact normal).
+    pub front: bool,
+    /// Hit point relative to [`SceneAccel::origin`] (see [`TriangleBvh::hit_point`]).
+    pub local_point: Vec3,
+    /// Unit geometric normal of the triangle hit, on the front side (for ray offsets).
+    pub triangle_normal: Vec3,
+}
+
 /// The scene's ray-casting structure.
 pub struct SceneAccel {
     /// Triangles relative to `origin`, in f32.
@@ -50,6 +69,11 @@ pub struct SceneAccel {
     segments: u32,
     /// Per surface: its chart frame, computed once.
     frames: Vec<ChartFrame>,
+    /// Per triangle of a polygon: the chart coordinates of its three vertices (`None` for
+    /// curved surfaces). A polygon's chart is affine in the plane, so a hit's (u, v) is
+    /// its barycentric mix of these: no hit point to project, no shape to dispatch on
+    /// (the general path was 7% of a photon trace).
+    planar_uv: Vec<Option<[DVec2; 3]>>,
 }
 
 impl SceneAccel {
@@ -86,12 +110,27 @@ impl SceneAccel {
             }
         }
         first.push(tris.len());
+        let frames: Vec<ChartFrame> = scene.surfaces.iter().map(|s| s.shape.frame()).collect();
+        let bvh = TriangleBvh::new(&tris, &tags);
+        // The vertices as the BVH holds them (f32, relative to the origin), so that the
+        // barycentric mix is the chart position of the same point the general path projects.
+        let planar_uv = (0..tris.len())
+            .map(|i| {
+                let surface = tags[i] as usize;
+                let shape = &scene.surfaces[surface].shape;
+                matches!(shape, super::Shape::Polygon(_)).then(|| {
+                    bvh.triangle(i)
+                        .map(|p| shape.uv_of_in(&frames[surface], p.as_dvec3() + origin))
+                })
+            })
+            .collect();
         SceneAccel {
-            bvh: TriangleBvh::new(&tris, &tags),
+            bvh,
             origin,
             first,
             segments,
-            frames: scene.surfaces.iter().map(|s| s.shape.frame()).collect(),
+            frames,
+            planar_uv,
         }
     }
 
@@ -194,6 +233,48 @@ impl SceneAccel {
         Some(self.resolve(scene, d, h))
     }
 
+    /// [`SceneAccel::closest_hit_leaving`] for the photon tracer: the origin `o` in local
+    /// coordinates (as [`TraceHit::local_point`] and [`SceneAccel::offset_local`] give it),
+    /// the hit as a [`TraceHit`]. The same hit, surface, (u, v) and side, without the world
+    /// round trip of the origin and the fields the tracer does not read.
+    pub fn trace_hit_leaving(
+        &self,
+        scene: &Scene,
+        o: Vec3,
+        d: DVec3,
+        from: u32,
+    ) -> Option<TraceHit> {
+        let h = self
+            .bvh
+            .closest_hit_leaving(o, d.as_vec3(), 0.0, f32::MAX, from)?;
+        let i = h.triangle as usize;
+        let (uv, normal) = match &self.planar_uv[i] {
+            Some([a, b, c]) => {
+                let (b1, b2) = (h.bary[0] as f64, h.bary[1] as f64);
+                let uv = *a * (1.0 - b1 - b2) + *b * b1 + *c * b2;
+                (uv, self.frames[h.tag as usize].z)
+            }
+            None => {
+                let s = self.resolve(scene, d, h);
+                (s.uv, s.normal)
+            }
+        };
+        Some(TraceHit {
+            surface: h.tag,
+            triangle: h.triangle,
+            uv,
+            front: d.dot(normal) < 0.0,
+            local_point: self.bvh.hit_point(&h),
+            triangle_normal: h.ng,
+        })
+    }
+
+    /// [`offset_ray_origin`] of a local point (as [`TraceHit::local_point`]) off a triangle
+    /// with unit normal `ng` toward `dir`, staying in local coordinates.
+    pub fn offset_local(&self, p: Vec3, ng: Vec3, dir: DVec3) -> Vec3 {
+        offset_ray_origin(p, ng, dir.as_vec3())
+    }
+
     /// Brute-force closest hit (every triangle tested): the oracle for tests.
     pub fn closest_hit_brute_force(
         &self,
@@ -253,12 +334,19 @@ impl SceneAccel {
     fn resolve(&self, scene: &Scene, d: DVec3, h: crate::geom::bvh::TriHit) -> SurfaceHit {
         let tri = self.bvh.triangle(h.triangle as usize).map(|p| p.as_dvec3());
         let (b1, b2) = (h.bary[0] as f64, h.bary[1] as f64);
+        let b0 = 1.0 - b1 - b2;
         // Barycentric interpolation in f64 is more precise than o + t d far from the origin.
-        let point = tri[0] * (1.0 - b1 - b2) + tri[1] * b1 + tri[2] * b2 + self.origin;
-        let shape = &scene.surfaces[h.tag as usize].shape;
+        let point = tri[0] * b0 + tri[1] * b1 + tri[2] * b2 + self.origin;
         let frame = &self.frames[h.tag as usize];
-        let uv = shape.uv_of_in(frame, point);
-        let normal = shape.normal_at_in(frame, uv);
+        let (uv, normal) = match &self.planar_uv[h.triangle as usize] {
+            // A polygon: the chart is affine in the plane, its normal the frame's z.
+            Some([a, b, c]) => (*a * b0 + *b * b1 + *c * b2, frame.z),
+            None => {
+                let shape = &scene.surfaces[h.tag as usize].shape;
+                let uv = shape.uv_of_in(frame, point);
+                (uv, shape.normal_at_in(frame, uv))
+            }
+        };
         SurfaceHit {
             surface: h.tag,
             uv,

@@ -692,6 +692,9 @@ impl Shape {
     /// [`Shape::tangent_frame`] with the shape's [`Shape::frame`] computed once by the caller
     /// (hot loops cache it per surface).
     pub fn tangent_frame_in(&self, f: &ChartFrame, uv: DVec2) -> [DVec3; 3] {
+        if let Shape::Polygon(_) = self {
+            return [f.x, f.y, f.z];
+        }
         let n = self.normal_at_in(f, uv);
         let phi_scale = match self {
             Shape::Polygon(_) => return [f.x, f.y, f.z],

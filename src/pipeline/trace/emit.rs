@@ -39,6 +39,8 @@ pub struct Emitter {
 }
 
 #[derive(Debug, Clone)]
+// One emitter per light: the size of the flat emitter's prepared frames does not matter.
+#[allow(clippy::large_enum_variant)]
 enum EmitterKind {
     Area {
         surface: usize,
@@ -47,6 +49,12 @@ enum EmitterKind {
         tris: Vec<[DVec3; 3]>,
         cdf: Vec<f64>,
         frame: ChartFrame,
+        /// Per triangle: its unit geometric normal (zero for a degenerate one), made once
+        /// (per photon, its cross product and normalisation were a tenth of emission).
+        normals: Vec<DVec3>,
+        /// For a flat emitter (polygon, ring): the emission frames of its front and back,
+        /// `Frame::from_normal(z)` and of `-z`, made once.
+        flat_frames: Option<[Frame; 2]>,
     },
     Point {
         position: DVec3,
@@ -82,12 +90,24 @@ impl Emitter {
                         *c /= total;
                     }
                 }
+                let frame = *accel.frame(s);
+                let normals = tris
+                    .iter()
+                    .map(|t| (t[1] - t[0]).cross(t[2] - t[0]).normalize_or_zero())
+                    .collect();
+                let flat_frames = matches!(
+                    scene.surfaces[s].shape,
+                    Shape::Polygon(_) | Shape::Ring { .. }
+                )
+                .then(|| [Frame::from_normal(frame.z), Frame::from_normal(-frame.z)]);
                 EmitterKind::Area {
                     surface: s,
                     two_sided: scene.material_of(s).two_sided,
                     tris,
                     cdf,
-                    frame: *accel.frame(s),
+                    frame,
+                    normals,
+                    flat_frames,
                 }
             }
             LightKind::Point { position, .. } => EmitterKind::Point {
@@ -132,26 +152,29 @@ impl Emitter {
                 tris,
                 cdf,
                 frame,
+                normals,
+                flat_frames,
             } => {
-                let tri = tris.get(pick(cdf, u[0]))?;
+                let i = pick(cdf, u[0]);
+                let tri = tris.get(i)?;
                 let b = DVec2::new(u[1], u[2]);
                 // Uniform point on a triangle (square-root warp; guard: b.x in [0,1)).
                 let su = b.x.sqrt();
                 let (w1, w2) = (su * (1.0 - b.y), su * b.y);
                 let p = tri[0] * (1.0 - w1 - w2) + tri[1] * w1 + tri[2] * w2;
-                let shape = &scene.surfaces[*surface].shape;
                 // A plane's normal is its frame's z everywhere (no chart point needed).
-                let mut n = match shape {
-                    Shape::Polygon(_) | Shape::Ring { .. } => frame.z,
-                    _ => shape.normal_at_in(frame, shape.uv_of_in(frame, p)),
-                };
-                let mut ng = (tri[1] - tri[0]).cross(tri[2] - tri[0]).normalize_or_zero();
-                if *two_sided && u[3] < 0.5 {
-                    n = -n;
-                    ng = -ng;
-                }
+                let back = *two_sided && u[3] < 0.5;
+                let ng = if back { -normals[i] } else { normals[i] };
                 let local = square_to_cosine_hemisphere(DVec2::new(u[4], u[5]));
-                let dir = Frame::from_normal(n).to_world(local).normalize();
+                let dir = match flat_frames {
+                    Some(f) => f[usize::from(back)].to_world(local),
+                    None => {
+                        let shape = &scene.surfaces[*surface].shape;
+                        let n = shape.normal_at_in(frame, shape.uv_of_in(frame, p));
+                        Frame::from_normal(if back { -n } else { n }).to_world(local)
+                    }
+                }
+                .normalize();
                 Some(EmittedPhoton {
                     origin: p,
                     dir,

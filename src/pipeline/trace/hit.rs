@@ -57,21 +57,66 @@ impl Hit {
     }
 }
 
-/// `round(x)` for `0 <= x < 2^63` without a libm call (baseline x86-64 has no rounding
-/// instruction, and `round` was 2.4% of a trace's time); halves round up, as `round` does
-/// for non-negative x. NaN gives 0 and values beyond the range saturate (`as`).
-fn round_nonneg(x: f64) -> u64 {
-    (x + 0.5) as u64
+/// A chart rectangle prepared for quantising coordinates to u16: per axis its lower edge
+/// and `65535 / extent` (0 for a zero or non-finite extent, which has nothing to resolve),
+/// so that a hit's coordinate costs a multiply instead of a division and the range checks
+/// of every record. Made once per surface ([`crate::pipeline::trace::TraceContext`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChartQuantiser {
+    lo: DVec2,
+    scale: DVec2,
 }
 
-/// Quantises `x` in `[lo, hi]` to a u16 (clamped; a zero-width range maps to 0).
-fn quantise(x: f64, lo: f64, hi: f64) -> u16 {
-    let w = hi - lo;
-    // Guard: a zero or non-finite range has nothing to resolve.
-    if w.is_nan() || w <= 0.0 || !w.is_finite() || !x.is_finite() {
-        return 0;
+impl ChartQuantiser {
+    /// The quantiser of `bounds`.
+    pub fn new(bounds: &ChartBounds) -> ChartQuantiser {
+        // Guard: the division only for a positive finite extent.
+        let scale = |lo: f64, hi: f64| {
+            let w = hi - lo;
+            if w > 0.0 && w.is_finite() {
+                65535.0 / w
+            } else {
+                0.0
+            }
+        };
+        ChartQuantiser {
+            lo: DVec2::new(
+                if bounds.min.x.is_finite() {
+                    bounds.min.x
+                } else {
+                    0.0
+                },
+                if bounds.min.y.is_finite() {
+                    bounds.min.y
+                } else {
+                    0.0
+                },
+            ),
+            scale: DVec2::new(
+                scale(bounds.min.x, bounds.max.x),
+                scale(bounds.min.y, bounds.max.y),
+            ),
+        }
     }
-    round_nonneg(((x - lo) / w).clamp(0.0, 1.0) * 65535.0) as u16
+
+    /// `(u, v)` quantised onto the rectangle: clamped to its edges, NaN to the lower edge.
+    #[inline]
+    // max/min, not clamp: clamp passes NaN through, max turns it into the lower edge.
+    #[allow(clippy::manual_clamp)]
+    fn quantise(&self, uv: DVec2) -> (u16, u16) {
+        // f64::max returns the number where the other operand is NaN: NaN becomes 0.
+        let q = |x: f64, lo: f64, s: f64| round_to_u16(((x - lo) * s).max(0.0).min(65535.0));
+        (
+            q(uv.x, self.lo.x, self.scale.x),
+            q(uv.y, self.lo.y, self.scale.y),
+        )
+    }
+}
+
+/// `round(t)` for `t` in `[0, 65535]` (a single truncating conversion; halves round up).
+#[inline]
+fn round_to_u16(t: f64) -> u16 {
+    (t + 0.5) as i32 as u16
 }
 
 fn dequantise(q: u16, lo: f64, hi: f64) -> f64 {
@@ -92,16 +137,21 @@ const DIR_BACK: u32 = 1 << 31;
 
 /// Encodes a unit direction (local frame) as the side bit plus its hemi-octahedral
 /// coordinates. The front is `z >= 0` (so `-0.0` is the front, as [`Hit::front`] decodes).
+// max/min, not clamp: clamp passes NaN through, max turns it into -1.
+#[allow(clippy::manual_clamp)]
 fn encode_dir(d: DVec3) -> u32 {
     let back = d.z < 0.0 || d.z.is_nan();
     let l1 = d.x.abs() + d.y.abs() + d.z.abs();
-    // Guard: a zero or non-finite direction has no hemisphere point; the normal stands in.
-    let (px, py) = if l1 > 0.0 && l1.is_finite() {
-        (d.x / l1, d.y / l1)
+    // Guard: the division only for a positive finite L1 norm; a zero or non-finite
+    // direction has no hemisphere point, and the normal stands in.
+    let (px, py) = if l1 > 0.0 && l1 < f64::INFINITY {
+        let inv = 1.0 / l1;
+        (d.x * inv, d.y * inv)
     } else {
         (0.0, 0.0)
     };
-    let q = |t: f64, max: f64| round_nonneg((t.clamp(-1.0, 1.0) + 1.0) * 0.5 * max) as u32;
+    // NaN becomes -1 (code 0).
+    let q = |t: f64, max: f64| round_to_u16((t.max(-1.0).min(1.0) + 1.0) * (0.5 * max)) as u32;
     let a = q(px + py, DIR_A_MAX);
     let b = q(px - py, DIR_B_MAX);
     a | (b << 16) | if back { DIR_BACK } else { 0 }
@@ -122,31 +172,31 @@ fn decode_dir(w: u32) -> DVec3 {
 
 /// Encodes an RGB attenuation with a shared exponent (6 bytes).
 pub fn encode_rho(rho: DVec3) -> [u8; 6] {
-    let rho = rho.max(DVec3::ZERO);
-    let m = rho.max_element();
-    // Guard: zero, NaN (max_element skips nothing, so NaN fails the test) or denormal-tiny
-    // attenuations encode as exact zero.
-    if m.is_nan() || m <= 2f64.powi(-RHO_BIAS) || !m.is_finite() {
-        return [0; 6];
+    let b = rho_bits(rho).to_le_bytes();
+    [b[0], b[1], b[2], b[3], b[4], b[5]]
+}
+
+/// [`encode_rho`] as the low 48 bits of a u64.
+#[inline]
+fn rho_bits(rho: DVec3) -> u64 {
+    // max with 0 turns negative and NaN channels into 0 (f64::max returns the number).
+    let (r, g, b) = (rho.x.max(0.0), rho.y.max(0.0), rho.z.max(0.0));
+    let m = r.max(g).max(b);
+    // Guard: zero, denormal-tiny and non-finite attenuations encode as exact zero.
+    if !(m > pow2(-RHO_BIAS) && m < f64::INFINITY) {
+        return 0;
     }
     // m / 2^e in (0.5, 1]: e = ceil(log2 m), read off the bits (m is normal and positive
     // here), clamped to the representable range.
     let bits = m.to_bits();
     let exp = ((bits >> 52) & 0x7ff) as i32 - 1023;
-    let e = if bits & ((1u64 << 52) - 1) == 0 {
-        exp
-    } else {
-        exp + 1
-    };
+    let e = exp + i32::from(bits & ((1u64 << 52) - 1) != 0);
     let e = e.clamp(-RHO_BIAS, 63 - RHO_BIAS);
     let scale = pow2(-e) * RHO_MAX_MANTISSA;
-    let q = |c: f64| round_nonneg(c * scale).min(RHO_MAX_MANTISSA as u64);
-    let bits: u64 = ((e + RHO_BIAS) as u64)
-        | (q(rho.x) << 6)
-        | (q(rho.y) << (6 + RHO_BITS))
-        | (q(rho.z) << (6 + 2 * RHO_BITS));
-    let b = bits.to_le_bytes();
-    [b[0], b[1], b[2], b[3], b[4], b[5]]
+    // Every product is in [0, 2^66] (m <= 2^e unless e was clamped at 3): the i64
+    // conversion saturates above, and min caps at the largest mantissa.
+    let q = |c: f64| ((c * scale + 0.5) as i64).min(RHO_MAX_MANTISSA as i64) as u64;
+    ((e + RHO_BIAS) as u64) | (q(r) << 6) | (q(g) << (6 + RHO_BITS)) | (q(b) << (6 + 2 * RHO_BITS))
 }
 
 /// Decodes [`encode_rho`].
@@ -164,19 +214,34 @@ pub fn decode_rho(b: [u8; 6]) -> DVec3 {
 
 /// Encodes a hit for a surface with chart `bounds`.
 ///
-/// Preconditions: `hit.light < MAX_LIGHTS`; `hit.dir` unit length. Coordinates outside the
+/// Preconditions: `hit.light < MAX_LIGHTS`; `hit.dir` non-zero (its length does not
+/// matter: the direction is stored by its L1-normalised point). Coordinates outside the
 /// chart are clamped onto it.
 pub fn encode(hit: &Hit, bounds: &ChartBounds) -> [u8; HIT_BYTES] {
-    let mut out = [0u8; HIT_BYTES];
-    let u = quantise(hit.uv.x, bounds.min.x, bounds.max.x);
-    let v = quantise(hit.uv.y, bounds.min.y, bounds.max.y);
-    let light = hit.light.min(u16::MAX as u32) as u16;
-    out[0..2].copy_from_slice(&u.to_le_bytes());
-    out[2..4].copy_from_slice(&v.to_le_bytes());
-    out[4..8].copy_from_slice(&encode_dir(hit.dir).to_le_bytes());
-    out[8..10].copy_from_slice(&light.to_le_bytes());
-    out[10..16].copy_from_slice(&encode_rho(hit.rho));
-    out
+    encode_parts(
+        hit.uv,
+        hit.dir,
+        hit.light,
+        hit.rho,
+        &ChartQuantiser::new(bounds),
+    )
+}
+
+/// [`encode`] of a hit given by its parts, with its chart's quantiser made beforehand (the
+/// tracer's path: one quantiser per surface, and no `Hit` to build).
+#[inline]
+pub fn encode_parts(
+    uv: DVec2,
+    dir: DVec3,
+    light: u32,
+    rho: DVec3,
+    chart: &ChartQuantiser,
+) -> [u8; HIT_BYTES] {
+    let (u, v) = chart.quantise(uv);
+    let light = light.min(u16::MAX as u32) as u64;
+    let low = u64::from(u) | u64::from(v) << 16 | u64::from(encode_dir(dir)) << 32;
+    let high = light | rho_bits(rho) << 16;
+    (u128::from(low) | u128::from(high) << 64).to_le_bytes()
 }
 
 /// Decodes [`encode`].
@@ -198,22 +263,67 @@ mod tests {
     use super::*;
 
     #[test]
-    fn round_nonneg_matches_round() {
+    fn rounding_to_u16_matches_round() {
         for x in [
-            0.0,
-            0.5,
-            1.5,
-            2.5,
-            0.49,
-            65534.5,
-            65535.0,
-            1e15 + 0.5,
-            3.999_999,
+            0.0, 0.5, 1.5, 2.5, 0.49, 65534.5, 65535.0, 3.999_999, 12345.5,
         ] {
-            assert_eq!(round_nonneg(x), x.round() as u64, "{x}");
+            assert_eq!(round_to_u16(x), x.round() as u16, "{x}");
         }
-        assert_eq!(round_nonneg(f64::NAN), 0);
-        assert_eq!(round_nonneg(1e300), u64::MAX);
+    }
+
+    /// The quantiser is the rounded, clamped position in the rectangle (within one code
+    /// where the product and the quotient round differently), NaN goes to the lower edge,
+    /// and a degenerate rectangle maps everything to 0.
+    #[test]
+    fn chart_quantiser_clamps_and_rounds() {
+        let b = bounds();
+        let q = ChartQuantiser::new(&b);
+        let mut rng = crate::geom::rng::Rng::new(9, 0, 0);
+        for _ in 0..100_000 {
+            let uv = b.min + (b.max - b.min) * (rng.next_2d_f64() * 1.2 - DVec2::splat(0.1));
+            let want = |x: f64, lo: f64, hi: f64| {
+                (((x - lo) / (hi - lo)).clamp(0.0, 1.0) * 65535.0).round() as i32
+            };
+            let (u, v) = q.quantise(uv);
+            assert!(
+                (i32::from(u) - want(uv.x, b.min.x, b.max.x)).abs() <= 1,
+                "{uv}"
+            );
+            assert!(
+                (i32::from(v) - want(uv.y, b.min.y, b.max.y)).abs() <= 1,
+                "{uv}"
+            );
+        }
+        assert_eq!(q.quantise(b.min), (0, 0));
+        assert_eq!(q.quantise(b.max), (65535, 65535));
+        assert_eq!(q.quantise(DVec2::splat(f64::NAN)), (0, 0));
+        assert_eq!(
+            q.quantise(DVec2::new(f64::INFINITY, f64::NEG_INFINITY)),
+            (65535, 0)
+        );
+        for degenerate in [
+            ChartBounds {
+                min: DVec2::ONE,
+                max: DVec2::ONE,
+            },
+            ChartBounds {
+                min: DVec2::ONE,
+                max: DVec2::ZERO,
+            },
+            ChartBounds {
+                min: DVec2::splat(f64::NEG_INFINITY),
+                max: DVec2::ONE,
+            },
+            ChartBounds {
+                min: DVec2::splat(f64::NAN),
+                max: DVec2::splat(f64::NAN),
+            },
+        ] {
+            let q = ChartQuantiser::new(&degenerate);
+            for uv in [DVec2::ZERO, DVec2::splat(1e300), DVec2::splat(f64::NAN)] {
+                assert_eq!(q.quantise(uv), (0, 0), "{degenerate:?} {uv}");
+            }
+        }
     }
 
     fn bounds() -> ChartBounds {

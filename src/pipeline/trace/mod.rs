@@ -14,7 +14,9 @@ pub mod transport;
 
 use rayon::prelude::*;
 
-pub use transport::{SurfaceRecord, TraceContext, TraceStats, trace_photon};
+pub use transport::{SurfaceRecord, TraceContext, TraceStats, trace_photon, trace_photon_in_run};
+
+use hit::HIT_BYTES;
 
 use crate::pipeline::params::TraceParams;
 use crate::scene::Scene;
@@ -147,8 +149,9 @@ pub fn work_units(emitted: &[u64], add: &[u64], params: &TraceParams) -> Vec<Wor
 /// Traces one unit, appending its records to `out`.
 pub fn trace_unit(ctx: &TraceContext, unit: WorkUnit, out: &mut Vec<SurfaceRecord>) -> TraceStats {
     let mut stats = TraceStats::default();
+    let mut halton = ctx.halton_run(unit.light);
     for k in unit.start..unit.end {
-        trace_photon(ctx, unit.light, k, out, &mut stats);
+        trace_photon_in_run(ctx, unit.light, k, &mut halton, out, &mut stats);
     }
     stats
 }
@@ -177,7 +180,7 @@ pub fn run_batch<E>(
     // hands wave i to the sink from the other, so that the (serial) grouping and writing
     // does not leave a core idle. Buffers are reused, so that pages are not faulted in
     // again for every wave.
-    let mut spare: Vec<Vec<SurfaceRecord>> = Vec::new();
+    let mut spare: Vec<UnitBuffer> = Vec::new();
     let mut ready = waves.first().map(|w| trace_wave(ctx, w, Vec::new()));
     for i in 0..waves.len() {
         let Some(current) = ready.take() else { break };
@@ -191,7 +194,7 @@ pub fn run_batch<E>(
                 let slot = &mut traced;
                 scope.spawn(move |_| *slot = Some(trace_wave(ctx, w, buffers)));
             }
-            write_wave(&current.records, sink, &mut bytes)
+            write_wave(&current.records, |b| &b.records, sink, &mut bytes)
         });
         // On a sink error the wave traced meanwhile is dropped: the batch is incomplete.
         written?;
@@ -207,25 +210,68 @@ pub fn run_batch<E>(
 /// One traced wave: per unit its records, sorted by surface (stable: photon order kept
 /// within a surface), and the wave's counts.
 struct WaveOutput {
-    records: Vec<Vec<SurfaceRecord>>,
+    records: Vec<UnitBuffer>,
     stats: TraceStats,
+}
+
+/// A unit's records, and the scratch its sort by surface goes through (both reused from
+/// wave to wave, so their pages are faulted in once).
+#[derive(Default)]
+struct UnitBuffer {
+    /// The unit's records; sorted by surface once the unit is traced.
+    records: Vec<SurfaceRecord>,
+    /// Scratch of the sort.
+    scratch: Vec<SurfaceRecord>,
+    /// Per surface: its count, then its first slot.
+    counts: Vec<u32>,
+}
+
+impl UnitBuffer {
+    /// Sorts the records by surface, stably (photon order kept within a surface): a
+    /// counting sort over `surfaces` keys, O(records + surfaces), where the comparison
+    /// sort was 4% of a trace's instructions. Where the surfaces outnumber the records
+    /// many times (a unit's photons meet few of a large scene's surfaces), the comparison
+    /// sort is cheaper and gives the same order.
+    fn sort_by_surface(&mut self, surfaces: usize) {
+        let n = self.records.len();
+        if surfaces > 4 * n.max(64) || self.records.iter().any(|r| r.0 as usize >= surfaces) {
+            self.records.sort_by_key(|r| r.0);
+            return;
+        }
+        self.counts.clear();
+        self.counts.resize(surfaces, 0);
+        for r in &self.records {
+            self.counts[r.0 as usize] += 1;
+        }
+        let mut first = 0u32;
+        for c in &mut self.counts {
+            let k = *c;
+            *c = first;
+            first += k;
+        }
+        self.scratch.clear();
+        self.scratch.resize(n, (0, [0; HIT_BYTES]));
+        for r in &self.records {
+            let slot = &mut self.counts[r.0 as usize];
+            self.scratch[*slot as usize] = *r;
+            *slot += 1;
+        }
+        std::mem::swap(&mut self.records, &mut self.scratch);
+    }
 }
 
 /// Traces the units of one wave in parallel into `buffers` (reused; one per unit) and
 /// sorts each unit's records by surface in the same parallel task.
-fn trace_wave(
-    ctx: &TraceContext,
-    wave: &[WorkUnit],
-    mut buffers: Vec<Vec<SurfaceRecord>>,
-) -> WaveOutput {
-    buffers.resize_with(wave.len(), Vec::new);
+fn trace_wave(ctx: &TraceContext, wave: &[WorkUnit], mut buffers: Vec<UnitBuffer>) -> WaveOutput {
+    buffers.resize_with(wave.len(), UnitBuffer::default);
+    let surfaces = ctx.scene.surfaces.len();
     let per_unit: Vec<TraceStats> = wave
         .par_iter()
         .zip(buffers.par_iter_mut())
         .map(|(u, out)| {
-            out.clear();
-            let stats = trace_unit(ctx, *u, out);
-            out.sort_by_key(|r| r.0);
+            out.records.clear();
+            let stats = trace_unit(ctx, *u, &mut out.records);
+            out.sort_by_surface(surfaces);
             stats
         })
         .collect();
@@ -243,11 +289,13 @@ fn trace_wave(
 /// by unit, in order. That is the stable sort by surface of all units' records in unit
 /// order (the hit files do not depend on how the work was cut among threads), made as a
 /// merge of the per-unit sorted runs.
-fn write_wave<E>(
-    units: &[Vec<SurfaceRecord>],
+fn write_wave<U, E>(
+    units: &[U],
+    records: impl Fn(&U) -> &Vec<SurfaceRecord>,
     sink: &mut Sink<'_, E>,
     bytes: &mut Vec<u8>,
 ) -> Result<(), E> {
+    let units: Vec<&Vec<SurfaceRecord>> = units.iter().map(records).collect();
     let mut cursor = vec![0usize; units.len()];
     loop {
         let next = units
@@ -303,8 +351,9 @@ mod tests {
         want.sort_by_key(|r| r.0);
         let mut got: Vec<(u32, Vec<u8>)> = Vec::new();
         let mut bytes = Vec::new();
-        write_wave::<()>(
+        write_wave::<_, ()>(
             &units,
+            |u| u,
             &mut |s, b| {
                 got.push((s, b.to_vec()));
                 Ok(())
@@ -320,6 +369,7 @@ mod tests {
         let mut calls = 0;
         let r = write_wave(
             &units,
+            |u| u,
             &mut |_, _| {
                 calls += 1;
                 Err("disk full")
@@ -327,6 +377,56 @@ mod tests {
             &mut bytes,
         );
         assert_eq!((r, calls), (Err("disk full"), 1));
+    }
+
+    /// The counting sort gives the stable sort by surface, on both of its paths (few
+    /// surfaces; surfaces outnumbering the records, and a key beyond the count).
+    #[test]
+    fn the_sort_by_surface_is_the_stable_sort() {
+        let mut rng = crate::geom::rng::Rng::new(5, 0, 0);
+        let mut buffer = UnitBuffer::default();
+        for (n, surfaces) in [(0, 3), (1, 1), (500, 7), (500, 1), (40, 5000), (300, 9)] {
+            for round in 0..3 {
+                let records: Vec<SurfaceRecord> = (0..n)
+                    .map(|i: usize| {
+                        let key = (rng.next_f64() * surfaces as f64) as u32;
+                        // A key beyond the count in the last round of the last case.
+                        let key = if surfaces == 9 && round == 2 && i == 7 {
+                            11
+                        } else {
+                            key
+                        };
+                        (
+                            key,
+                            [
+                                i as u8,
+                                (i >> 8) as u8,
+                                round,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                            ],
+                        )
+                    })
+                    .collect();
+                let mut want = records.clone();
+                want.sort_by_key(|r| r.0);
+                buffer.records.clear();
+                buffer.records.extend_from_slice(&records);
+                buffer.sort_by_surface(surfaces);
+                assert_eq!(buffer.records, want, "{n} records, {surfaces} surfaces");
+            }
+        }
     }
 
     #[test]

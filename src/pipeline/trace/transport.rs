@@ -4,14 +4,13 @@
 use glam::DVec3;
 
 use super::emit::Emitter;
-use super::hit::{self, HIT_BYTES, Hit};
-use crate::geom::lds::halton;
+use super::hit::{self, ChartQuantiser, HIT_BYTES};
+use crate::geom::lds::HaltonRun;
 use crate::geom::rng::Rng;
 use crate::material::{Bsdf, ScatterEvent};
 use crate::pipeline::params::{EmissionSampling, TraceParams};
 use crate::scene::Scene;
 use crate::scene::accel::SceneAccel;
-use crate::scene::surface::ChartBounds;
 
 /// Counts of what happened to the photons of a trace.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -58,8 +57,8 @@ pub struct TraceContext<'a> {
     pub bsdfs: Vec<Bsdf>,
     /// Per material: whether hits on it are stored (it has a diffuse or glossy part).
     pub stores_hits: Vec<bool>,
-    /// Per surface: the chart rectangle the records are quantised against.
-    pub bounds: Vec<ChartBounds>,
+    /// Per surface: the chart rectangle the records are quantised against, prepared.
+    pub charts: Vec<ChartQuantiser>,
     /// Per light: its emission sampler.
     pub emitters: Vec<Emitter>,
     /// Per light: the Cranley-Patterson shift of its Halton sequence, drawn once from the
@@ -70,6 +69,12 @@ pub struct TraceContext<'a> {
 }
 
 impl<'a> TraceContext<'a> {
+    /// The Halton sequence light `light`'s emission draws from (its shifted points, see
+    /// [`TraceContext::halton_shift`]).
+    pub fn halton_run(&self, light: u32) -> HaltonRun<6> {
+        HaltonRun::new(self.halton_shift[light as usize])
+    }
+
     /// Prepares materials, charts and emitters.
     pub fn new(scene: &'a Scene, accel: &'a SceneAccel, params: TraceParams) -> Self {
         TraceContext {
@@ -81,10 +86,10 @@ impl<'a> TraceContext<'a> {
                 .iter()
                 .map(|m| m.has_diffuse() || m.has_glossy())
                 .collect(),
-            bounds: scene
+            charts: scene
                 .surfaces
                 .iter()
-                .map(|s| s.shape.chart_bounds())
+                .map(|s| ChartQuantiser::new(&s.shape.chart_bounds()))
                 .collect(),
             emitters: (0..scene.lights.len())
                 .map(|i| Emitter::new(scene, accel, i))
@@ -111,23 +116,38 @@ pub fn trace_photon(
     out: &mut Vec<SurfaceRecord>,
     stats: &mut TraceStats,
 ) {
+    let mut run = ctx.halton_run(light);
+    trace_photon_in_run(ctx, light, k, &mut run, out, stats);
+}
+
+/// [`trace_photon`] with the light's Halton run (from [`TraceContext::halton_run`]) kept
+/// across the photons of a unit: the same photon, its emission numbers cheaper.
+pub fn trace_photon_in_run(
+    ctx: &TraceContext,
+    light: u32,
+    k: u64,
+    halton: &mut HaltonRun<6>,
+    out: &mut Vec<SurfaceRecord>,
+    stats: &mut TraceStats,
+) {
     let mut rng = Rng::new(ctx.params.seed, light as u64, k);
     stats.photons += 1;
     let emitter = &ctx.emitters[light as usize];
     let start = match ctx.params.emission {
         EmissionSampling::Random => emitter.sample(ctx.scene, &mut rng),
-        EmissionSampling::Halton => {
-            emitter.sample_from(ctx.scene, &halton(k, &ctx.halton_shift[light as usize]))
-        }
+        EmissionSampling::Halton => emitter.sample_from(ctx.scene, &halton.point(k)),
     };
     let Some(start) = start else {
         stats.absorbed += 1;
         return;
     };
     let mut d = start.dir;
+    // The ray origin in the BVH's local coordinates: the tracer never needs it in world
+    // coordinates again.
+    let emitted_at = ctx.accel.to_local(start.origin);
     let mut o = match start.offset_normal {
-        Some(n) => ctx.accel.offset_origin(start.origin, n, d),
-        None => start.origin,
+        Some(n) => ctx.accel.offset_local(emitted_at, n.as_vec3(), d),
+        None => emitted_at,
     };
     let mut rho = DVec3::ONE;
     let mut bounces = 0u32;
@@ -137,7 +157,7 @@ pub fn trace_photon(
     let mut leaving = u32::MAX;
     loop {
         stats.rays += 1;
-        let Some(h) = ctx.accel.closest_hit_leaving(ctx.scene, o, d, leaving) else {
+        let Some(h) = ctx.accel.trace_hit_leaving(ctx.scene, o, d, leaving) else {
             stats.escaped += 1;
             return;
         };
@@ -153,7 +173,7 @@ pub fn trace_photon(
                 stats.capped += 1;
                 return;
             }
-            o = ctx.accel.offset_from(&h, d);
+            o = ctx.accel.offset_local(h.local_point, h.triangle_normal, d);
             continue;
         }
         let [t, b, n] = ctx.scene.surfaces[surface]
@@ -162,13 +182,9 @@ pub fn trace_photon(
         let wo = DVec3::new(-d.dot(t), -d.dot(b), -d.dot(n));
         // Record the incident photon where the surface has a diffuse or glossy part.
         if ctx.stores_hits[material] {
-            let hit = Hit {
-                uv: h.uv,
-                dir: wo.normalize(),
-                light,
-                rho,
-            };
-            out.push((h.surface, hit::encode(&hit, &ctx.bounds[surface])));
+            // wo is unit within rounding; the encoding does not need it unit anyway.
+            let record = hit::encode_parts(h.uv, wo, light, rho, &ctx.charts[surface]);
+            out.push((h.surface, record));
             stats.hits += 1;
         } else {
             stats.unstored += 1;
@@ -187,7 +203,7 @@ pub fn trace_photon(
             }
             ScatterEvent::PassThrough => {
                 stats.pass_through += 1;
-                o = ctx.accel.offset_from(&h, d);
+                o = ctx.accel.offset_local(h.local_point, h.triangle_normal, d);
             }
             ScatterEvent::Scattered {
                 wi_local, weight, ..
@@ -200,7 +216,7 @@ pub fn trace_photon(
                     return;
                 }
                 d = (t * wi_local.x + b * wi_local.y + n * wi_local.z).normalize();
-                o = ctx.accel.offset_from(&h, d);
+                o = ctx.accel.offset_local(h.local_point, h.triangle_normal, d);
             }
         }
     }
