@@ -130,6 +130,16 @@ pub fn offset_ray_origin(p: Vec3, ng: Vec3, dir: Vec3) -> Vec3 {
     };
     // NaN dir compares false and keeps +n.
     let n = if n.dot(dir) < 0.0 { -n } else { n };
+    let q = offset_along(p, n);
+    if q.is_finite() { q } else { p }
+}
+
+/// The offset of [`offset_ray_origin`] per coordinate, for a finite `p` and a unit `n`
+/// already flipped to the side of the new ray: coordinates below [`OFFSET_ORIGIN`] move
+/// by `OFFSET_FLOAT_SCALE * n_i` m, larger ones by `trunc(OFFSET_INT_SCALE * n_i)` ULPs
+/// away from or toward zero as `n_i` points. One coordinate at a time.
+#[cfg_attr(all(target_arch = "x86_64", not(test)), allow(dead_code))]
+fn offset_along_scalar(p: Vec3, n: Vec3) -> Vec3 {
     let offset = |p: f32, n: f32| -> f32 {
         if p.abs() < OFFSET_ORIGIN {
             return p + OFFSET_FLOAT_SCALE * n;
@@ -147,13 +157,84 @@ pub fn offset_ray_origin(p: Vec3, ng: Vec3, dir: Vec3) -> Vec3 {
         };
         f32::from_bits(moved as u32)
     };
-    let q = Vec3::new(offset(p.x, n.x), offset(p.y, n.y), offset(p.z, n.z));
-    if q.is_finite() { q } else { p }
+    Vec3::new(offset(p.x, n.x), offset(p.y, n.y), offset(p.z, n.z))
+}
+
+/// [`offset_along_scalar`] with the three coordinates in one SSE2 register: the same
+/// operations lane by lane (the tracer offsets every ray it casts, and the scalar version
+/// was 5% of a photon trace). `n` is unit, so `256 n_i` truncates to an i32 as `as` does;
+/// `p_i < 0` selects the subtraction (so `-0.0` adds, as in the scalar version).
+#[cfg(target_arch = "x86_64")]
+fn offset_along(p: Vec3, n: Vec3) -> Vec3 {
+    use std::arch::x86_64::{
+        __m128, _mm_add_epi32, _mm_castps_si128, _mm_castsi128_ps, _mm_cvttps_epi32, _mm_sub_epi32,
+        _mm_xor_si128,
+    };
+    let (pa, na) = (Vec3A::from(p), Vec3A::from(n));
+    let small = pa.abs().cmplt(Vec3A::splat(OFFSET_ORIGIN));
+    let near_zero = pa + Vec3A::splat(OFFSET_FLOAT_SCALE) * na;
+    let neg = Vec3A::select(
+        pa.cmplt(Vec3A::ZERO),
+        Vec3A::splat(f32::from_bits(u32::MAX)),
+        Vec3A::ZERO,
+    );
+    // SAFETY: SSE2 is part of the x86_64 baseline, so these intrinsics are always
+    // available; they only reinterpret and combine register lanes.
+    let moved = unsafe {
+        let of = _mm_cvttps_epi32(__m128::from(Vec3A::splat(OFFSET_INT_SCALE) * na));
+        // All ones where p < 0: of ^ s - s is -of there and of elsewhere.
+        let s = _mm_castps_si128(__m128::from(neg));
+        let signed = _mm_sub_epi32(_mm_xor_si128(of, s), s);
+        Vec3A::from(_mm_castsi128_ps(_mm_add_epi32(
+            _mm_castps_si128(__m128::from(pa)),
+            signed,
+        )))
+    };
+    Vec3::from(Vec3A::select(small, near_zero, moved))
+}
+
+/// [`offset_along_scalar`] where there is no SSE2 version.
+#[cfg(not(target_arch = "x86_64"))]
+fn offset_along(p: Vec3, n: Vec3) -> Vec3 {
+    offset_along_scalar(p, n)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The SSE2 offset is the scalar one bit for bit: both sides of the 1/32 threshold,
+    /// negative and signed-zero coordinates, every normal direction, large magnitudes.
+    #[test]
+    fn the_vector_offset_is_the_scalar_offset() {
+        let mut rng = crate::geom::rng::Rng::new(11, 0, 0);
+        let mut coordinate = |k: u32| -> f32 {
+            let u = rng.next_f32();
+            match k % 6 {
+                0 => (u - 0.5) * 0.1,
+                1 => (u - 0.5) * 4.0,
+                2 => (u - 0.5) * 2e5,
+                3 => [0.0, -0.0, OFFSET_ORIGIN, -OFFSET_ORIGIN][(u * 4.0) as usize % 4],
+                4 => f32::from_bits(OFFSET_ORIGIN.to_bits() - 1) * if u < 0.5 { -1.0 } else { 1.0 },
+                _ => (u - 0.5) * 3e30,
+            }
+        };
+        for k in 0..200_000u32 {
+            let p = Vec3::new(coordinate(k), coordinate(k / 6), coordinate(k / 36));
+            let n = crate::geom::sampling::square_to_uniform_sphere(glam::DVec2::new(
+                (k as f64 * 0.618_034) % 1.0,
+                (k as f64 * 0.414_214) % 1.0,
+            ))
+            .as_vec3();
+            let n = if k % 97 == 0 { Vec3::Z } else { n };
+            let (a, b) = (offset_along(p, n), offset_along_scalar(p, n));
+            assert_eq!(
+                a.to_array().map(f32::to_bits),
+                b.to_array().map(f32::to_bits),
+                "p {p}, n {n}"
+            );
+        }
+    }
     use proptest::prelude::*;
 
     #[test]

@@ -174,12 +174,49 @@ pub struct Bsdf {
     solid: bool,
     choices: Vec<Choice>,
     weight_bound: f64,
+    /// The one choice of a material whose only lobe is diffuse reflection (most surfaces
+    /// of a scene), for [`Bsdf::sample_photon`]'s short path.
+    diffuse_only: Option<Choice>,
 }
 
 /// Clamps every channel into `[0, 1]` (NaN becomes 0): a guard for unvalidated materials.
 fn unit_colour(c: DVec3) -> DVec3 {
     let f = |x: f64| if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
     DVec3::new(f(c.x), f(c.y), f(c.z))
+}
+
+/// [`Bsdf::sample_photon`] for a material whose only lobe is diffuse reflection (`choice`),
+/// on arrival side `side` (+1 front, -1 back): the general path's result, without its
+/// normalisation of `wo` (the cosine lobe does not read it) and its search of the choices.
+/// Guards as the general path: a zero, tiny or non-finite `wo`, or one on the wrong side,
+/// is absorbed, and so is a direction in the surface plane (the rim of the cosine disk).
+#[inline]
+fn sample_diffuse_only(
+    choice: &Choice,
+    wo: DVec3,
+    side: f64,
+    u_event: f64,
+    u_dir: DVec2,
+) -> ScatterEvent {
+    let l2 = wo.length_squared();
+    // Exactly where try_normalize succeeds: its 1 / sqrt(l2) is finite and positive.
+    let normalisable = l2 > 0.0 && l2 < f64::INFINITY;
+    let on_side = side * wo.z >= 0.0;
+    // The general path's `find(u_event < cdf)` over the one choice (NaN selects nothing).
+    let selected = u_event < choice.cdf;
+    if !(normalisable && on_side && selected) {
+        return ScatterEvent::Absorbed;
+    }
+    let wi = sample_cosine_hemisphere(u_dir);
+    if wi.z != 0.0 && wi.is_finite() && choice.weight.is_finite() {
+        ScatterEvent::Scattered {
+            wi_local: DVec3::new(wi.x, wi.y, side * wi.z),
+            weight: choice.weight,
+            kind: Lobe::Diffuse,
+        }
+    } else {
+        ScatterEvent::Absorbed
+    }
 }
 
 impl Bsdf {
@@ -249,6 +286,10 @@ impl Bsdf {
             transmission,
             two_sided: material.two_sided,
             solid,
+            diffuse_only: match choices.as_slice() {
+                [c] if c.id == LobeId::DiffuseReflection => Some(*c),
+                _ => None,
+            },
             choices,
             weight_bound,
         }
@@ -319,6 +360,9 @@ impl Bsdf {
         }
         // Work in the arrival frame (z flipped on the back: wo.z >= 0), flip back at the end.
         let side = if front { 1.0 } else { -1.0 };
+        if let Some(choice) = &self.diffuse_only {
+            return sample_diffuse_only(choice, wo_local, side, u_event, u_dir);
+        }
         // Guard: try_normalize rejects zero, tiny and non-finite vectors (absorbed).
         let Some(wo) = DVec3::new(wo_local.x, wo_local.y, side * wo_local.z).try_normalize() else {
             return ScatterEvent::Absorbed;
@@ -472,6 +516,63 @@ mod tests {
             two_sided,
             ..Material::default()
         }
+    }
+
+    /// The short path of a diffuse-only material gives the general path's events, for
+    /// one- and two-sided materials, both sides, and edge inputs (zero, tiny, huge, NaN and
+    /// wrong-side `wo`; `u_event` at and beyond the selection threshold).
+    #[test]
+    fn the_diffuse_only_path_is_the_general_path() {
+        let grey = DVec3::new(0.7, 0.5, 0.2);
+        let z = DVec3::ZERO;
+        for two_sided in [false, true] {
+            let fast = Bsdf::new(&material([grey, z, z, z], 0.0, 0.0, 1.0, two_sided));
+            let cdf = fast.diffuse_only.expect("diffuse only").cdf;
+            let mut general = fast.clone();
+            general.diffuse_only = None;
+            let mut rng = SplitMix::new(17);
+            let mut wos: Vec<DVec3> = (0..2000)
+                .map(|_| dir((2.0 * rng.next() - 1.0).acos(), TAU * rng.next()))
+                .collect();
+            wos.extend([
+                DVec3::ZERO,
+                DVec3::new(1e-200, 0.0, 1e-200),
+                DVec3::new(0.0, 0.0, 1e300),
+                DVec3::splat(f64::NAN),
+                DVec3::new(0.0, 0.0, -0.0),
+                DVec3::new(1.0, 0.0, 0.0),
+            ]);
+            for (i, wo) in wos.into_iter().enumerate() {
+                for front in [true, false] {
+                    let u_event = match i % 4 {
+                        0 => cdf,
+                        1 => cdf * (1.0 - 1e-16),
+                        _ => rng.next(),
+                    };
+                    let u_dir = if i % 7 == 0 {
+                        DVec2::splat(0.5)
+                    } else {
+                        rng.next_2d()
+                    };
+                    assert_eq!(
+                        fast.sample_photon(wo, front, u_event, u_dir),
+                        general.sample_photon(wo, front, u_event, u_dir),
+                        "wo {wo}, front {front}, u {u_event} {u_dir}"
+                    );
+                }
+            }
+        }
+        // Materials with another lobe keep the general path.
+        assert!(
+            Bsdf::new(&material([grey, z, grey * 0.1, z], 0.1, 0.0, 1.0, false))
+                .diffuse_only
+                .is_none()
+        );
+        assert!(
+            Bsdf::new(&material([z, grey, z, z], 0.0, 0.0, 1.0, true))
+                .diffuse_only
+                .is_none()
+        );
     }
 
     /// Unit-colour directional albedo of a Ward lobe for the fixed `wo` (`wo.z >= 0`): the

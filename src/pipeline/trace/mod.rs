@@ -194,7 +194,7 @@ pub fn run_batch<E>(
                 let slot = &mut traced;
                 scope.spawn(move |_| *slot = Some(trace_wave(ctx, w, buffers)));
             }
-            write_wave(&current.records, |b| &b.records, sink, &mut bytes)
+            write_wave(&current.records, sink, &mut bytes)
         });
         // On a sink error the wave traced meanwhile is dropped: the batch is incomplete.
         written?;
@@ -214,28 +214,40 @@ struct WaveOutput {
     stats: TraceStats,
 }
 
-/// A unit's records, and the scratch its sort by surface goes through (both reused from
-/// wave to wave, so their pages are faulted in once).
+/// A unit's records as traced, and the same grouped by surface for the sink (all reused
+/// from wave to wave, so their pages are faulted in once).
 #[derive(Default)]
 struct UnitBuffer {
-    /// The unit's records; sorted by surface once the unit is traced.
+    /// The unit's records in photon order.
     records: Vec<SurfaceRecord>,
-    /// Scratch of the sort.
-    scratch: Vec<SurfaceRecord>,
-    /// Per surface: its count, then its first slot.
+    /// The records' bytes grouped by surface, ascending, photon order kept within a
+    /// surface (filled by [`UnitBuffer::group_by_surface`]).
+    grouped: Vec<[u8; HIT_BYTES]>,
+    /// Per surface that has records, ascending: `(surface, end of its run in grouped)`.
+    runs: Vec<(u32, u32)>,
+    /// Per surface: its count, then its next slot (the counting sort's table).
     counts: Vec<u32>,
 }
 
 impl UnitBuffer {
-    /// Sorts the records by surface, stably (photon order kept within a surface): a
-    /// counting sort over `surfaces` keys, O(records + surfaces), where the comparison
-    /// sort was 4% of a trace's instructions. Where the surfaces outnumber the records
-    /// many times (a unit's photons meet few of a large scene's surfaces), the comparison
-    /// sort is cheaper and gives the same order.
-    fn sort_by_surface(&mut self, surfaces: usize) {
+    /// Groups the records by surface, stably (photon order kept within a surface), into
+    /// `grouped` and `runs`: a counting sort over `surfaces` keys, O(records + surfaces),
+    /// where the comparison sort was 4% of a trace's instructions, and the grouped bytes
+    /// contiguous, so that the writer copies a run at a time instead of a record at a
+    /// time. Where the surfaces outnumber the records many times (a unit's photons meet
+    /// few of a large scene's surfaces), the comparison sort is cheaper and groups the same.
+    fn group_by_surface(&mut self, surfaces: usize) {
         let n = self.records.len();
+        self.grouped.clear();
+        self.runs.clear();
         if surfaces > 4 * n.max(64) || self.records.iter().any(|r| r.0 as usize >= surfaces) {
             self.records.sort_by_key(|r| r.0);
+            self.grouped.extend(self.records.iter().map(|r| r.1));
+            let mut end = 0u32;
+            for run in self.records.chunk_by(|a, b| a.0 == b.0) {
+                end += run.len() as u32;
+                self.runs.push((run[0].0, end));
+            }
             return;
         }
         self.counts.clear();
@@ -244,19 +256,20 @@ impl UnitBuffer {
             self.counts[r.0 as usize] += 1;
         }
         let mut first = 0u32;
-        for c in &mut self.counts {
+        for (surface, c) in self.counts.iter_mut().enumerate() {
             let k = *c;
             *c = first;
             first += k;
+            if k > 0 {
+                self.runs.push((surface as u32, first));
+            }
         }
-        self.scratch.clear();
-        self.scratch.resize(n, (0, [0; HIT_BYTES]));
+        self.grouped.resize(n, [0; HIT_BYTES]);
         for r in &self.records {
             let slot = &mut self.counts[r.0 as usize];
-            self.scratch[*slot as usize] = *r;
+            self.grouped[*slot as usize] = r.1;
             *slot += 1;
         }
-        std::mem::swap(&mut self.records, &mut self.scratch);
     }
 }
 
@@ -271,7 +284,7 @@ fn trace_wave(ctx: &TraceContext, wave: &[WorkUnit], mut buffers: Vec<UnitBuffer
         .map(|(u, out)| {
             out.records.clear();
             let stats = trace_unit(ctx, *u, &mut out.records);
-            out.sort_by_surface(surfaces);
+            out.group_by_surface(surfaces);
             stats
         })
         .collect();
@@ -288,29 +301,31 @@ fn trace_wave(ctx: &TraceContext, wave: &[WorkUnit], mut buffers: Vec<UnitBuffer
 /// Hands a wave's records to the sink surface by surface, ascending; within a surface unit
 /// by unit, in order. That is the stable sort by surface of all units' records in unit
 /// order (the hit files do not depend on how the work was cut among threads), made as a
-/// merge of the per-unit sorted runs.
-fn write_wave<U, E>(
-    units: &[U],
-    records: impl Fn(&U) -> &Vec<SurfaceRecord>,
+/// merge of the units' runs.
+fn write_wave<E>(
+    units: &[UnitBuffer],
     sink: &mut Sink<'_, E>,
     bytes: &mut Vec<u8>,
 ) -> Result<(), E> {
-    let units: Vec<&Vec<SurfaceRecord>> = units.iter().map(records).collect();
-    let mut cursor = vec![0usize; units.len()];
+    // Per unit: the next run, and where it starts in `grouped`.
+    let mut cursor = vec![(0usize, 0u32); units.len()];
     loop {
         let next = units
             .iter()
             .zip(&cursor)
-            .filter_map(|(u, &c)| u.get(c).map(|r| r.0))
+            .filter_map(|(u, &(run, _))| u.runs.get(run).map(|r| r.0))
             .min();
         let Some(surface) = next else {
             return Ok(());
         };
         bytes.clear();
-        for (u, c) in units.iter().zip(cursor.iter_mut()) {
-            while let Some(r) = u.get(*c).filter(|r| r.0 == surface) {
-                bytes.extend_from_slice(&r.1);
-                *c += 1;
+        for (u, (run, start)) in units.iter().zip(cursor.iter_mut()) {
+            if let Some(&(s, end)) = u.runs.get(*run)
+                && s == surface
+            {
+                bytes.extend_from_slice(u.grouped[*start as usize..end as usize].as_flattened());
+                *run += 1;
+                *start = end;
             }
         }
         sink(surface, bytes)?;
@@ -333,27 +348,63 @@ mod tests {
         assert_eq!(target_counts(&[0.25; 4], 10), vec![3, 3, 2, 2]);
     }
 
-    /// The merge of per-unit sorted runs hands the sink exactly what the stable sort by
-    /// surface of all records in unit order gives, and a sink error stops it.
+    /// Random records of `n` units over `surfaces` surfaces, in photon order.
+    fn random_units(seed: u64, n: usize, surfaces: u32) -> Vec<Vec<SurfaceRecord>> {
+        let mut rng = crate::geom::rng::Rng::new(seed, 0, 0);
+        (0..n)
+            .map(|u| {
+                (0..(u * 13) % 40)
+                    .map(|i| {
+                        let key = (rng.next_f64() * surfaces as f64) as u32;
+                        (
+                            key,
+                            [
+                                (u * 40 + i) as u8,
+                                u as u8,
+                                i as u8,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                0,
+                                1,
+                            ],
+                        )
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// The merge of the units' runs hands the sink exactly what the stable sort by surface
+    /// of all records in unit order gives, and a sink error stops it.
     #[test]
     fn a_wave_is_written_as_its_stable_sort_by_surface() {
-        let mut rng = crate::geom::rng::Rng::new(3, 0, 0);
-        let units: Vec<Vec<SurfaceRecord>> = (0..7)
-            .map(|u| {
-                let mut v: Vec<SurfaceRecord> = (0..(u * 13) % 40)
-                    .map(|i| ((rng.next_f64() * 9.0) as u32, [(u * 40 + i) as u8; 16]))
-                    .collect();
-                v.sort_by_key(|r| r.0);
-                v
+        let units = random_units(3, 7, 9);
+        let buffers: Vec<UnitBuffer> = units
+            .iter()
+            .map(|records| {
+                let mut b = UnitBuffer {
+                    records: records.clone(),
+                    ..UnitBuffer::default()
+                };
+                b.group_by_surface(9);
+                b
             })
             .collect();
         let mut want: Vec<SurfaceRecord> = units.concat();
         want.sort_by_key(|r| r.0);
         let mut got: Vec<(u32, Vec<u8>)> = Vec::new();
         let mut bytes = Vec::new();
-        write_wave::<_, ()>(
-            &units,
-            |u| u,
+        write_wave::<()>(
+            &buffers,
             &mut |s, b| {
                 got.push((s, b.to_vec()));
                 Ok(())
@@ -368,8 +419,7 @@ mod tests {
         assert_eq!(got, expect);
         let mut calls = 0;
         let r = write_wave(
-            &units,
-            |u| u,
+            &buffers,
             &mut |_, _| {
                 calls += 1;
                 Err("disk full")
@@ -379,52 +429,31 @@ mod tests {
         assert_eq!((r, calls), (Err("disk full"), 1));
     }
 
-    /// The counting sort gives the stable sort by surface, on both of its paths (few
-    /// surfaces; surfaces outnumbering the records, and a key beyond the count).
+    /// The grouping is the stable sort by surface, on both of its paths (few surfaces;
+    /// surfaces outnumbering the records, and a key beyond the count), buffers reused.
     #[test]
-    fn the_sort_by_surface_is_the_stable_sort() {
-        let mut rng = crate::geom::rng::Rng::new(5, 0, 0);
+    fn the_grouping_by_surface_is_the_stable_sort() {
         let mut buffer = UnitBuffer::default();
-        for (n, surfaces) in [(0, 3), (1, 1), (500, 7), (500, 1), (40, 5000), (300, 9)] {
-            for round in 0..3 {
-                let records: Vec<SurfaceRecord> = (0..n)
-                    .map(|i: usize| {
-                        let key = (rng.next_f64() * surfaces as f64) as u32;
-                        // A key beyond the count in the last round of the last case.
-                        let key = if surfaces == 9 && round == 2 && i == 7 {
-                            11
-                        } else {
-                            key
-                        };
-                        (
-                            key,
-                            [
-                                i as u8,
-                                (i >> 8) as u8,
-                                round,
-                                0,
-                                0,
-                                0,
-                                0,
-                                0,
-                                0,
-                                0,
-                                0,
-                                0,
-                                0,
-                                0,
-                                0,
-                                0,
-                            ],
-                        )
-                    })
-                    .collect();
+        for (seed, surfaces) in [(1, 3), (2, 1), (3, 7), (4, 5000), (5, 9)] {
+            for (round, mut records) in random_units(seed, 12, surfaces).into_iter().enumerate() {
+                if surfaces == 9 && round == 11 {
+                    records[3].0 = 11;
+                }
                 let mut want = records.clone();
                 want.sort_by_key(|r| r.0);
-                buffer.records.clear();
-                buffer.records.extend_from_slice(&records);
-                buffer.sort_by_surface(surfaces);
-                assert_eq!(buffer.records, want, "{n} records, {surfaces} surfaces");
+                buffer.records = records;
+                buffer.group_by_surface(surfaces as usize);
+                let mut got = Vec::new();
+                let mut start = 0;
+                for &(s, end) in &buffer.runs {
+                    assert!(end > start, "empty run");
+                    for r in &buffer.grouped[start as usize..end as usize] {
+                        got.push((s, *r));
+                    }
+                    start = end;
+                }
+                assert_eq!(start as usize, buffer.grouped.len());
+                assert_eq!(got, want, "seed {seed}, round {round}");
             }
         }
     }
