@@ -21,16 +21,16 @@ pub fn square_to_uniform_disk_concentric(u: DVec2) -> DVec2 {
     if o.x == 0.0 && o.y == 0.0 {
         return DVec2::ZERO;
     }
-    // Guard: in the first branch |o.x| > |o.y| >= 0, so o.x != 0; in the second
+    // The two wedges as selections rather than branches: which one a sample falls in is a
+    // coin flip, and the mispredicted branch cost more than the arithmetic.
+    // Guard: in the first wedge |o.x| > |o.y| >= 0, so o.x != 0; in the second
     // |o.y| >= |o.x| and not both are zero, so o.y != 0. Either quotient is in [-1, 1].
-    if o.x.abs() > o.y.abs() {
-        let (s, c) = sin_cos_eighth_turn(FRAC_PI_4 * (o.y / o.x));
-        o.x * DVec2::new(c, s)
-    } else {
-        // theta = pi/2 - phi: cos theta = sin phi, sin theta = cos phi.
-        let (s, c) = sin_cos_eighth_turn(FRAC_PI_4 * (o.x / o.y));
-        o.y * DVec2::new(s, c)
-    }
+    let second = o.x.abs() <= o.y.abs();
+    let pick = |a: f64, b: f64| std::hint::select_unpredictable(second, a, b);
+    let (num, r) = (pick(o.x, o.y), pick(o.y, o.x));
+    let (s, c) = sin_cos_eighth_turn(FRAC_PI_4 * (num / r));
+    // theta = pi/2 - phi in the second wedge: cos theta = sin phi, sin theta = cos phi.
+    r * DVec2::new(pick(s, c), pick(c, s))
 }
 
 /// `(sin x, cos x)` for `|x| <= pi/4` (an eighth of a turn) by their Taylor series to
@@ -42,7 +42,7 @@ pub fn square_to_uniform_disk_concentric(u: DVec2) -> DVec2 {
 #[inline]
 pub fn sin_cos_eighth_turn(x: f64) -> (f64, f64) {
     let x2 = x * x;
-    // Horner in x^2; the coefficients are (-1)^k / (2k + 1)! and (-1)^k / (2k)!.
+    // Polynomials in x^2; the coefficients are (-1)^k / (2k + 1)! and (-1)^k / (2k)!.
     const SIN: [f64; 8] = [
         1.0,
         -1.0 / 6.0,
@@ -64,8 +64,15 @@ pub fn sin_cos_eighth_turn(x: f64) -> (f64, f64) {
         -1.0 / 87_178_291_200.0,
         1.0 / 20_922_789_888_000.0,
     ];
-    let s = SIN.iter().rev().fold(0.0, |acc, &k| acc * x2 + k);
-    let c = COS.iter().rev().fold(0.0, |acc, &k| acc * x2 + k);
+    // Estrin's scheme: pairs, then pairs of pairs, so that the chain of dependent
+    // multiply-adds is three deep instead of eight (the sample's direction, and with it
+    // the next ray, waits on this chain).
+    let x4 = x2 * x2;
+    let x8 = x4 * x4;
+    let pair = |k: &[f64], i: usize| k[i] + k[i + 1] * x2;
+    let s = (pair(&SIN, 0) + pair(&SIN, 2) * x4) + (pair(&SIN, 4) + pair(&SIN, 6) * x4) * x8;
+    let c = (pair(&COS, 0) + pair(&COS, 2) * x4)
+        + ((pair(&COS, 4) + pair(&COS, 6) * x4) + COS[8] * x8) * x8;
     (x * s, c)
 }
 

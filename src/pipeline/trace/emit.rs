@@ -25,7 +25,7 @@ use crate::scene::{LightKind, Scene};
 pub struct EmittedPhoton {
     /// Start point, metres.
     pub origin: DVec3,
-    /// Unit direction of flight.
+    /// Unit direction of flight (within rounding).
     pub dir: DVec3,
     /// For area lights: the emitting triangle's unit normal on the emitting side (for the
     /// self-intersection offset); `None` for point and spot lights.
@@ -167,14 +167,17 @@ impl Emitter {
                 let ng = if back { -normals[i] } else { normals[i] };
                 let local = square_to_cosine_hemisphere(DVec2::new(u[4], u[5]));
                 let dir = match flat_frames {
+                    // A unit sample in an orthonormal frame: unit within rounding, so no
+                    // square root and division on the way to the first ray.
                     Some(f) => f[usize::from(back)].to_world(local),
                     None => {
                         let shape = &scene.surfaces[*surface].shape;
                         let n = shape.normal_at_in(frame, shape.uv_of_in(frame, p));
-                        Frame::from_normal(if back { -n } else { n }).to_world(local)
+                        Frame::from_normal(if back { -n } else { n })
+                            .to_world(local)
+                            .normalize()
                     }
-                }
-                .normalize();
+                };
                 Some(EmittedPhoton {
                     origin: p,
                     dir,

@@ -215,7 +215,12 @@ pub fn trace_photon_in_run(
                     stats.absorbed += 1;
                     return;
                 }
-                d = (t * wi_local.x + b * wi_local.y + n * wi_local.z).normalize();
+                // Unit within rounding (a unit wi in an orthonormal frame), and the error
+                // does not accumulate: each d is made from a fresh wi. Nothing downstream
+                // needs it exactly unit (the BVH measures t in |d|, the encoding and the
+                // scattering normalise what they read), so no square root and division
+                // sit on the path to the next ray.
+                d = t * wi_local.x + b * wi_local.y + n * wi_local.z;
                 o = ctx.accel.offset_local(h.local_point, h.triangle_normal, d);
             }
         }
