@@ -214,12 +214,10 @@ struct WaveOutput {
     stats: TraceStats,
 }
 
-/// A unit's records as traced, and the same grouped by surface for the sink (all reused
-/// from wave to wave, so their pages are faulted in once).
+/// A unit's records grouped by surface for the sink (reused from wave to wave, so its
+/// pages are faulted in once).
 #[derive(Default)]
 struct UnitBuffer {
-    /// The unit's records in photon order.
-    records: Vec<SurfaceRecord>,
     /// The records' bytes grouped by surface, ascending, photon order kept within a
     /// surface (filled by [`UnitBuffer::group_by_surface`]).
     grouped: Vec<[u8; HIT_BYTES]>,
@@ -236,15 +234,15 @@ impl UnitBuffer {
     /// contiguous, so that the writer copies a run at a time instead of a record at a
     /// time. Where the surfaces outnumber the records many times (a unit's photons meet
     /// few of a large scene's surfaces), the comparison sort is cheaper and groups the same.
-    fn group_by_surface(&mut self, surfaces: usize) {
-        let n = self.records.len();
+    fn group_by_surface(&mut self, records: &mut [SurfaceRecord], surfaces: usize) {
+        let n = records.len();
         self.grouped.clear();
         self.runs.clear();
-        if surfaces > 4 * n.max(64) || self.records.iter().any(|r| r.0 as usize >= surfaces) {
-            self.records.sort_by_key(|r| r.0);
-            self.grouped.extend(self.records.iter().map(|r| r.1));
+        if surfaces > 4 * n.max(64) || records.iter().any(|r| r.0 as usize >= surfaces) {
+            records.sort_by_key(|r| r.0);
+            self.grouped.extend(records.iter().map(|r| r.1));
             let mut end = 0u32;
-            for run in self.records.chunk_by(|a, b| a.0 == b.0) {
+            for run in records.chunk_by(|a, b| a.0 == b.0) {
                 end += run.len() as u32;
                 self.runs.push((run[0].0, end));
             }
@@ -252,7 +250,7 @@ impl UnitBuffer {
         }
         self.counts.clear();
         self.counts.resize(surfaces, 0);
-        for r in &self.records {
+        for r in records.iter() {
             self.counts[r.0 as usize] += 1;
         }
         let mut first = 0u32;
@@ -265,7 +263,7 @@ impl UnitBuffer {
             }
         }
         self.grouped.resize(n, [0; HIT_BYTES]);
-        for r in &self.records {
+        for r in records.iter() {
             let slot = &mut self.counts[r.0 as usize];
             self.grouped[*slot as usize] = r.1;
             *slot += 1;
@@ -278,13 +276,17 @@ impl UnitBuffer {
 fn trace_wave(ctx: &TraceContext, wave: &[WorkUnit], mut buffers: Vec<UnitBuffer>) -> WaveOutput {
     buffers.resize_with(wave.len(), UnitBuffer::default);
     let surfaces = ctx.scene.surfaces.len();
+    // A unit's records go to a scratch buffer that its worker reuses for every unit, so
+    // that it stays in the core's cache: written to a buffer of its own, each unit's
+    // records missed the cache on every store (the wave's buffers are several MB), and
+    // those stores were a fifth of the tracing loop's own time.
     let per_unit: Vec<TraceStats> = wave
         .par_iter()
         .zip(buffers.par_iter_mut())
-        .map(|(u, out)| {
-            out.records.clear();
-            let stats = trace_unit(ctx, *u, &mut out.records);
-            out.group_by_surface(surfaces);
+        .map_init(Vec::new, |scratch, (u, out)| {
+            scratch.clear();
+            let stats = trace_unit(ctx, *u, scratch);
+            out.group_by_surface(scratch, surfaces);
             stats
         })
         .collect();
@@ -391,11 +393,8 @@ mod tests {
         let buffers: Vec<UnitBuffer> = units
             .iter()
             .map(|records| {
-                let mut b = UnitBuffer {
-                    records: records.clone(),
-                    ..UnitBuffer::default()
-                };
-                b.group_by_surface(9);
+                let mut b = UnitBuffer::default();
+                b.group_by_surface(&mut records.clone(), 9);
                 b
             })
             .collect();
@@ -441,8 +440,7 @@ mod tests {
                 }
                 let mut want = records.clone();
                 want.sort_by_key(|r| r.0);
-                buffer.records = records;
-                buffer.group_by_surface(surfaces as usize);
+                buffer.group_by_surface(&mut records, surfaces as usize);
                 let mut got = Vec::new();
                 let mut start = 0;
                 for &(s, end) in &buffer.runs {
