@@ -1,5 +1,7 @@
 //! The scene BVH against brute force on real scenes: the closest hit of 1e5 random rays per
-//! scene must be the one a linear scan over every triangle finds.
+//! scene must be the one a linear scan over every triangle finds, and the photon tracer's
+//! hit (`trace_hit_leaving`, local origins, polygons' (u, v) from their vertices) must be
+//! the general hit's surface, triangle, side, (u, v) and point.
 
 use std::path::{Path, PathBuf};
 
@@ -39,6 +41,26 @@ fn check_scene(rel: &str, segments: u32) {
             let d = DVec3::new(r * phi.cos(), r * phi.sin(), z);
             let a = accel.closest_hit(&scene, o, d, 0.0, f64::INFINITY);
             let b = accel.closest_hit_brute_force(&scene, o, d, 0.0, f64::INFINITY);
+            let traced = accel.trace_hit_leaving(&scene, accel.to_local(o), d, u32::MAX);
+            let agrees = match (a, traced) {
+                (None, None) => true,
+                (Some(a), Some(t)) => {
+                    let size = (hi - lo).max_element();
+                    (a.surface, a.triangle, a.front) == (t.surface, t.triangle, t.front)
+                        && (a.uv - t.uv).abs().max_element()
+                            <= 1e-9 * (size + a.uv.abs().max_element())
+                        && (accel.to_local(a.point) - t.local_point)
+                            .abs()
+                            .max_element()
+                            <= 1e-6 * size as f32
+                }
+                _ => false,
+            };
+            if !agrees {
+                return Some(format!(
+                    "ray {i}: general hit {a:?} vs the tracer's {traced:?}"
+                ));
+            }
             let same = match (a, b) {
                 (None, None) => true,
                 (Some(a), Some(b)) => {
