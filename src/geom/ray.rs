@@ -112,26 +112,50 @@ const UNIT_TOLERANCE: f32 = 1.0 / (1 << 20) as f32;
 /// unchanged; if the offset would overflow to infinity (coordinates within 256 ULPs of
 /// `f32::MAX`) `p` is returned unchanged as well. Never panics, never returns NaN for
 /// finite `p`.
+#[inline]
 pub fn offset_ray_origin(p: Vec3, ng: Vec3, dir: Vec3) -> Vec3 {
+    // A unit `ng` (every normal the BVH reports) is used as it is: the square root and
+    // division of the normalisation dominated this function's profile in tracing. NaN
+    // fails the test and goes to the normalising path, which rejects it.
+    let unit = (ng.length_squared() - 1.0).abs() <= UNIT_TOLERANCE;
+    if unit {
+        offset_off_unit_normal(p, ng, dir)
+    } else {
+        offset_ray_origin_normalising(p, ng, dir)
+    }
+}
+
+/// [`offset_ray_origin`] for an `ng` that is not unit: normalised first (out of line,
+/// so that the common path stays small enough to inline into the tracer).
+#[cold]
+#[inline(never)]
+fn offset_ray_origin_normalising(p: Vec3, ng: Vec3, dir: Vec3) -> Vec3 {
     if !p.is_finite() {
         return p;
     }
-    // A unit `ng` (every normal the BVH reports) is used as it is: the square root and
-    // division of the normalisation dominated this function's profile in tracing.
-    let len2 = ng.length_squared();
-    let n = if (len2 - 1.0).abs() <= UNIT_TOLERANCE {
-        ng
-    } else {
-        // try_normalize rejects zero and non-finite lengths (guard for the division).
-        let Some(n) = ng.try_normalize() else {
-            return p;
-        };
-        n
+    // try_normalize rejects zero and non-finite lengths (guard for the division).
+    let Some(n) = ng.try_normalize() else {
+        return p;
     };
+    offset_off_unit_normal(p, n, dir)
+}
+
+/// [`offset_ray_origin`] off a unit normal `n`. `p` is returned unchanged where it is not
+/// finite or where the offset point is not (overflow): both tested in one vector compare
+/// (a coordinate's magnitude below infinity, false for NaN), where three scalar tests each
+/// were a third of this function's instructions.
+#[inline(always)]
+fn offset_off_unit_normal(p: Vec3, n: Vec3, dir: Vec3) -> Vec3 {
     // NaN dir compares false and keeps +n.
     let n = if n.dot(dir) < 0.0 { -n } else { n };
-    let q = offset_along(p, n);
-    if q.is_finite() { q } else { p }
+    let pa = Vec3A::from(p);
+    let q = offset_along_a(pa, Vec3A::from(n));
+    let inf = Vec3A::splat(f32::INFINITY);
+    if (pa.abs().cmplt(inf) & q.abs().cmplt(inf)).all() {
+        Vec3::from(q)
+    } else {
+        p
+    }
 }
 
 /// The offset of [`offset_ray_origin`] per coordinate, for a finite `p` and a unit `n`
@@ -165,12 +189,12 @@ fn offset_along_scalar(p: Vec3, n: Vec3) -> Vec3 {
 /// was 5% of a photon trace). `n` is unit, so `256 n_i` truncates to an i32 as `as` does;
 /// `p_i < 0` selects the subtraction (so `-0.0` adds, as in the scalar version).
 #[cfg(target_arch = "x86_64")]
-fn offset_along(p: Vec3, n: Vec3) -> Vec3 {
+#[inline(always)]
+fn offset_along_a(pa: Vec3A, na: Vec3A) -> Vec3A {
     use std::arch::x86_64::{
         __m128, _mm_add_epi32, _mm_castps_si128, _mm_castsi128_ps, _mm_cvttps_epi32, _mm_sub_epi32,
         _mm_xor_si128,
     };
-    let (pa, na) = (Vec3A::from(p), Vec3A::from(n));
     let small = pa.abs().cmplt(Vec3A::splat(OFFSET_ORIGIN));
     let near_zero = pa + Vec3A::splat(OFFSET_FLOAT_SCALE) * na;
     let neg = Vec3A::select(
@@ -190,13 +214,20 @@ fn offset_along(p: Vec3, n: Vec3) -> Vec3 {
             signed,
         )))
     };
-    Vec3::from(Vec3A::select(small, near_zero, moved))
+    Vec3A::select(small, near_zero, moved)
 }
 
 /// [`offset_along_scalar`] where there is no SSE2 version.
 #[cfg(not(target_arch = "x86_64"))]
+#[inline(always)]
+fn offset_along_a(pa: Vec3A, na: Vec3A) -> Vec3A {
+    Vec3A::from(offset_along_scalar(Vec3::from(pa), Vec3::from(na)))
+}
+
+/// [`offset_along_a`] of `Vec3`s (what the tests compare with the scalar version).
+#[cfg(test)]
 fn offset_along(p: Vec3, n: Vec3) -> Vec3 {
-    offset_along_scalar(p, n)
+    Vec3::from(offset_along_a(Vec3A::from(p), Vec3A::from(n)))
 }
 
 #[cfg(test)]
@@ -282,8 +313,25 @@ mod tests {
         );
         let bad = Vec3::new(f32::INFINITY, 0.0, 0.0);
         assert_eq!(offset_ray_origin(bad, Vec3::Z, Vec3::Z), bad);
+        // A non-finite p is returned whatever the offset would make of it: moved by ULPs
+        // toward zero, an infinite coordinate would become finite (f32::MAX's pattern
+        // and below). Unit and non-unit normals (the two paths).
+        for ng in [Vec3::X, -Vec3::X, Vec3::new(-3.0, 0.5, 0.0)] {
+            for bad in [
+                Vec3::new(f32::INFINITY, 2.0, 3.0),
+                Vec3::new(1.0, f32::NEG_INFINITY, 3.0),
+                Vec3::new(1.0, 2.0, f32::NAN),
+            ] {
+                let q = offset_ray_origin(bad, ng, Vec3::new(-1.0, 0.2, 0.1));
+                assert_eq!(
+                    q.to_array().map(f32::to_bits),
+                    bad.to_array().map(f32::to_bits)
+                );
+            }
+        }
         let big = Vec3::splat(f32::MAX);
         assert_eq!(offset_ray_origin(big, Vec3::ONE, Vec3::ONE), big);
+        assert_eq!(offset_ray_origin(big, Vec3::X, Vec3::X), big);
         // NaN direction: still a finite offset.
         assert!(offset_ray_origin(p, Vec3::Z, Vec3::NAN).is_finite());
     }

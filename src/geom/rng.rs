@@ -37,26 +37,53 @@ const K_STREAM: u64 = 0xb7e1_5162_8aed_2a6a;
 const K_INDEX: u64 = 0x6a09_e667_f3bc_c908;
 const K_FOURTH: u64 = 0x9e37_79b9_7f4a_7c15;
 
-impl Rng {
-    /// Creates the generator for key `(seed, stream, index)`.
-    ///
-    /// The map from key to the first three state words is a bijection of 192 bits, so two
-    /// different keys never share a state. Never fails.
-    pub fn new(seed: u64, stream: u64, index: u64) -> Rng {
-        // First pass: each word is mixed together with the previous one (bijective in the new word).
+/// The part of [`Rng::new`]'s key schedule that depends on `(seed, stream)` alone, kept
+/// by callers that start many generators of one stream (the tracer: one per photon of a
+/// light), so that each costs four mixes instead of six.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RngStream {
+    a: u64,
+    b: u64,
+}
+
+impl RngStream {
+    /// The first pass of the key schedule over `seed` and `stream`.
+    #[inline]
+    pub fn new(seed: u64, stream: u64) -> RngStream {
+        // First pass: each word is mixed together with the previous one (bijective in the
+        // new word).
         let a = mix64(seed ^ K_SEED);
         let b = mix64(stream ^ K_STREAM ^ a);
+        RngStream { a, b }
+    }
+
+    /// `Rng::new(seed, stream, index)`.
+    #[inline]
+    pub fn at(&self, index: u64) -> Rng {
+        let (a, b) = (self.a, self.b);
         let c = mix64(index ^ K_INDEX ^ b);
         // Second pass: spread the later words back into the earlier ones.
         let a = mix64(a ^ c);
         let b = mix64(b ^ a);
         let d = mix64(a ^ b ^ c ^ K_FOURTH);
         let mut s = [a, b, c, d];
-        // xoshiro must not start from the all-zero state (probability 2^-256, but cheap to rule out).
+        // xoshiro must not start from the all-zero state (probability 2^-256, but cheap to
+        // rule out).
         if s == [0; 4] {
             s[0] = K_FOURTH;
         }
         Rng { s }
+    }
+}
+
+impl Rng {
+    /// Creates the generator for key `(seed, stream, index)`.
+    ///
+    /// The map from key to the first three state words is a bijection of 192 bits, so two
+    /// different keys never share a state. Never fails.
+    #[inline]
+    pub fn new(seed: u64, stream: u64, index: u64) -> Rng {
+        RngStream::new(seed, stream).at(index)
     }
 
     /// Next 64 uniformly distributed bits (xoshiro256++).

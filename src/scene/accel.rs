@@ -271,6 +271,7 @@ impl SceneAccel {
 
     /// [`offset_ray_origin`] of a local point (as [`TraceHit::local_point`]) off a triangle
     /// with unit normal `ng` toward `dir`, staying in local coordinates.
+    #[inline]
     pub fn offset_local(&self, p: Vec3, ng: Vec3, dir: DVec3) -> Vec3 {
         offset_ray_origin(p, ng, dir.as_vec3())
     }

@@ -691,10 +691,19 @@ impl Shape {
 
     /// [`Shape::tangent_frame`] with the shape's [`Shape::frame`] computed once by the caller
     /// (hot loops cache it per surface).
+    #[inline]
     pub fn tangent_frame_in(&self, f: &ChartFrame, uv: DVec2) -> [DVec3; 3] {
+        // A polygon's frame is its chart's, inline (the tracer asks at every hit); a
+        // curved shape's is computed out of line.
         if let Shape::Polygon(_) = self {
             return [f.x, f.y, f.z];
         }
+        self.curved_tangent_frame_in(f, uv)
+    }
+
+    /// [`Shape::tangent_frame_in`] of a curved shape.
+    #[inline(never)]
+    fn curved_tangent_frame_in(&self, f: &ChartFrame, uv: DVec2) -> [DVec3; 3] {
         let n = self.normal_at_in(f, uv);
         let phi_scale = match self {
             Shape::Polygon(_) => return [f.x, f.y, f.z],

@@ -6,7 +6,7 @@ use glam::DVec3;
 use super::emit::Emitter;
 use super::hit::{self, ChartQuantiser, HIT_BYTES};
 use crate::geom::lds::HaltonRun;
-use crate::geom::rng::Rng;
+use crate::geom::rng::{Rng, RngStream};
 use crate::material::{Bsdf, ScatterEvent};
 use crate::pipeline::params::{EmissionSampling, TraceParams};
 use crate::scene::Scene;
@@ -64,6 +64,9 @@ pub struct TraceContext<'a> {
     /// Per light: the Cranley-Patterson shift of its Halton sequence, drawn once from the
     /// stream (seed, light, u64::MAX), which no photon index reaches.
     pub halton_shift: Vec<[f64; 6]>,
+    /// Per light: the random stream (seed, light) its photons' generators start from
+    /// (photon `k`'s is `Rng::new(seed, light, k)`).
+    pub photon_streams: Vec<RngStream>,
     /// Parameters.
     pub params: TraceParams,
 }
@@ -100,6 +103,9 @@ impl<'a> TraceContext<'a> {
                     [0; 6].map(|_| s.next_f64())
                 })
                 .collect(),
+            photon_streams: (0..scene.lights.len() as u64)
+                .map(|i| RngStream::new(params.seed, i))
+                .collect(),
             params,
         }
     }
@@ -130,7 +136,7 @@ pub fn trace_photon_in_run(
     out: &mut Vec<SurfaceRecord>,
     stats: &mut TraceStats,
 ) {
-    let mut rng = Rng::new(ctx.params.seed, light as u64, k);
+    let mut rng = ctx.photon_streams[light as usize].at(k);
     stats.photons += 1;
     let emitter = &ctx.emitters[light as usize];
     let start = match ctx.params.emission {
