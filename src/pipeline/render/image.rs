@@ -357,8 +357,9 @@ fn srgb8_from_table(table: &Srgb8Table, x: f64) -> u8 {
 /// deflate. Building it costs 255 binary searches of 31 steps and one pass over the
 /// buckets (32,641), an eighth of a 512x512 image's channels.
 struct ExposedSrgb8 {
-    /// `above[k]` for k in 1..=255 (`above[0]` = 0, never read).
-    above: [f32; 256],
+    /// `above[k]` for k in 1..=255 (`above[0]` = 0, never read; `above[256]` = NaN, which
+    /// no value reaches, so that the first step needs no bound test).
+    above: [f32; 257],
     /// Per bucket of a non-negative `c` (bucket [`EXPOSED_INF_BUCKET`] holds infinity and
     /// NaNs: start 0, so that NaN stays 0 and infinity steps up to 255).
     start: Vec<u8>,
@@ -375,8 +376,9 @@ impl ExposedSrgb8 {
             return None;
         }
         let t = &table.thresholds;
-        let mut above = [0.0f32; 256];
-        for (k, a) in above.iter_mut().enumerate().skip(1) {
+        let mut above = [0.0f32; 257];
+        above[256] = f32::NAN;
+        for (k, a) in above.iter_mut().enumerate().take(256).skip(1) {
             // The smallest bit pattern in [0, +inf] whose value times the exposure reaches
             // t[k]: +inf always does (t[k] is finite), so the search ends inside.
             let (mut lo, mut hi) = (0u32, f32::INFINITY.to_bits());
@@ -415,11 +417,14 @@ impl ExposedSrgb8 {
             // Negative or NaN.
             return 0;
         };
-        let mut k = start as usize;
         // False for NaN. A bucket's products span at most 2^-7 of their smallest, and
         // the code grows by at most 255 * 1.055 / 2.4 = 112 per unit of ln x (at x = 1),
-        // so by under 0.9 within a bucket: at most one step. Up to 255 for infinity,
-        // which no rendered pixel holds.
+        // so by under 0.9 within a bucket: at most one step, taken without a branch (as
+        // a branch it went either way at random, and its mispredictions were most of a
+        // PNG's conversion time). More steps only for infinity, which no rendered pixel
+        // holds; `above[256]` is NaN, so 255 never steps.
+        let k = start as usize;
+        let mut k = k + usize::from(c >= self.above[k + 1]);
         while k < 255 && c >= self.above[k + 1] {
             k += 1;
         }
