@@ -176,7 +176,7 @@ impl Default for LookupHint {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RenderParams {
-    /// Samples per pixel (multi-jittered, see [`multi_jitter`]; one sample: the pixel's
+    /// Samples per pixel (a shifted Sobol' sequence, see [`sobol_jitter_into`]; one sample: the pixel's
     /// centre), box filter.
     pub spp: u32,
     /// Seed of the pixel jitter and of glossy sampling.
@@ -487,7 +487,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         // The positions go into the stripe's buffer rather than a new Vec (an allocation)
         // per pixel.
         let mut offsets = std::mem::take(&mut scratch.offsets);
-        multi_jitter_into(count, rng.get(), &mut offsets);
+        sobol_jitter_into(count, rng.get(), &mut offsets);
         for &offset in offsets.iter() {
             let pos = DVec2::new(x as f64, y as f64) + offset;
             let (l, first) = self.camera_sample(camera, bins, pos, lobe, rng, scratch);
@@ -541,7 +541,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         let mut sum = DVec3::ZERO;
         let mut groups: [Option<SampleGroup<'a>>; RESAMPLED_GROUPS] = [None; RESAMPLED_GROUPS];
         let mut offsets = std::mem::take(&mut scratch.offsets);
-        multi_jitter_into(count, rng.get(), &mut offsets);
+        sobol_jitter_into(count, rng.get(), &mut offsets);
         for &offset in offsets.iter() {
             let pos = DVec2::new(x as f64, y as f64) + offset;
             let (slot, bary) =
@@ -1438,6 +1438,62 @@ pub fn multi_jitter(count: usize, rng: &mut Rng) -> Vec<DVec2> {
     p
 }
 
+/// `count` sample positions in the unit square for a pixel's box filter: the first
+/// `count` points of the Sobol' (0,2)-sequence, digitally shifted (each coordinate's bits
+/// XORed with one random 32-bit word per pixel; Owen, "Randomly permuted (t,m,s)-nets and
+/// (t,s)-sequences", 1995, and Kollig & Keller, "Efficient multidimensional sampling",
+/// 2002). The shift makes every point uniform over the pixel (so the box filter's estimate
+/// is unbiased for any count), and leaves the sequence's structure: the first `2^m`
+/// points form a (0,m,2)-net, one point in each of the `2^m` elementary intervals of every
+/// shape (1/2^m x 1, 1/2 x 1/2^(m-1), ..., 1 x 1/2^m), which holds multi-jittered
+/// sampling's two properties (one sample per row and column of the fine grid, one per
+/// coarse cell where `2^m` is square) and more. The renderer's counts (the adaptive
+/// pass's 16 and 256) are powers of two.
+///
+/// Why not [`multi_jitter`]: its shuffles drew a random number per sample and coordinate,
+/// and at 137 instructions a sample it was 7% of a 512x512 answer's instructions; here a
+/// sample is a table read and two XORs.
+pub fn sobol_jitter_into(count: usize, rng: &mut Rng, p: &mut Vec<DVec2>) {
+    const TWO_M32: f64 = 1.0 / 4_294_967_296.0;
+    let count = count.max(1);
+    p.clear();
+    let shift = rng.next_u64();
+    let (sx, sy) = (shift as u32, (shift >> 32) as u32);
+    let table = sobol_02_table();
+    p.extend((0..count).map(|i| {
+        // Beyond the table computed directly (indices wrap at 2^32, far beyond any
+        // pixel's sample count).
+        let [x, y] = table.get(i).copied().unwrap_or_else(|| sobol_02(i as u32));
+        DVec2::new(f64::from(x ^ sx) * TWO_M32, f64::from(y ^ sy) * TWO_M32)
+    }));
+}
+
+/// Point `i` of the Sobol' (0,2)-sequence as 32-bit fractions: the van der Corput radical
+/// inverse in base 2 (the bits of `i` reversed), and Sobol's second dimension, whose
+/// direction numbers are `v_1 = 2^31`, `v_j = v_(j-1) XOR (v_(j-1) >> 1)` (the Pascal
+/// matrix modulo 2).
+fn sobol_02(i: u32) -> [u32; 2] {
+    let (mut y, mut v, mut bits) = (0u32, 1u32 << 31, i);
+    while bits != 0 {
+        if bits & 1 == 1 {
+            y ^= v;
+        }
+        v ^= v >> 1;
+        bits >>= 1;
+    }
+    [i.reverse_bits(), y]
+}
+
+/// The first [`SOBOL_TABLE`] points of [`sobol_02`], computed once.
+fn sobol_02_table() -> &'static [[u32; 2]] {
+    static TABLE: std::sync::OnceLock<Vec<[u32; 2]>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| (0..SOBOL_TABLE as u32).map(sobol_02).collect())
+}
+
+/// Points of [`sobol_02_table`]: 4096 (32 kB), past the largest default sample count of a
+/// pixel (the bright edges' 256, or 16 times `spp`).
+const SOBOL_TABLE: usize = 4096;
+
 /// [`multi_jitter`] into `p` (cleared first), for callers that reuse one buffer.
 pub fn multi_jitter_into(count: usize, rng: &mut Rng, p: &mut Vec<DVec2>) {
     let count = count.max(1);
@@ -1723,6 +1779,58 @@ mod tests {
                 "{count}: top {t} right {r}"
             );
         }
+    }
+
+    #[test]
+    fn sobol_jitter_is_uniform_for_any_count() {
+        // Every sample uniform over the pixel, whatever the count: the share of samples
+        // in the top and right tenths is 0.1.
+        let mut rng = Rng::new(9, 0, 0);
+        let mut p = Vec::new();
+        for count in [3usize, 12, 16, 128, 200, 256, 5000] {
+            let (mut top, mut right, mut all) = (0usize, 0usize, 0usize);
+            for _ in 0..(400_000 / count).max(50) {
+                sobol_jitter_into(count, &mut rng, &mut p);
+                assert_eq!(p.len(), count);
+                for q in &p {
+                    assert!(q.x >= 0.0 && q.x < 1.0 && q.y >= 0.0 && q.y < 1.0);
+                    top += usize::from(q.y > 0.9);
+                    right += usize::from(q.x > 0.9);
+                    all += 1;
+                }
+            }
+            let (t, r) = (top as f64 / all as f64, right as f64 / all as f64);
+            assert!(
+                (t - 0.1).abs() < 0.005 && (r - 0.1).abs() < 0.005,
+                "{count}: top {t} right {r}"
+            );
+        }
+    }
+
+    #[test]
+    fn sobol_jitter_of_a_power_of_two_is_a_net() {
+        // 2^m points: one in every elementary interval of every shape (2^a x 2^(m-a)
+        // cells), for every shift; beyond the table too (the direct evaluation).
+        let mut rng = Rng::new(5, 0, 0);
+        let mut p = Vec::new();
+        for m in [0u32, 1, 2, 4, 5, 8, 13] {
+            let count = 1usize << m;
+            for _ in 0..3 {
+                sobol_jitter_into(count, &mut rng, &mut p);
+                for a in 0..=m {
+                    let (nx, ny) = (1usize << a, 1usize << (m - a));
+                    let mut cells = vec![0u8; count];
+                    for q in &p {
+                        let (i, j) = ((q.x * nx as f64) as usize, (q.y * ny as f64) as usize);
+                        cells[j * nx + i] += 1;
+                    }
+                    assert!(cells.iter().all(|&c| c == 1), "2^{m}, {nx} x {ny}");
+                }
+            }
+        }
+        assert_eq!(sobol_02_table()[4095], sobol_02(4095));
+        assert_eq!(sobol_02(0), [0, 0]);
+        assert_eq!(sobol_02(1), [1 << 31, 1 << 31]);
     }
 
     #[test]
