@@ -561,3 +561,80 @@ fn one_sample_per_pixel_is_the_pixel_centre() {
         }
     }
 }
+
+/// The query among a pixel's candidates is the tile's query at every position of the
+/// pixel (its corners just inside, its centre and random positions), on every Cornell
+/// camera and on the LBL office; most pixels keep one candidate; pixels outside the image
+/// have none.
+#[test]
+fn a_pixels_candidates_answer_as_its_tile_does() {
+    let mut rng = Rng::new(12, 0, 0);
+    let office = scene("../shared/scenes/rpk-office3/office.mgf");
+    let office_accel = SceneAccel::new(&office);
+    let cornell = scene("scenes/cornell-measured.mgf");
+    let cornell_accel = SceneAccel::new(&cornell);
+    let mut cases: Vec<(&SceneAccel, PinholeCamera)> = cornell_cameras()
+        .into_iter()
+        .map(|c| (&cornell_accel, c))
+        .collect();
+    let (lo, hi) = office.bbox().unwrap();
+    let mid = (lo + hi) * 0.5;
+    cases.push((
+        &office_accel,
+        camera(
+            mid + (hi - mid) * DVec3::new(0.7, 0.3, 0.6),
+            mid,
+            DVec3::Z,
+            60.0,
+            160,
+            120,
+        ),
+    ));
+    let mut candidates = Vec::new();
+    let (mut pixels, mut single, mut positions) = (0usize, 0usize, 0usize);
+    for (accel, cam) in &cases {
+        let Some(bins) = EyeBins::new(accel, cam.ray_plane(), cam.width(), cam.height()) else {
+            continue;
+        };
+        let (w, h) = (cam.width() as usize, cam.height() as usize);
+        assert!(!bins.pixel_candidates(w, 0, &mut candidates));
+        assert!(!bins.pixel_candidates(0, h, &mut candidates));
+        for y in 0..h {
+            for x in 0..w {
+                if !bins.pixel_candidates(x, y, &mut candidates) {
+                    continue;
+                }
+                pixels += 1;
+                let (xf, yf) = (x as f64, y as f64);
+                let e = 1e-9;
+                let mut ps = vec![
+                    DVec2::new(xf, yf),
+                    DVec2::new(xf + 1.0 - e, yf),
+                    DVec2::new(xf, yf + 1.0 - e),
+                    DVec2::new(xf + 1.0 - e, yf + 1.0 - e),
+                    DVec2::new(xf + 0.5, yf + 0.5),
+                ];
+                for _ in 0..4 {
+                    ps.push(DVec2::new(xf + rng.next_f64(), yf + rng.next_f64()));
+                }
+                for p in ps {
+                    assert_eq!(
+                        bins.query_weights_among(&candidates, p),
+                        bins.query_weights(p),
+                        "pixel ({x}, {y}) at {p}"
+                    );
+                    positions += 1;
+                }
+                if candidates.len() == 1 {
+                    single += 1;
+                }
+            }
+        }
+    }
+    assert!(pixels > 50_000 && positions > 400_000, "{pixels} pixels");
+    // Most pixels lie inside one triangle and away from the others of their tile.
+    assert!(
+        single > pixels / 2,
+        "{single} of {pixels} pixels with one candidate"
+    );
+}

@@ -224,16 +224,89 @@ impl EyeBins {
         if !(p.x >= 0.0 && p.y >= 0.0 && p.x < self.width && p.y < self.height) {
             return BinsHit::Ask;
         }
-        let tx = (p.x as usize / TILE).min(self.tiles_x - 1);
-        let ty = (p.y as usize / TILE).min(self.tiles_y - 1);
+        // Through u32: the position is in [0, width) x [0, height) here (image sides are
+        // u32), and `as u32` is a third of the instructions of `as usize`, whose
+        // saturating conversion was 3% of a 512x512 answer's.
+        let tx = (p.x as u32 as usize / TILE).min(self.tiles_x - 1);
+        let ty = (p.y as u32 as usize / TILE).min(self.tiles_y - 1);
         let k = ty * self.tiles_x + tx;
         if self.crowded[k] {
             return BinsHit::Ask;
         }
+        self.query_list(
+            &self.list[self.start[k] as usize..self.start[k + 1] as usize],
+            p,
+        )
+    }
+
+    /// The triangles of pixel (x, y)'s tile that may hold a position of the pixel, in the
+    /// tile's order (nearest first), into `out`: all but those that miss the pixel's
+    /// square (one edge function below minus a rounding margin at its four corners, so
+    /// everywhere in it, as [`EyeBins::solid_block`] tests). False, and `out` left as it
+    /// is, where the query does not answer from the tile's list (a crowded tile, a pixel
+    /// outside the image).
+    ///
+    /// A pixel that the second pass resamples asks the bins once per sample (16 to 256
+    /// of them, all in one pixel): [`EyeBins::query_weights_among`] its candidates gives
+    /// the same answers and tests only the two or three triangles that reach the pixel,
+    /// where the tile's list holds those of 64 pixels.
+    pub fn pixel_candidates(&self, x: usize, y: usize, out: &mut Vec<u32>) -> bool {
+        let (tx, ty) = (x / TILE, y / TILE);
+        if tx >= self.tiles_x || ty >= self.tiles_y {
+            return false;
+        }
+        let (xf, yf) = (x as f64, y as f64);
+        if !(xf + 1.0 <= self.width && yf + 1.0 <= self.height) {
+            return false;
+        }
+        let k = ty * self.tiles_x + tx;
+        if self.crowded[k] {
+            return false;
+        }
+        let corners = [
+            DVec2::new(xf, yf),
+            DVec2::new(xf + 1.0, yf),
+            DVec2::new(xf, yf + 1.0),
+            DVec2::new(xf + 1.0, yf + 1.0),
+        ];
+        // The margin of solid_block, over this square.
+        let margin =
+            |&[a, b, c]: &[f64; 3]| 1e-9 * (c.abs() + a.abs() * (xf + 1.0) + b.abs() * (yf + 1.0));
+        let misses = |tri: &BinTriangle| {
+            tri.edges.iter().any(|edge| {
+                let m = margin(edge);
+                corners
+                    .iter()
+                    .all(|&p| edge[0] * p.x + edge[1] * p.y + edge[2] < -m)
+            })
+        };
+        out.clear();
+        out.extend(
+            self.list[self.start[k] as usize..self.start[k + 1] as usize]
+                .iter()
+                .copied()
+                .filter(|&i| !misses(&self.tris[i as usize])),
+        );
+        true
+    }
+
+    /// [`EyeBins::query_weights`] at a position `p` of the pixel whose
+    /// [`EyeBins::pixel_candidates`] are `candidates`: the same answer (a triangle left out
+    /// holds no position of the pixel, so it was never the answer, and the early end of
+    /// the list walk only skips triangles that cannot win).
+    #[inline]
+    pub fn query_weights_among(&self, candidates: &[u32], p: DVec2) -> BinsHit {
+        self.query_list(candidates, p)
+    }
+
+    /// The nearest of the triangles `list` (indices into `tris`, sorted by smallest
+    /// depth) that holds position `p`, with its weights; [`BinsHit::Miss`] for none.
+    #[inline(always)]
+    fn query_list(&self, list: &[u32], p: DVec2) -> BinsHit {
         // The best hit so far: largest 1 / depth, its triangle and edge values.
         let mut best_w = 0.0f64;
         let mut best: Option<(&BinTriangle, [f64; 3], f64)> = None;
-        for &i in &self.list[self.start[k] as usize..self.start[k + 1] as usize] {
+        for &i in list {
             let tri = &self.tris[i as usize];
             // Sorted by smallest depth: once the best hit is nearer than this triangle
             // can be, no later one can beat it.

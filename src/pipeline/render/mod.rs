@@ -416,6 +416,13 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                         };
                         let index = y * w + x;
                         let mut rng = PixelRng::new(p.seed, index as u64, 1);
+                        // Its corner probes and samples all lie in the pixel: the bins
+                        // are asked among the triangles that reach it.
+                        scratch.candidates = bins
+                            .is_some_and(|b| {
+                                b.pixel_candidates(x, y, &mut scratch.pixel_candidates)
+                            })
+                            .then_some((x, y));
                         if self.edge_inside(
                             camera,
                             bins,
@@ -437,6 +444,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                             );
                             *px = pixel_value(resampled);
                         }
+                        scratch.candidates = None;
                     }
                 }
             });
@@ -696,7 +704,11 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         rng: &mut PixelRng,
         scratch: &mut StripeScratch<'a>,
     ) -> CameraSample {
-        let from_bins = match bins.map(|b| (b, b.query_weights(pos))) {
+        let query = |b: &EyeBins| match scratch.candidates {
+            Some(_) => b.query_weights_among(&scratch.pixel_candidates, pos),
+            None => b.query_weights(pos),
+        };
+        let from_bins = match bins.map(|b| (b, query(b))) {
             Some((_, BinsHit::Miss)) => {
                 return CameraSample::Shaded(DVec3::ZERO, Seen::Surface(u32::MAX));
             }
@@ -1063,6 +1075,11 @@ impl FirstPassStripe<'_, '_> {
 /// mostly see one).
 struct StripeScratch<'f> {
     offsets: Vec<DVec2>,
+    /// The pixel whose bins candidates ([`EyeBins::pixel_candidates`]) are in
+    /// `pixel_candidates`, while the second pass probes and resamples it; its camera
+    /// samples ask the bins among them. None: ask the whole tile.
+    candidates: Option<(usize, usize)>,
+    pixel_candidates: Vec<u32>,
     hint: LookupHint,
     /// Direct-mapped by triangle index ([`FIRST_HIT_SLOTS`] slots).
     first_hits: [FirstHit<'f>; FIRST_HIT_SLOTS],
@@ -1072,6 +1089,8 @@ impl Default for StripeScratch<'_> {
     fn default() -> Self {
         StripeScratch {
             offsets: Vec::new(),
+            candidates: None,
+            pixel_candidates: Vec::new(),
             hint: LookupHint::default(),
             first_hits: [FirstHit::Empty; FIRST_HIT_SLOTS],
         }
