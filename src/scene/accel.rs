@@ -270,8 +270,9 @@ impl SceneAccel {
     }
 
     /// [`offset_ray_origin`] of a local point (as [`TraceHit::local_point`]) off a triangle
-    /// with unit normal `ng` toward `dir`, staying in local coordinates.
-    #[inline]
+    /// with unit normal `ng` toward `dir`, staying in local coordinates. Not inlined on
+    /// purpose: inlined into the tracer's loop, it made a 3e6-photon trace 3% slower
+    /// (1.94 against 1.89 s of CPU, alternated runs), for 0.5% fewer instructions.
     pub fn offset_local(&self, p: Vec3, ng: Vec3, dir: DVec3) -> Vec3 {
         offset_ray_origin(p, ng, dir.as_vec3())
     }
