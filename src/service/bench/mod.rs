@@ -7,7 +7,9 @@
 //!   uniform in the bounding box, directions uniform, drawn beforehand and not timed), all
 //!   rayon threads. It is what a photon tracer that did nothing but cast rays would reach;
 //! - tracing: a batch of N photons into the solution's hit store, photons/s and rays/s
-//!   (BVH build excluded, reported apart), and their ratio to the ceiling;
+//!   (BVH build excluded, reported apart), and their ratio to the ceiling (each
+//!   repetition's trace against the ceiling measured just before it, the median of those
+//!   ratios);
 //! - reconstruction and meshing of every side, seconds per million stored hits (the D grids
 //!   of glossy surfaces: `null` when no side keeps D);
 //! - rendering 512 x 512 from the stored solution at 1 and 16 samples per pixel (solution
@@ -497,7 +499,8 @@ pub struct SceneReport {
     pub trace_photons_per_s: f64,
     /// Rays per second of the trace batch.
     pub trace_rays_per_s: f64,
-    /// trace_rays_per_s / ceiling_rays_per_s.
+    /// Median over the repetitions of the trace's rays per second over the ceiling
+    /// measured just before it (each ratio of two rates of one moment).
     pub trace_to_ceiling: f64,
     /// Rays per photon.
     pub rays_per_photon: f64,
@@ -594,12 +597,25 @@ pub fn bench_scene(
     if scene.bbox().is_none() {
         return Err(BenchError::Invalid(format!("{name}: the scene is empty")));
     }
-    let accel = SceneAccel::build(scene, cfg.params.trace.segments);
-    let ceilings = ceiling(scene, &accel, cfg.ceiling_rays, reps, cfg.params.trace.seed);
-    let triangles = accel.triangle_count();
-    drop(accel);
+    let mut triangles = 0;
+    let mut ceilings = Vec::with_capacity(reps);
     let mut runs = Vec::with_capacity(reps);
     for rep in 0..reps {
+        // The ceiling is measured right before each repetition's trace, and the ratio is
+        // taken pair by pair: this machine's speed moves by up to 2x from one minute to
+        // the next, and with every ceiling measured first a drift between the two phases
+        // moved the ratio by 0.05 either way. (The BVH is built again for it and dropped,
+        // so that the trace's peak memory is its own.)
+        let accel = SceneAccel::build(scene, cfg.params.trace.segments);
+        triangles = accel.triangle_count();
+        ceilings.extend(ceiling(
+            scene,
+            &accel,
+            cfg.ceiling_rays,
+            1,
+            cfg.params.trace.seed,
+        ));
+        drop(accel);
         let plan = RenderPlan {
             camera: camera.clone(),
             spp16: cfg.spp16,
@@ -619,6 +635,12 @@ pub fn bench_scene(
         )?);
     }
     let med = |f: &dyn Fn(&PipelineRun) -> f64| median(runs.iter().map(f).collect());
+    let trace_to_ceiling = median(
+        runs.iter()
+            .zip(&ceilings)
+            .map(|(r, &c)| r.rays as f64 / r.trace_s.max(1e-9) / c.max(1e-9))
+            .collect(),
+    );
     let ceiling_rays_per_s = median(ceilings);
     let trace_s = med(&|r| r.trace_s);
     let photons_per_s = med(&|r| r.photons as f64 / r.trace_s.max(1e-9));
@@ -645,7 +667,7 @@ pub fn bench_scene(
         ceiling_rays_per_s,
         trace_photons_per_s: photons_per_s,
         trace_rays_per_s: rays_per_s,
-        trace_to_ceiling: rays_per_s / ceiling_rays_per_s.max(1e-9),
+        trace_to_ceiling,
         rays_per_photon: last.rays as f64 / last.photons.max(1) as f64,
         hits_per_photon: last.hits as f64 / last.photons.max(1) as f64,
         hits: last.hits,
