@@ -70,6 +70,58 @@ impl BinTriangle {
     }
 }
 
+/// A screen square `x0..x1` x `y0..y1` and the tests of a triangle's edge functions at its
+/// four corners, each beyond a rounding margin: affine functions, so what holds at the
+/// corners holds over the whole square ([`EyeBins::solid_block`],
+/// [`EyeBins::pixel_candidates`]).
+struct Square {
+    corners: [DVec2; 4],
+    /// The far corner, which the margin scales with.
+    far: DVec2,
+}
+
+impl Square {
+    fn new(x0: f64, y0: f64, x1: f64, y1: f64) -> Square {
+        Square {
+            corners: [
+                DVec2::new(x0, y0),
+                DVec2::new(x1, y0),
+                DVec2::new(x0, y1),
+                DVec2::new(x1, y1),
+            ],
+            far: DVec2::new(x1, y1),
+        }
+    }
+
+    /// Rounding margin of an edge function over the square: a relative 1e-9 of the size
+    /// of its terms, far above the rounding of one evaluation (about 1e-16 of it).
+    fn margin(&self, &[a, b, c]: &[f64; 3]) -> f64 {
+        1e-9 * (c.abs() + a.abs() * self.far.x + b.abs() * self.far.y)
+    }
+
+    /// Every edge function above the margin at every corner: the triangle holds the
+    /// square.
+    fn holds(&self, tri: &BinTriangle) -> bool {
+        tri.edges.iter().all(|edge| {
+            let m = self.margin(edge);
+            self.corners
+                .iter()
+                .all(|&p| edge[0] * p.x + edge[1] * p.y + edge[2] > m)
+        })
+    }
+
+    /// Some edge function below minus the margin at every corner: the triangle misses
+    /// the square.
+    fn misses(&self, tri: &BinTriangle) -> bool {
+        tri.edges.iter().any(|edge| {
+            let m = self.margin(edge);
+            self.corners
+                .iter()
+                .all(|&p| edge[0] * p.x + edge[1] * p.y + edge[2] < -m)
+        })
+    }
+}
+
 /// What the bins say about the primary ray through a pixel position.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum EyeHit {
@@ -263,29 +315,13 @@ impl EyeBins {
         if self.crowded[k] {
             return false;
         }
-        let corners = [
-            DVec2::new(xf, yf),
-            DVec2::new(xf + 1.0, yf),
-            DVec2::new(xf, yf + 1.0),
-            DVec2::new(xf + 1.0, yf + 1.0),
-        ];
-        // The margin of solid_block, over this square.
-        let margin =
-            |&[a, b, c]: &[f64; 3]| 1e-9 * (c.abs() + a.abs() * (xf + 1.0) + b.abs() * (yf + 1.0));
-        let misses = |tri: &BinTriangle| {
-            tri.edges.iter().any(|edge| {
-                let m = margin(edge);
-                corners
-                    .iter()
-                    .all(|&p| edge[0] * p.x + edge[1] * p.y + edge[2] < -m)
-            })
-        };
+        let square = Square::new(xf, yf, xf + 1.0, yf + 1.0);
         out.clear();
         out.extend(
             self.list[self.start[k] as usize..self.start[k + 1] as usize]
                 .iter()
                 .copied()
-                .filter(|&i| !misses(&self.tris[i as usize])),
+                .filter(|&i| !square.misses(&self.tris[i as usize])),
         );
         true
     }
@@ -375,32 +411,11 @@ impl EyeBins {
         }
         let (x0, y0) = (x0 as f64, y0 as f64);
         let (x1, y1) = ((x1 as f64).min(self.width), (y1 as f64).min(self.height));
-        let corners = [
-            DVec2::new(x0, y0),
-            DVec2::new(x1, y0),
-            DVec2::new(x0, y1),
-            DVec2::new(x1, y1),
-        ];
-        // Rounding margin of an edge function over the square: a relative 1e-9 of the size
-        // of its terms, far above the rounding of one evaluation (about 1e-16 of it).
-        let margin = |&[a, b, c]: &[f64; 3]| 1e-9 * (c.abs() + a.abs() * x1 + b.abs() * y1);
+        let square = Square::new(x0, y0, x1, y1);
+        let corners = square.corners;
         let list = &self.list[self.start[k] as usize..self.start[k + 1] as usize];
-        let holds = |tri: &BinTriangle| {
-            tri.edges.iter().all(|edge| {
-                let m = margin(edge);
-                corners
-                    .iter()
-                    .all(|&p| edge[0] * p.x + edge[1] * p.y + edge[2] > m)
-            })
-        };
-        let misses = |tri: &BinTriangle| {
-            tri.edges.iter().any(|edge| {
-                let m = margin(edge);
-                corners
-                    .iter()
-                    .all(|&p| edge[0] * p.x + edge[1] * p.y + edge[2] < -m)
-            })
-        };
+        let holds = |tri: &BinTriangle| square.holds(tri);
+        let misses = |tri: &BinTriangle| square.misses(tri);
         // 1 / depth of a triangle's plane at the corners (affine in the position; not
         // positive where the plane lies behind the eye or is parallel to the ray).
         let inv_depth =

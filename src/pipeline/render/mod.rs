@@ -1784,19 +1784,7 @@ mod tests {
         // dropped).
         let mut rng = Rng::new(9, 0, 0);
         for count in [3usize, 12, 128, 200, 512] {
-            let (mut top, mut right, mut all) = (0usize, 0usize, 0usize);
-            for _ in 0..4000 {
-                for q in multi_jitter(count, &mut rng) {
-                    top += usize::from(q.y > 0.9);
-                    right += usize::from(q.x > 0.9);
-                    all += 1;
-                }
-            }
-            let (t, r) = (top as f64 / all as f64, right as f64 / all as f64);
-            assert!(
-                (t - 0.1).abs() < 0.005 && (r - 0.1).abs() < 0.005,
-                "{count}: top {t} right {r}"
-            );
+            assert_tenths_hold_a_tenth(count, 4000, || multi_jitter(count, &mut rng));
         }
     }
 
@@ -1807,23 +1795,37 @@ mod tests {
         let mut rng = Rng::new(9, 0, 0);
         let mut p = Vec::new();
         for count in [3usize, 12, 16, 128, 200, 256, 5000] {
-            let (mut top, mut right, mut all) = (0usize, 0usize, 0usize);
-            for _ in 0..(400_000 / count).max(50) {
+            assert_tenths_hold_a_tenth(count, (400_000 / count).max(50), || {
                 sobol_jitter_into(count, &mut rng, &mut p);
-                assert_eq!(p.len(), count);
-                for q in &p {
-                    assert!(q.x >= 0.0 && q.x < 1.0 && q.y >= 0.0 && q.y < 1.0);
-                    top += usize::from(q.y > 0.9);
-                    right += usize::from(q.x > 0.9);
-                    all += 1;
-                }
-            }
-            let (t, r) = (top as f64 / all as f64, right as f64 / all as f64);
-            assert!(
-                (t - 0.1).abs() < 0.005 && (r - 0.1).abs() < 0.005,
-                "{count}: top {t} right {r}"
-            );
+                p.clone()
+            });
         }
+    }
+
+    /// Draws `pixels` pixels' sample positions (`draw`, `count` each, inside the unit
+    /// square) and asserts that the top and right tenths of the square hold a tenth of
+    /// them, within 0.005.
+    fn assert_tenths_hold_a_tenth(
+        count: usize,
+        pixels: usize,
+        mut draw: impl FnMut() -> Vec<DVec2>,
+    ) {
+        let (mut top, mut right, mut all) = (0usize, 0usize, 0usize);
+        for _ in 0..pixels {
+            let p = draw();
+            assert_eq!(p.len(), count);
+            for q in &p {
+                assert!(q.x >= 0.0 && q.x < 1.0 && q.y >= 0.0 && q.y < 1.0);
+                top += usize::from(q.y > 0.9);
+                right += usize::from(q.x > 0.9);
+                all += 1;
+            }
+        }
+        let (t, r) = (top as f64 / all as f64, right as f64 / all as f64);
+        assert!(
+            (t - 0.1).abs() < 0.005 && (r - 0.1).abs() < 0.005,
+            "{count}: top {t} right {r}"
+        );
     }
 
     #[test]
