@@ -126,7 +126,7 @@ pub fn offset_ray_origin(p: Vec3, ng: Vec3, dir: Vec3) -> Vec3 {
 }
 
 /// [`offset_ray_origin`] for an `ng` that is not unit: normalised first (out of line,
-/// so that the common path stays small enough to inline into the tracer).
+/// so that the common path stays small enough to inline into its callers).
 #[cold]
 #[inline(never)]
 fn offset_ray_origin_normalising(p: Vec3, ng: Vec3, dir: Vec3) -> Vec3 {

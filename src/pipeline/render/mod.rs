@@ -418,11 +418,9 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                         let mut rng = PixelRng::new(p.seed, index as u64, 1);
                         // Its corner probes and samples all lie in the pixel: the bins
                         // are asked among the triangles that reach it.
-                        scratch.candidates = bins
-                            .is_some_and(|b| {
-                                b.pixel_candidates(x, y, &mut scratch.pixel_candidates)
-                            })
-                            .then_some((x, y));
+                        scratch.among_candidates = bins.is_some_and(|b| {
+                            b.pixel_candidates(x, y, &mut scratch.pixel_candidates)
+                        });
                         if self.edge_inside(
                             camera,
                             bins,
@@ -444,7 +442,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                             );
                             *px = pixel_value(resampled);
                         }
-                        scratch.candidates = None;
+                        scratch.among_candidates = false;
                     }
                 }
             });
@@ -704,9 +702,12 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         rng: &mut PixelRng,
         scratch: &mut StripeScratch<'a>,
     ) -> CameraSample {
-        let query = |b: &EyeBins| match scratch.candidates {
-            Some(_) => b.query_weights_among(&scratch.pixel_candidates, pos),
-            None => b.query_weights(pos),
+        let query = |b: &EyeBins| {
+            if scratch.among_candidates {
+                b.query_weights_among(&scratch.pixel_candidates, pos)
+            } else {
+                b.query_weights(pos)
+            }
         };
         let from_bins = match bins.map(|b| (b, query(b))) {
             Some((_, BinsHit::Miss)) => {
@@ -1075,10 +1076,10 @@ impl FirstPassStripe<'_, '_> {
 /// mostly see one).
 struct StripeScratch<'f> {
     offsets: Vec<DVec2>,
-    /// The pixel whose bins candidates ([`EyeBins::pixel_candidates`]) are in
-    /// `pixel_candidates`, while the second pass probes and resamples it; its camera
-    /// samples ask the bins among them. None: ask the whole tile.
-    candidates: Option<(usize, usize)>,
+    /// Whether `pixel_candidates` holds the bins candidates
+    /// ([`EyeBins::pixel_candidates`]) of the pixel the second pass probes and resamples;
+    /// then its camera samples ask the bins among them, else the whole tile.
+    among_candidates: bool,
     pixel_candidates: Vec<u32>,
     hint: LookupHint,
     /// Direct-mapped by triangle index ([`FIRST_HIT_SLOTS`] slots).
@@ -1089,7 +1090,7 @@ impl Default for StripeScratch<'_> {
     fn default() -> Self {
         StripeScratch {
             offsets: Vec::new(),
-            candidates: None,
+            among_candidates: false,
             pixel_candidates: Vec::new(),
             hint: LookupHint::default(),
             first_hits: [FirstHit::Empty; FIRST_HIT_SLOTS],

@@ -98,55 +98,39 @@ pub fn loglog_slope(points: &[(f64, f64)]) -> Option<f64> {
 }
 
 /// Closest-hit queries per second of `accel`'s BVH on `rays` random rays (origins uniform in
-/// `scene`'s bounding box, directions uniform on the sphere), all rayon threads; one
-/// figure per repetition.
+/// `scene`'s bounding box, directions uniform on the sphere; repetition `rep` of the bench
+/// draws its own set), all rayon threads; `None` for an empty scene.
 ///
 /// Only the queries are timed: the rays are drawn beforehand, [`CEILING_CHUNK`] at a time
 /// (untimed), and the query times of the chunks are summed. Drawing them inside the timed
 /// loop (a counter-based generator per ray, a `sincos`) took about as long as the queries
 /// themselves and made the ceiling, the raw closest-hit rate, read half its value.
-pub fn ceiling(
-    scene: &Scene,
-    accel: &SceneAccel,
-    rays: u64,
-    repetitions: usize,
-    seed: u64,
-) -> Vec<f64> {
-    let Some((lo, hi)) = scene.bbox() else {
-        return Vec::new();
-    };
+pub fn ceiling(scene: &Scene, accel: &SceneAccel, rays: u64, rep: u64, seed: u64) -> Option<f64> {
+    let (lo, hi) = scene.bbox()?;
     let mut chunk: Vec<(glam::Vec3, glam::Vec3)> = Vec::with_capacity(CEILING_CHUNK as usize);
-    (0..repetitions.max(1))
-        .map(|rep| {
-            let mut timed = std::time::Duration::ZERO;
-            let mut hits = 0u64;
-            for first in (0..rays).step_by(CEILING_CHUNK as usize) {
-                let end = (first + CEILING_CHUNK).min(rays);
-                chunk.clear();
-                (first as usize..end as usize)
-                    .into_par_iter()
-                    .map(|i| {
-                        let mut rng = Rng::new(seed, 1 << 40 | rep as u64, i as u64);
-                        let o = lo
-                            + (hi - lo)
-                                * DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64());
-                        let d = square_to_uniform_sphere(rng.next_2d_f64());
-                        (accel.to_local(o), d.as_vec3())
-                    })
-                    .collect_into_vec(&mut chunk);
-                let t = Instant::now();
-                hits += chunk
-                    .par_iter()
-                    .map(|&(o, d)| {
-                        accel.bvh().closest_hit(o, d, 0.0, f32::INFINITY).is_some() as u64
-                    })
-                    .sum::<u64>();
-                timed += t.elapsed();
-            }
-            std::hint::black_box(hits);
-            rays as f64 / timed.as_secs_f64().max(1e-9)
-        })
-        .collect()
+    let mut timed = std::time::Duration::ZERO;
+    let mut hits = 0u64;
+    for first in (0..rays).step_by(CEILING_CHUNK as usize) {
+        let end = (first + CEILING_CHUNK).min(rays);
+        chunk.clear();
+        (first as usize..end as usize)
+            .into_par_iter()
+            .map(|i| {
+                let mut rng = Rng::new(seed, 1 << 40 | rep, i as u64);
+                let o = lo + (hi - lo) * DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64());
+                let d = square_to_uniform_sphere(rng.next_2d_f64());
+                (accel.to_local(o), d.as_vec3())
+            })
+            .collect_into_vec(&mut chunk);
+        let t = Instant::now();
+        hits += chunk
+            .par_iter()
+            .map(|&(o, d)| accel.bvh().closest_hit(o, d, 0.0, f32::INFINITY).is_some() as u64)
+            .sum::<u64>();
+        timed += t.elapsed();
+    }
+    std::hint::black_box(hits);
+    Some(rays as f64 / timed.as_secs_f64().max(1e-9))
 }
 
 /// Rays drawn at a time for [`ceiling`]: enough that a chunk's queries take milliseconds
@@ -612,7 +596,7 @@ pub fn bench_scene(
             scene,
             &accel,
             cfg.ceiling_rays,
-            1,
+            rep as u64,
             cfg.params.trace.seed,
         ));
         drop(accel);
