@@ -116,7 +116,27 @@ impl ChartQuantiser {
 /// `round(t)` for `t` in `[0, 65535]` (a single truncating conversion; halves round up).
 #[inline]
 fn round_to_u16(t: f64) -> u16 {
-    (t + 0.5) as i32 as u16
+    truncate_in_range(t + 0.5) as u16
+}
+
+/// `t as i32` for a `t` that the caller has clamped into `[0, 2^31)` (so not NaN either),
+/// by the one truncating conversion: `as` adds a saturation and a NaN select around it,
+/// four instructions per conversion that the clamps make dead (seven conversions a hit).
+/// Outside that range the result is unspecified but no undefined behaviour: the
+/// instruction's "integer indefinite" `i32::MIN`.
+#[inline(always)]
+fn truncate_in_range(t: f64) -> i32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_cvttsd_si32, _mm_set_sd};
+        // SAFETY: SSE2 is part of the x86_64 baseline, so these intrinsics are always
+        // available; they only move and convert a register value.
+        unsafe { _mm_cvttsd_si32(_mm_set_sd(t)) }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        t as i32
+    }
 }
 
 fn dequantise(q: u16, lo: f64, hi: f64) -> f64 {
@@ -193,9 +213,10 @@ fn rho_bits(rho: DVec3) -> u64 {
     let e = exp + i32::from(bits & ((1u64 << 52) - 1) != 0);
     let e = e.clamp(-RHO_BIAS, 63 - RHO_BIAS);
     let scale = pow2(-e) * RHO_MAX_MANTISSA;
-    // Every product is in [0, 2^66] (m <= 2^e unless e was clamped at 3): the i64
-    // conversion saturates above, and min caps at the largest mantissa.
-    let q = |c: f64| ((c * scale + 0.5) as i64).min(RHO_MAX_MANTISSA as i64) as u64;
+    // Every product is in [0, 2^66] (m <= 2^e unless e was clamped at 3); min caps it at
+    // the largest mantissa before the conversion, which then truncates in range (c >= 0
+    // and not NaN, from the max above).
+    let q = |c: f64| truncate_in_range((c * scale + 0.5).min(RHO_MAX_MANTISSA)) as u64;
     ((e + RHO_BIAS) as u64) | (q(r) << 6) | (q(g) << (6 + RHO_BITS)) | (q(b) << (6 + 2 * RHO_BITS))
 }
 
