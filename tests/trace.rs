@@ -265,3 +265,64 @@ fn hit_streams_do_not_depend_on_threads_or_on_batching() {
     );
     let _ = trace::power_shares(&single);
 }
+
+/// The two compiled tracing loops (x86-64-v3 and portable, see `trace::trace_unit`) give
+/// the same records and counts bit for bit: diffuse, glossy (Ward), mirror and glass
+/// materials, curved shapes, area and point lights, quasi-random and random emission.
+#[test]
+fn both_loops_give_the_same_records() {
+    use photonstore::pipeline::params::EmissionSampling;
+    let mut scenes: Vec<Scene> = ["scenes/cornell-glossy.mgf", "scenes/glossy-emitters.json"]
+        .iter()
+        .map(|s| load(s))
+        .collect();
+    scenes.push(point_over_plane(1.0));
+    for rel in [
+        "mgflib-examp1/examp1.mgf",
+        "radiance-testspecmat/testspecmat.mgf",
+    ] {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/scenes")
+            .join(rel);
+        if p.exists() {
+            scenes.push(photonstore::scene::load_path(&p).unwrap().scene);
+        } else {
+            eprintln!("skipping: {} is absent", p.display());
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    if !trace::has_x86_64_v3() {
+        eprintln!("this processor lacks x86-64-v3: only the portable loop is compared");
+    }
+    for scene in &scenes {
+        let accel = SceneAccel::new(scene);
+        for emission in [EmissionSampling::Halton, EmissionSampling::Random] {
+            let params = TraceParams {
+                emission,
+                ..TraceParams::default()
+            };
+            let ctx = TraceContext::new(scene, &accel, params);
+            for light in 0..scene.lights.len() as u32 {
+                let unit = trace::WorkUnit {
+                    light,
+                    start: 1000,
+                    end: 21_000,
+                };
+                let (mut portable, mut dispatched) = (Vec::new(), Vec::new());
+                let a = trace::trace_unit_portable(&ctx, unit, &mut portable);
+                let b = trace::trace_unit(&ctx, unit, &mut dispatched);
+                assert!(a.hits > 0 || a.unstored > 0 || a.escaped == a.photons);
+                assert_eq!(a, b, "light {light}, {emission:?}");
+                assert!(portable == dispatched, "light {light}, {emission:?}");
+                #[cfg(target_arch = "x86_64")]
+                if trace::has_x86_64_v3() {
+                    let mut v3 = Vec::new();
+                    // SAFETY: the processor has the features (checked just above).
+                    let c = unsafe { trace::trace_unit_x86_64_v3(&ctx, unit, &mut v3) };
+                    assert_eq!(a, c, "light {light}, {emission:?}");
+                    assert!(portable == v3, "light {light}, {emission:?}");
+                }
+            }
+        }
+    }
+}

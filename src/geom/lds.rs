@@ -158,7 +158,7 @@ impl<const N: usize> HaltonRun<N> {
     }
 
     /// `halton(index, shift)`.
-    #[inline]
+    #[inline(always)]
     pub fn point(&mut self, index: u64) -> [f64; N] {
         let tables = tables();
         let mut out = [0.0; N];

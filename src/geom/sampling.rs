@@ -88,6 +88,7 @@ pub fn square_to_uniform_disk_concentric_pdf(p: DVec2) -> f64 {
 
 /// Cosine-weighted direction on the +z hemisphere (Malley's method: lift a concentric
 /// disk sample); pdf `cos(theta) / pi`.
+#[inline]
 pub fn square_to_cosine_hemisphere(u: DVec2) -> DVec3 {
     let d = square_to_uniform_disk_concentric(u);
     // Guard: rounding can push |d| a hair above 1; clamp before the square root.

@@ -348,6 +348,7 @@ impl Bsdf {
     /// horizon and invalid input), else the new direction in the same local frame, the RGB
     /// weight (mean over events = the material's albedo per channel; every component in
     /// `[0, weight_bound()]`) and the lobe.
+    #[inline(always)]
     pub fn sample_photon(
         &self,
         wo_local: DVec3,

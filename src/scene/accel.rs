@@ -237,6 +237,7 @@ impl SceneAccel {
     /// coordinates (as [`TraceHit::local_point`] and [`SceneAccel::offset_local`] give it),
     /// the hit as a [`TraceHit`]. The same hit, surface, (u, v) and side, without the world
     /// round trip of the origin and the fields the tracer does not read.
+    #[inline(always)]
     pub fn trace_hit_leaving(
         &self,
         scene: &Scene,

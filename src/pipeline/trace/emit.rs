@@ -144,6 +144,7 @@ impl Emitter {
 
     /// Samples a start point and direction from six numbers in [0, 1): triangle choice,
     /// position (2), side, direction (2). Point and spot lights use the last two only.
+    #[inline(always)]
     pub fn sample_from(&self, scene: &Scene, u: &[f64; 6]) -> Option<EmittedPhoton> {
         match &self.kind {
             EmitterKind::Area {

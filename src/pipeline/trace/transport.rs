@@ -127,7 +127,9 @@ pub fn trace_photon(
 }
 
 /// [`trace_photon`] with the light's Halton run (from [`TraceContext::halton_run`]) kept
-/// across the photons of a unit: the same photon, its emission numbers cheaper.
+/// across the photons of a unit: the same photon, its emission numbers cheaper. Inlined
+/// into both of [`super::trace_unit`]'s loops.
+#[inline(always)]
 pub fn trace_photon_in_run(
     ctx: &TraceContext,
     light: u32,
