@@ -288,8 +288,11 @@ impl TriangleBvh {
     ///
     /// # Panics
     /// If `hit.triangle` is not a triangle index of this BVH.
+    #[inline]
     pub fn hit_point(&self, hit: &TriHit) -> Vec3 {
-        let [a, b, c] = self.tris[hit.triangle as usize].map(|p| p.as_dvec3());
+        // Converted one by one: `[T; 3]::map` was left as a call in the tracer's loop.
+        let [a, b, c] = self.tris[hit.triangle as usize];
+        let (a, b, c) = (a.as_dvec3(), b.as_dvec3(), c.as_dvec3());
         let (b1, b2) = (f64::from(hit.bary[0]), f64::from(hit.bary[1]));
         (a + (b - a) * b1 + (c - a) * b2).as_vec3()
     }

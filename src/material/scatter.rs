@@ -190,7 +190,7 @@ fn unit_colour(c: DVec3) -> DVec3 {
 /// normalisation of `wo` (the cosine lobe does not read it) and its search of the choices.
 /// Guards as the general path: a zero, tiny or non-finite `wo`, or one on the wrong side,
 /// is absorbed, and so is a direction in the surface plane (the rim of the cosine disk).
-#[inline]
+#[inline(always)]
 fn sample_diffuse_only(
     choice: &Choice,
     wo: DVec3,

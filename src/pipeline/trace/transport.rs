@@ -11,6 +11,7 @@ use crate::material::{Bsdf, ScatterEvent};
 use crate::pipeline::params::{EmissionSampling, TraceParams};
 use crate::scene::Scene;
 use crate::scene::accel::SceneAccel;
+use crate::scene::surface::Shape;
 
 /// Counts of what happened to the photons of a trace.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -47,6 +48,25 @@ impl TraceStats {
     }
 }
 
+/// What the tracer reads of one surface at a hit, gathered in one record: one lookup
+/// instead of five (the scene's surface for its material, the material's BSDF side and
+/// hit flag, the chart, the frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TraceSurface {
+    /// Index of its material's scattering model in [`TraceContext::bsdfs`].
+    pub bsdf: u32,
+    /// Whether hits on it are stored (its material has a diffuse or glossy part).
+    pub stores_hits: bool,
+    /// Whether it exists seen from the back ([`Bsdf::exists_from`]; every surface exists
+    /// from the front).
+    pub has_back: bool,
+    /// Its tangent frame (t, b, n) where that is one frame for every point (a polygon:
+    /// its chart's frame); `None` for a curved shape, whose frame is computed per hit.
+    pub flat_frame: Option<[DVec3; 3]>,
+    /// The chart rectangle its records are quantised against, prepared.
+    pub chart: ChartQuantiser,
+}
+
 /// What the tracer needs of the scene, prepared once.
 pub struct TraceContext<'a> {
     /// The scene.
@@ -55,10 +75,8 @@ pub struct TraceContext<'a> {
     pub accel: &'a SceneAccel,
     /// Per material: its photon scattering model.
     pub bsdfs: Vec<Bsdf>,
-    /// Per material: whether hits on it are stored (it has a diffuse or glossy part).
-    pub stores_hits: Vec<bool>,
-    /// Per surface: the chart rectangle the records are quantised against, prepared.
-    pub charts: Vec<ChartQuantiser>,
+    /// Per surface: what the tracer reads of it at a hit.
+    pub surfaces: Vec<TraceSurface>,
     /// Per light: its emission sampler.
     pub emitters: Vec<Emitter>,
     /// Per light: the Cranley-Patterson shift of its Halton sequence, drawn once from the
@@ -84,15 +102,21 @@ impl<'a> TraceContext<'a> {
             scene,
             accel,
             bsdfs: scene.materials.iter().map(Bsdf::new).collect(),
-            stores_hits: scene
-                .materials
-                .iter()
-                .map(|m| m.has_diffuse() || m.has_glossy())
-                .collect(),
-            charts: scene
+            surfaces: scene
                 .surfaces
                 .iter()
-                .map(|s| ChartQuantiser::new(&s.shape.chart_bounds()))
+                .enumerate()
+                .map(|(i, s)| {
+                    let m = &scene.materials[s.material as usize];
+                    let f = accel.frame(i);
+                    TraceSurface {
+                        bsdf: s.material,
+                        stores_hits: m.has_diffuse() || m.has_glossy(),
+                        has_back: Bsdf::new(m).exists_from(false),
+                        flat_frame: matches!(s.shape, Shape::Polygon(_)).then_some([f.x, f.y, f.z]),
+                        chart: ChartQuantiser::new(&s.shape.chart_bounds()),
+                    }
+                })
                 .collect(),
             emitters: (0..scene.lights.len())
                 .map(|i| Emitter::new(scene, accel, i))
@@ -171,10 +195,9 @@ pub fn trace_photon_in_run(
         };
         leaving = h.triangle;
         let surface = h.surface as usize;
-        let material = ctx.scene.surfaces[surface].material as usize;
-        let bsdf = &ctx.bsdfs[material];
+        let ts = &ctx.surfaces[surface];
         // The back of a one-sided surface does not exist: continue unchanged.
-        if !bsdf.exists_from(h.front) {
+        if !(h.front || ts.has_back) {
             stats.pass_through += 1;
             passes += 1;
             if passes > ctx.params.max_pass_through {
@@ -184,14 +207,17 @@ pub fn trace_photon_in_run(
             o = ctx.accel.offset_local(h.local_point, h.triangle_normal, d);
             continue;
         }
-        let [t, b, n] = ctx.scene.surfaces[surface]
-            .shape
-            .tangent_frame_in(ctx.accel.frame(surface), h.uv);
+        let [t, b, n] = match &ts.flat_frame {
+            Some(frame) => *frame,
+            None => ctx.scene.surfaces[surface]
+                .shape
+                .tangent_frame_in(ctx.accel.frame(surface), h.uv),
+        };
         let wo = DVec3::new(-d.dot(t), -d.dot(b), -d.dot(n));
         // Record the incident photon where the surface has a diffuse or glossy part.
-        if ctx.stores_hits[material] {
+        if ts.stores_hits {
             // wo is unit within rounding; the encoding does not need it unit anyway.
-            let record = hit::encode_parts(h.uv, wo, light, rho, &ctx.charts[surface]);
+            let record = hit::encode_parts(h.uv, wo, light, rho, &ts.chart);
             out.push((h.surface, record));
             stats.hits += 1;
         } else {
@@ -204,7 +230,7 @@ pub fn trace_photon_in_run(
         }
         let u_event = rng.next_f64();
         let u_dir = rng.next_2d_f64();
-        match bsdf.sample_photon(wo, h.front, u_event, u_dir) {
+        match ctx.bsdfs[ts.bsdf as usize].sample_photon(wo, h.front, u_event, u_dir) {
             ScatterEvent::Absorbed => {
                 stats.absorbed += 1;
                 return;
