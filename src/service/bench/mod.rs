@@ -8,8 +8,8 @@
 //!   rayon threads. It is what a photon tracer that did nothing but cast rays would reach;
 //! - tracing: a batch of N photons into the solution's hit store, photons/s and rays/s
 //!   (BVH build excluded, reported apart), and their ratio to the ceiling (each
-//!   repetition's trace against the ceiling measured just before it, the median of those
-//!   ratios);
+//!   repetition's trace against the mean of the ceilings measured just before and just
+//!   after it, the median of those ratios);
 //! - reconstruction and meshing of every side, seconds per million stored hits (the D grids
 //!   of glossy surfaces: `null` when no side keeps D);
 //! - rendering 512 x 512 from the stored solution at 1 and 16 samples per pixel (solution
@@ -318,6 +318,8 @@ pub struct NewViewPoint {
 /// Runs the whole pipeline once on `scene` with `photons` photons in a fresh folder under
 /// `work`: trace into the solution's hit store (so that rays are counted), solve the traced
 /// hits (reconstruct and mesh every side), load the published version and render it.
+/// `after_trace` runs right after the trace, outside every phase's timing and peak memory
+/// (the suite measures the ceiling there).
 ///
 /// # Errors
 /// [`BenchError`] from any phase.
@@ -327,6 +329,7 @@ pub fn run_pipeline(
     photons: u64,
     render: &RenderPlan,
     work: &Path,
+    after_trace: &mut dyn FnMut(),
 ) -> Result<PipelineRun, BenchError> {
     static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -347,6 +350,7 @@ pub fn run_pipeline(
         &mut |_, _| {},
     )?;
     run.rss.trace = peak_rss_bytes();
+    after_trace();
     run.rays = report.stats.rays;
     run.hits = report.stats.hits;
     run.build_s = report.build_s;
@@ -483,8 +487,8 @@ pub struct SceneReport {
     pub trace_photons_per_s: f64,
     /// Rays per second of the trace batch.
     pub trace_rays_per_s: f64,
-    /// Median over the repetitions of the trace's rays per second over the ceiling
-    /// measured just before it (each ratio of two rates of one moment).
+    /// Median over the repetitions of the trace's rays per second over the mean of the
+    /// ceilings measured just before and just after it (each ratio of rates of one moment).
     pub trace_to_ceiling: f64,
     /// Rays per photon.
     pub rays_per_photon: f64,
@@ -582,24 +586,31 @@ pub fn bench_scene(
         return Err(BenchError::Invalid(format!("{name}: the scene is empty")));
     }
     let mut triangles = 0;
-    let mut ceilings = Vec::with_capacity(reps);
+    // Per repetition: the ceiling measured right before its trace and right after it.
+    let mut ceilings: Vec<[Option<f64>; 2]> = Vec::with_capacity(reps);
     let mut runs = Vec::with_capacity(reps);
     for rep in 0..reps {
-        // The ceiling is measured right before each repetition's trace, and the ratio is
-        // taken pair by pair: this machine's speed moves by up to 2x from one minute to
-        // the next, and with every ceiling measured first a drift between the two phases
-        // moved the ratio by 0.05 either way. (The BVH is built again for it and dropped,
-        // so that the trace's peak memory is its own.)
-        let accel = SceneAccel::build(scene, cfg.params.trace.segments);
-        triangles = accel.triangle_count();
-        ceilings.extend(ceiling(
-            scene,
-            &accel,
-            cfg.ceiling_rays,
-            rep as u64,
-            cfg.params.trace.seed,
-        ));
-        drop(accel);
+        // The ceiling is measured right before and right after each repetition's trace,
+        // and the ratio is taken against their mean, repetition by repetition: this
+        // machine's speed moves by up to 2x from one minute to the next. With every ceiling
+        // measured first, a drift between the two phases moved the ratio by 0.05 either
+        // way; with the ceiling before the trace alone, by about 0.03 (a steady drift over
+        // the trace now cancels to first order). The BVH is built again for each ceiling
+        // and dropped, so that the trace's peak memory is its own.
+        let measure = |second: bool| {
+            let accel = SceneAccel::build(scene, cfg.params.trace.segments);
+            let rays_per_s = ceiling(
+                scene,
+                &accel,
+                cfg.ceiling_rays,
+                2 * rep as u64 + u64::from(second),
+                cfg.params.trace.seed,
+            );
+            (accel.triangle_count(), rays_per_s)
+        };
+        let (t, before) = measure(false);
+        triangles = t;
+        let mut after = None;
         let plan = RenderPlan {
             camera: camera.clone(),
             spp16: cfg.spp16,
@@ -616,16 +627,25 @@ pub fn bench_scene(
             cfg.photons,
             &plan,
             &cfg.work,
+            &mut || after = measure(true).1,
         )?);
+        ceilings.push([before, after]);
     }
     let med = |f: &dyn Fn(&PipelineRun) -> f64| median(runs.iter().map(f).collect());
     let trace_to_ceiling = median(
         runs.iter()
             .zip(&ceilings)
-            .map(|(r, &c)| r.rays as f64 / r.trace_s.max(1e-9) / c.max(1e-9))
+            .filter_map(|(r, c)| {
+                let c: Vec<f64> = c.iter().flatten().copied().collect();
+                // Guard: no ceiling (an empty scene, refused above) gives no ratio.
+                (!c.is_empty()).then(|| {
+                    let mean = c.iter().sum::<f64>() / c.len() as f64;
+                    r.rays as f64 / r.trace_s.max(1e-9) / mean.max(1e-9)
+                })
+            })
             .collect(),
     );
-    let ceiling_rays_per_s = median(ceilings);
+    let ceiling_rays_per_s = median(ceilings.iter().flatten().flatten().copied().collect());
     let trace_s = med(&|r| r.trace_s);
     let photons_per_s = med(&|r| r.photons as f64 / r.trace_s.max(1e-9));
     let rays_per_s = med(&|r| r.rays as f64 / r.trace_s.max(1e-9));
@@ -754,7 +774,7 @@ pub fn scale_series(
             reference: None,
         };
         let runs = (0..cfg.repetitions.max(1))
-            .map(|_| run_pipeline(scene, &cfg.params, *photons, &plan, &cfg.work))
+            .map(|_| run_pipeline(scene, &cfg.params, *photons, &plan, &cfg.work, &mut || {}))
             .collect::<Result<Vec<_>, _>>()?;
         let med = |f: &dyn Fn(&PipelineRun) -> f64| median(runs.iter().map(f).collect());
         points.push(ScalePoint {
