@@ -330,9 +330,9 @@ impl TriangleBvh {
     /// or parallel to it), and the offset is what makes its test fail, yet its line crosses
     /// `from` behind the origin, so all three edge tests pass before `t` rejects it. That
     /// was one of the 2 to 3 triangle tests of a photon's ray.
-    // Never inlined: the tracer's loops (one of them compiled for x86-64-v3) and the
-    // bench's ceiling then run this same machine code for every query, so that the
-    // trace-to-ceiling ratio compares the work around the query and nothing else.
+    // Never inlined: the tracer's loop and the bench's ceiling then run this same machine
+    // code for every query, so that the trace-to-ceiling ratio compares the work around
+    // the query and nothing else.
     #[inline(never)]
     pub fn closest_hit_leaving(
         &self,

@@ -147,62 +147,7 @@ pub fn work_units(emitted: &[u64], add: &[u64], params: &TraceParams) -> Vec<Wor
 }
 
 /// Traces one unit, appending its records to `out`.
-///
-/// On an x86-64 processor with the x86-64-v3 extensions (AVX2, FMA, BMI1/2, ...: Intel
-/// since 2013, AMD since 2015) the unit runs in a copy of the tracing loop compiled for
-/// them, else in the portable (SSE2) one. Both give the same records bit for bit: Rust
-/// never fuses or reorders floating-point operations on its own, so the wider
-/// instructions compute the same IEEE results (test `both_loops_give_the_same_records`).
 pub fn trace_unit(ctx: &TraceContext, unit: WorkUnit, out: &mut Vec<SurfaceRecord>) -> TraceStats {
-    #[cfg(target_arch = "x86_64")]
-    if has_x86_64_v3() {
-        // SAFETY: the processor has every feature the function is compiled for.
-        return unsafe { trace_unit_x86_64_v3(ctx, unit, out) };
-    }
-    trace_unit_portable(ctx, unit, out)
-}
-
-/// `true` when this x86-64 processor has the x86-64-v3 extensions
-/// [`trace_unit_x86_64_v3`] is compiled for (std caches the detection).
-#[cfg(target_arch = "x86_64")]
-pub fn has_x86_64_v3() -> bool {
-    std::arch::is_x86_feature_detected!("avx2")
-        && std::arch::is_x86_feature_detected!("fma")
-        && std::arch::is_x86_feature_detected!("bmi1")
-        && std::arch::is_x86_feature_detected!("bmi2")
-        && std::arch::is_x86_feature_detected!("lzcnt")
-        && std::arch::is_x86_feature_detected!("movbe")
-        && std::arch::is_x86_feature_detected!("f16c")
-}
-
-/// [`trace_unit_portable`] compiled for x86-64-v3: on this 2-core machine it cut the
-/// tracer's time per ray by about 12% (the BVH query, called out of line, keeps its
-/// portable code, as the bench's ceiling does).
-///
-/// # Safety
-/// The processor must have the features listed ([`has_x86_64_v3`]).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx,avx2,fma,bmi1,bmi2,lzcnt,movbe,f16c,popcnt")]
-pub unsafe fn trace_unit_x86_64_v3(
-    ctx: &TraceContext,
-    unit: WorkUnit,
-    out: &mut Vec<SurfaceRecord>,
-) -> TraceStats {
-    trace_unit_body(ctx, unit, out)
-}
-
-/// [`trace_unit`] in the portable loop, whatever the processor.
-pub fn trace_unit_portable(
-    ctx: &TraceContext,
-    unit: WorkUnit,
-    out: &mut Vec<SurfaceRecord>,
-) -> TraceStats {
-    trace_unit_body(ctx, unit, out)
-}
-
-/// The body of both tracing loops, inlined into each so that it is compiled for each.
-#[inline(always)]
-fn trace_unit_body(ctx: &TraceContext, unit: WorkUnit, out: &mut Vec<SurfaceRecord>) -> TraceStats {
     let mut stats = TraceStats::default();
     let mut halton = ctx.halton_run(unit.light);
     for k in unit.start..unit.end {

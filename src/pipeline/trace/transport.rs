@@ -36,6 +36,7 @@ pub struct TraceStats {
 
 impl TraceStats {
     /// Adds `o`'s counts to these.
+    #[inline]
     pub fn add(&mut self, o: &TraceStats) {
         self.photons += o.photons;
         self.rays += o.rays;
@@ -152,9 +153,27 @@ pub fn trace_photon(
 
 /// [`trace_photon`] with the light's Halton run (from [`TraceContext::halton_run`]) kept
 /// across the photons of a unit: the same photon, its emission numbers cheaper. Inlined
-/// into both of [`super::trace_unit`]'s loops.
+/// into [`super::trace_unit`]'s loop, with the emission, the hit resolution and the
+/// scattering it calls (only the BVH query stays out of line).
 #[inline(always)]
 pub fn trace_photon_in_run(
+    ctx: &TraceContext,
+    light: u32,
+    k: u64,
+    halton: &mut HaltonRun<6>,
+    out: &mut Vec<SurfaceRecord>,
+    stats: &mut TraceStats,
+) {
+    // The counts of this photon in a local the compiler keeps in registers (through
+    // `stats` every count was a load and a store, as `out`'s pushes may alias it).
+    let mut counts = TraceStats::default();
+    trace_path(ctx, light, k, halton, out, &mut counts);
+    stats.add(&counts);
+}
+
+/// The body of [`trace_photon_in_run`], counting into `stats`.
+#[inline(always)]
+fn trace_path(
     ctx: &TraceContext,
     light: u32,
     k: u64,
