@@ -380,6 +380,21 @@ mod tests {
         );
         let big = decode_rho(encode_rho(DVec3::splat(1e9)));
         assert!(big.is_finite() && big.x <= 8.0);
+        // Beyond the largest exponent every channel saturates at the largest mantissa
+        // before its conversion: 8 for any magnitude (2^66 and above included, past what
+        // an i64 holds), and a small channel beside it keeps its value.
+        for huge in [1e9, 1e20, 1e30, 1e300, f64::MAX] {
+            assert_eq!(
+                decode_rho(encode_rho(DVec3::splat(huge))),
+                DVec3::splat(8.0)
+            );
+            let mixed = decode_rho(encode_rho(DVec3::new(huge, 1.0, 0.0)));
+            assert_eq!(mixed.x, 8.0, "{huge}");
+            assert!(
+                (mixed.y - 1.0).abs() < 1e-3 && mixed.z == 0.0,
+                "{huge}: {mixed}"
+            );
+        }
         let one = decode_rho(encode_rho(DVec3::ONE));
         assert!((one - DVec3::ONE).abs().max_element() < 1e-4);
         // Exactly a power of two: m / 2^e = 1 must still fit the mantissa.

@@ -594,9 +594,10 @@ pub fn bench_scene(
         // and the ratio is taken against their mean, repetition by repetition: this
         // machine's speed moves by up to 2x from one minute to the next. With every ceiling
         // measured first, a drift between the two phases moved the ratio by 0.05 either
-        // way; with the ceiling before the trace alone, by about 0.03 (a steady drift over
-        // the trace now cancels to first order). The BVH is built again for each ceiling
-        // and dropped, so that the trace's peak memory is its own.
+        // way; with the ceiling before the trace alone, a drift during the trace stayed in
+        // the ratio, where against the mean of both sides a steady drift cancels to first
+        // order. The BVH is built again for each ceiling and dropped, so that the trace's
+        // peak memory is its own.
         let measure = |second: bool| {
             let accel = SceneAccel::build(scene, cfg.params.trace.segments);
             let rays_per_s = ceiling(
