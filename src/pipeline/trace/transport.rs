@@ -1,7 +1,7 @@
 //! Transport: one photon from its light until absorption, escape or the bounce cap, its hits
 //! on diffuse and glossy surfaces recorded (paper §2.1; PAPER-NOTES.md "Photon path").
 
-use glam::DVec3;
+use glam::{DVec2, DVec3};
 
 use super::emit::Emitter;
 use super::hit::{self, ChartQuantiser, HIT_BYTES};
@@ -99,10 +99,10 @@ impl<'a> TraceContext<'a> {
 
     /// Prepares materials, charts and emitters.
     pub fn new(scene: &'a Scene, accel: &'a SceneAccel, params: TraceParams) -> Self {
+        let bsdfs: Vec<Bsdf> = scene.materials.iter().map(Bsdf::new).collect();
         TraceContext {
             scene,
             accel,
-            bsdfs: scene.materials.iter().map(Bsdf::new).collect(),
             surfaces: scene
                 .surfaces
                 .iter()
@@ -113,12 +113,15 @@ impl<'a> TraceContext<'a> {
                     TraceSurface {
                         bsdf: s.material,
                         stores_hits: m.has_diffuse() || m.has_glossy(),
-                        has_back: Bsdf::new(m).exists_from(false),
-                        flat_frame: matches!(s.shape, Shape::Polygon(_)).then_some([f.x, f.y, f.z]),
+                        has_back: bsdfs[s.material as usize].exists_from(false),
+                        // A polygon's frame does not depend on the point: ask for it once.
+                        flat_frame: matches!(s.shape, Shape::Polygon(_))
+                            .then(|| s.shape.tangent_frame_in(f, DVec2::ZERO)),
                         chart: ChartQuantiser::new(&s.shape.chart_bounds()),
                     }
                 })
                 .collect(),
+            bsdfs,
             emitters: (0..scene.lights.len())
                 .map(|i| Emitter::new(scene, accel, i))
                 .collect(),
