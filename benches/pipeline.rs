@@ -23,8 +23,9 @@ use photonstore::pipeline::trace::hit::Hit;
 use photonstore::pipeline::trace::{Budget, TraceContext, TraceStats, trace_photon};
 use photonstore::scene::Scene;
 use photonstore::scene::accel::SceneAccel;
-use photonstore::service::bench::family::cornell_camera;
-use photonstore::service::solve::{Solution, SolveParams, solve};
+use photonstore::service::solution::Solution;
+use photonstore::service::solve::{SolveParams, solve};
+use photonstore::tools::bench::family::cornell_camera;
 
 fn cornell() -> Scene {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/cornell-measured.mgf");

@@ -1,16 +1,17 @@
 //! `photonstore bench` at a tiny size: the JSON report has every key the benchmark issue
 //! names, each finite and positive (no timing is asserted: figures vary with the machine).
 
-use std::path::Path;
+mod common;
+
 use std::process::Command;
 
 #[test]
 fn bench_reports_every_required_key() {
     let out =
         std::env::temp_dir().join(format!("photonstore-bench-cli-{}.json", std::process::id()));
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let reference = root.join("../shared/refs/cornell_cam1.exr");
-    let shared_scene = root.join("../shared/scenes/cornell-box/cornell.mgf");
+    let root = common::root();
+    let reference = common::shared_root().join("refs/cornell_cam1.exr");
+    let shared_scene = common::shared_root().join("scenes/cornell-box/cornell.mgf");
     // The reference was made from the shared Cornell box (our own conversion in scenes/
     // differs in its emission units).
     let with_reference = reference.exists() && shared_scene.exists();
@@ -23,7 +24,10 @@ fn bench_reports_every_required_key() {
     if with_reference {
         cmd.arg("bench").arg("--reference").arg(&reference);
     } else {
-        eprintln!("no new-view series: {} is absent", reference.display());
+        common::skip(&format!(
+            "the new-view series: {} is absent",
+            reference.display()
+        ));
         cmd.arg("bench");
     }
     let run = cmd

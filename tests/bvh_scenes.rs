@@ -3,7 +3,9 @@
 //! hit (`trace_hit_leaving`, local origins, polygons' (u, v) from their vertices) must be
 //! the general hit's surface, triangle, side, (u, v) and point.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::PathBuf;
 
 use glam::DVec3;
 use photonstore::geom::rng::Rng;
@@ -11,15 +13,7 @@ use photonstore::scene::accel::SceneAccel;
 use rayon::prelude::*;
 
 fn shared(rel: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/scenes")
-        .join(rel);
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!("skipping: {} is absent", p.display());
-        None
-    }
+    common::shared(&format!("scenes/{rel}"))
 }
 
 fn check_scene(rel: &str, segments: u32) {

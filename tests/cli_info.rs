@@ -1,6 +1,8 @@
 //! `photonstore info` on every real scene: it succeeds, prints the documented keys, and its
 //! counts agree with the library and with the JSON round trip.
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
 
@@ -42,11 +44,9 @@ fn info(path: &Path) -> Value {
 
 #[test]
 fn info_succeeds_on_every_shared_scene_and_matches_the_library() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes");
-    if !root.exists() {
-        eprintln!("skipping: {} is absent", root.display());
+    let Some(root) = common::shared("scenes") else {
         return;
-    }
+    };
     for rel in SCENES {
         let path = root.join(rel);
         let v = info(&path);

@@ -4,6 +4,8 @@
 //! And the flat fast path of camera samples against the general one: the same images from
 //! a stored solution, and the fast path taken where it should be.
 
+mod common;
+
 use glam::{DVec2, DVec3};
 use photonstore::geom::rng::Rng;
 use photonstore::pipeline::render::eye_bins::{BinsHit, EyeBins, EyeHit};
@@ -14,13 +16,12 @@ use photonstore::pipeline::render::{
 use photonstore::pipeline::trace::Budget;
 use photonstore::scene::accel::SceneAccel;
 use photonstore::scene::{Camera, Scene};
-use photonstore::service::solve::{Solution, SolveParams, solve};
+use photonstore::service::solution::Solution;
+use photonstore::service::solve::{SolveParams, solve};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 fn scene(name: &str) -> Scene {
-    photonstore::scene::load_path(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(name))
-        .unwrap()
-        .scene
+    common::load(name)
 }
 
 fn camera(eye: DVec3, look: DVec3, up: DVec3, fov: f64, width: u32, height: u32) -> PinholeCamera {
@@ -454,12 +455,7 @@ fn the_flat_fast_path_renders_what_the_general_path_renders() {
         ("scenes/cornell-measured.mgf", 100_000),
         ("scenes/cornell-glossy.mgf", 50_000),
     ] {
-        let dir = std::env::temp_dir().join(format!(
-            "photonstore-flat-{}-{}",
-            name.replace('/', "-"),
-            std::process::id()
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
+        let dir = common::temp_path(&format!("flat-{}", name.replace('/', "-")));
         solve(
             &scene(name),
             &SolveParams::default(),
@@ -569,7 +565,9 @@ fn one_sample_per_pixel_is_the_pixel_centre() {
 #[test]
 fn a_pixels_candidates_answer_as_its_tile_does() {
     let mut rng = Rng::new(12, 0, 0);
-    let office = scene("../shared/scenes/rpk-office3/office.mgf");
+    let Some(office) = common::load_shared("scenes/rpk-office3/office.mgf") else {
+        return;
+    };
     let office_accel = SceneAccel::new(&office);
     let cornell = scene("scenes/cornell-measured.mgf");
     let cornell_accel = SceneAccel::new(&cornell);

@@ -7,6 +7,8 @@
 //! under uniform radiance L reflects `L` times the Ward lobe's directional albedo, both
 //! integrated numerically here.
 
+mod common;
+
 use std::f64::consts::PI;
 use std::path::PathBuf;
 
@@ -24,12 +26,11 @@ use photonstore::pipeline::trace::Budget;
 use photonstore::pipeline::trace::hit::Hit;
 use photonstore::scene::accel::SceneAccel;
 use photonstore::scene::{Camera, Material, Polygon, Scene, Shape, Surface};
-use photonstore::service::solve::{Solution, SolveParams, SolveStats, solve};
+use photonstore::service::solution::Solution;
+use photonstore::service::solve::{SolveParams, SolveStats, solve};
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("photonstore-glossy-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+    common::temp_path(&format!("glossy-{name}"))
 }
 
 /// A parallelogram centred at `c` with half-axes `a`, `b`; its front is `a x b`.

@@ -1,10 +1,10 @@
 //! The service end to end: a real server process, a real SQLite file, real HTTP.
 
-mod http_support;
+mod common;
 
 use std::collections::BTreeSet;
 
-use http_support::{CORNELL, CORNELL_CAM, Server, exr, temp_data};
+use common::server::{CORNELL, CORNELL_CAM, Server, exr, temp_data};
 use reqwest::Method;
 use serde_json::Value;
 

@@ -1,9 +1,9 @@
 //! Malformed requests: each is a 4xx with a JSON error that says what is wrong, and the server
 //! goes on serving the other scenes.
 
-mod http_support;
+mod common;
 
-use http_support::{CORNELL, CORNELL_CAM, Server, temp_data};
+use common::server::{CORNELL, CORNELL_CAM, Server, temp_data};
 use reqwest::Method;
 use reqwest::blocking::multipart::{Form, Part};
 use serde_json::Value;

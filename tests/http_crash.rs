@@ -1,9 +1,9 @@
 //! SIGKILL in the middle of a refinement: after a restart the last complete version is served
 //! unchanged and the refinement completes from the last committed batch.
 
-mod http_support;
+mod common;
 
-use http_support::{CORNELL, CORNELL_CAM, Server, exr, temp_data};
+use common::server::{CORNELL, CORNELL_CAM, Server, exr, temp_data};
 use reqwest::Method;
 
 #[test]

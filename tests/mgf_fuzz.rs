@@ -4,7 +4,8 @@
 //! random token soups are generated from the MGF vocabulary; every read must return `Ok` or
 //! `Err`.
 
-use std::path::Path;
+mod common;
+
 use std::sync::LazyLock;
 
 use photonstore::scene::mgf::{MemorySource, MgfOptions, read_source};
@@ -32,7 +33,13 @@ static SEEDS: LazyLock<Vec<Seed>> = LazyLock::new(|| {
             ("inc.mgf".into(), INCLUDED.as_bytes().to_vec()),
         ],
     }];
-    let root = Path::new("/work/shared/scenes");
+    let root = common::shared_root().join("scenes");
+    if !root.is_dir() {
+        common::skip(&format!(
+            "{}: mutating the built-in samples only",
+            root.display()
+        ));
+    }
     let small = [
         "mgflib-examp1/examp1.mgf",
         "radiance-blinds20c/blinds20c.mgf",

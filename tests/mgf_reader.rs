@@ -1,5 +1,7 @@
-//! The MGF reader on the real scenes of `/work/shared/scenes` (counts checked against an
+//! The MGF reader on the real scenes of `../shared/scenes` (counts checked against an
 //! independent line scanner) and on small hand-written scenes with known answers.
+
+mod common;
 
 use std::collections::HashMap;
 use std::f64::consts::PI;
@@ -12,17 +14,9 @@ use photonstore::scene::mgf::{MemorySource, MgfOptions, read_file, read_source};
 use photonstore::scene::surface::newell;
 use photonstore::scene::{Loaded, Polygon, Shape};
 
-const SCENES: &str = "/work/shared/scenes";
-
-/// The scene folder, or `None` (with a message) when it is absent.
+/// The shared scene folder, or `None` (with a loud skip) when it is absent.
 fn scenes() -> Option<PathBuf> {
-    let p = PathBuf::from(SCENES);
-    if p.is_dir() {
-        Some(p)
-    } else {
-        eprintln!("skipping: {SCENES} is absent");
-        None
-    }
+    common::shared("scenes")
 }
 
 /// The top-level scenes of the README's "Geometry after following includes and arrays"
@@ -225,7 +219,7 @@ fn counts_of(l: &Loaded) -> Counts {
 }
 
 fn load(rel: &str) -> Loaded {
-    let root = PathBuf::from(SCENES);
+    let root = common::shared_root().join("scenes");
     read_file(&root.join(rel), &MgfOptions::default()).unwrap_or_else(|e| panic!("{rel}: {e}"))
 }
 

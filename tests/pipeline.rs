@@ -1,46 +1,26 @@
 //! The whole pipeline on real scenes: the Cornell box against the independent Mitsuba
 //! reference in ../shared/refs/, and refinement giving exactly the solution of one run.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
-use glam::DVec3;
 use photonstore::pipeline::render::image::relative_rmse;
 use photonstore::pipeline::render::{Image, PinholeCamera, RenderContext, RenderParams};
 use photonstore::pipeline::trace::Budget;
 use photonstore::scene::accel::SceneAccel;
 use photonstore::scene::{Camera, Scene};
-use photonstore::service::solve::{Solution, SolveParams, solve};
+use photonstore::service::solution::Solution;
+use photonstore::service::solve::{SolveParams, solve};
 
-fn shared(rel: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared")
-        .join(rel);
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!("skipping: {} is absent", p.display());
-        None
-    }
-}
+use common::shared;
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!(
-        "photonstore-pipeline-{name}-{}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+    common::temp_path(&format!("pipeline-{name}"))
 }
 
 fn cornell_camera() -> Camera {
-    Camera {
-        eye: DVec3::new(278.0, 273.0, -800.0),
-        look: DVec3::new(278.0, 273.0, 0.0),
-        up: DVec3::Y,
-        fov_deg: 39.30764811610662,
-        width: 256,
-        height: 256,
-    }
+    common::cornell_camera(256, 256)
 }
 
 fn render(dir: &Path, camera: &Camera, spp: u32) -> Image {
@@ -55,7 +35,7 @@ fn render(dir: &Path, camera: &Camera, spp: u32) -> Image {
 }
 
 fn load(path: &Path) -> Scene {
-    photonstore::scene::load_path(path).unwrap().scene
+    common::load_path(path)
 }
 
 #[test]

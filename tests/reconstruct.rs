@@ -6,9 +6,11 @@
 //! `ReconstructParams`; run them with
 //! `cargo test --release --test reconstruct -- --ignored --nocapture`.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use glam::{DVec2, DVec3};
 use photonstore::pipeline::grid::Grid;
@@ -590,15 +592,7 @@ fn measure_c2() {
 }
 
 fn shared(rel: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/scenes")
-        .join(rel);
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!("skipping: {} is absent", p.display());
-        None
-    }
+    common::shared(&format!("scenes/{rel}"))
 }
 
 #[test]
@@ -1477,7 +1471,8 @@ fn measure_cornell_c1() {
     use photonstore::pipeline::render::image::relative_rmse;
     use photonstore::pipeline::render::{Image, PinholeCamera, RenderContext, RenderParams};
     use photonstore::pipeline::trace::Budget;
-    use photonstore::service::solve::{Solution, SolveParams, solve};
+    use photonstore::service::solution::Solution;
+    use photonstore::service::solve::{SolveParams, solve};
     let (Some(path), Some(refp)) = (
         shared("cornell-box/cornell.mgf"),
         shared("../refs/cornell_cam1.exr"),

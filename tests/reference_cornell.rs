@@ -1,35 +1,23 @@
 //! The reference path tracer against the independent Mitsuba reference of the Cornell box
 //! (`../shared/refs/cornell_cam1.exr`, noise 0.0056 relative RMSE).
 
-use std::path::Path;
+mod common;
 
-use glam::DVec3;
 use photonstore::pipeline::render::Image;
 use photonstore::pipeline::render::image::relative_rmse;
 use photonstore::reference::{ReferenceParams, render_reference};
 use photonstore::scene::Camera;
 
 fn refs() -> Option<(photonstore::scene::Scene, Image)> {
-    let scene = Path::new("../shared/scenes/cornell-box/cornell.mgf");
-    let reference = Path::new("../shared/refs/cornell_cam1.exr");
-    if !scene.exists() || !reference.exists() {
-        eprintln!("skipping: ../shared/scenes or ../shared/refs is absent");
-        return None;
-    }
-    let s = photonstore::scene::load_path(scene).unwrap().scene;
+    let scene = common::shared("scenes/cornell-box/cornell.mgf")?;
+    let reference = common::shared("refs/cornell_cam1.exr")?;
+    let s = common::load_path(&scene);
     let r = Image::from_exr(&std::fs::read(reference).unwrap()).unwrap();
     Some((s, r))
 }
 
 fn camera() -> Camera {
-    Camera {
-        eye: DVec3::new(278.0, 273.0, -800.0),
-        look: DVec3::new(278.0, 273.0, 0.0),
-        up: DVec3::Y,
-        fov_deg: 39.30764811610662,
-        width: 256,
-        height: 256,
-    }
+    common::cornell_camera(256, 256)
 }
 
 /// At 16 and 64 spp the path tracer's own noise dominates; its relative RMSE against the

@@ -3,7 +3,7 @@
 //! path tracer and the photon pipeline (solve + render from the stored solution) are both
 //! exercised where the case concerns them.
 
-use std::path::{Path, PathBuf};
+mod common;
 
 use glam::{DVec2, DVec3};
 use photonstore::geom::rng::Rng;
@@ -17,17 +17,8 @@ use photonstore::scene::{Camera, Material, Scene};
 use photonstore::service::solve::{self, SolveParams, SolveStats};
 use rayon::prelude::*;
 
-/// A temporary folder removed on drop.
-struct Tmp(PathBuf);
-impl Drop for Tmp {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-fn tmp(name: &str) -> Tmp {
-    let p = std::env::temp_dir().join(format!("ps-stab-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    Tmp(p)
+fn tmp(name: &str) -> common::TempDir {
+    common::TempDir::new(&format!("stab-{name}"))
 }
 
 fn scene(json: &str) -> Scene {
@@ -37,11 +28,7 @@ fn scene(json: &str) -> Scene {
 }
 
 fn furnace(rd: f64) -> Scene {
-    let mut s = photonstore::scene::load_path(
-        &Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/furnace.json"),
-    )
-    .unwrap()
-    .scene;
+    let mut s = common::load("scenes/furnace.json");
     s.materials[0].rd = DVec3::splat(rd);
     s
 }
@@ -89,7 +76,7 @@ fn solve_render(scene: &Scene, photons: u64, c: &Camera, name: &str) -> (SolveSt
         Vec::new(),
     )
     .unwrap();
-    let sol = solve::Solution::open(&t.0).unwrap();
+    let sol = photonstore::service::solution::Solution::open(&t.0).unwrap();
     let accel = SceneAccel::new(&sol.scene);
     let ctx = RenderContext::new(
         &sol.scene,
@@ -159,7 +146,7 @@ fn albedo_0999_closed_box_photon_pipeline_reports_the_cap_and_converges() {
     let t = tmp("albedo-solve");
     let p = SolveParams::default();
     let st = solve::solve(&s, &p, &t.0, Budget::All { count: 1500 }, Vec::new()).unwrap();
-    let sol = solve::Solution::open(&t.0).unwrap();
+    let sol = photonstore::service::solution::Solution::open(&t.0).unwrap();
     let want = std::f64::consts::PI * 1000.0;
     let mut sides = 0;
     for g in &sol.manifest.groups {
@@ -614,7 +601,7 @@ fn split_half_error_estimate_predicts_the_noise_of_e() {
     assert_eq!(b.convergence.len(), 2);
     assert_eq!(b.convergence[1].photons, 80_000);
     assert!(b.convergence[1].cumulative_seconds > b.convergence[0].cumulative_seconds);
-    let sol = solve::Solution::open(&t.0).unwrap();
+    let sol = photonstore::service::solution::Solution::open(&t.0).unwrap();
     let stored: SolveStats = serde_json::from_value(sol.manifest.stats.clone()).unwrap();
     assert_eq!(stored.convergence, b.convergence);
     // Actual relative RMS error of E over the walls (inside faces), against 2 pi.

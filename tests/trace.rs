@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
-use std::path::Path;
+mod common;
 
 use glam::{DVec2, DVec3};
 use photonstore::pipeline::params::TraceParams;
@@ -14,8 +14,7 @@ use photonstore::scene::accel::SceneAccel;
 use photonstore::scene::{Light, LightKind, Material, Polygon, Scene, Shape, Surface};
 
 fn load(rel: &str) -> Scene {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(rel);
-    photonstore::scene::load_path(&p).unwrap().scene
+    common::load(rel)
 }
 
 /// Traces a batch into memory: surface -> concatenated records.

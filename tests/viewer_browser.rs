@@ -4,13 +4,13 @@
 //! Runs when /usr/bin/chromium and /usr/bin/chromedriver exist; otherwise it skips loudly,
 //! unless PHOTONSTORE_REQUIRE_BROWSER=1 (set by .ci/run), where a missing browser fails.
 
-mod http_support;
+mod common;
 
 use std::net::TcpListener;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use http_support::{Server, temp_data};
+use common::server::{Server, temp_data};
 use serde_json::{Value, json};
 
 struct Driver(Child);

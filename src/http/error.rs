@@ -1,10 +1,13 @@
 //! The one HTTP error type: `{"error": {"code", "message", "details"?}}` with a status code.
-//! Only this layer knows status codes; internal details are logged, and the message says what
-//! the client can act on.
+//! Only this layer knows status codes: [`ServiceError`] maps to them here, in one place;
+//! internal details are logged, and the message says what the client can act on.
 
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
+
+use crate::service::ServiceError;
+use crate::service::error::BusyWith;
 
 /// An error answer.
 #[derive(Debug)]
@@ -38,11 +41,6 @@ impl ApiError {
         ApiError::new(StatusCode::BAD_REQUEST, "bad_request", message)
     }
 
-    /// 422 `invalid`.
-    pub fn invalid(message: impl Into<String>) -> ApiError {
-        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", message)
-    }
-
     /// 404 `not_found`.
     pub fn not_found(message: impl Into<String>) -> ApiError {
         ApiError::new(StatusCode::NOT_FOUND, "not_found", message)
@@ -63,11 +61,58 @@ impl ApiError {
         self.details = Some(details);
         self
     }
+
+    fn with_service_details<T: serde::Serialize>(self, details: Option<T>) -> ApiError {
+        match details.and_then(|d| serde_json::to_value(d).ok()) {
+            Some(d) => self.with_details(d),
+            None => self,
+        }
+    }
 }
 
-impl From<sqlx::Error> for ApiError {
-    fn from(e: sqlx::Error) -> ApiError {
-        ApiError::internal(e)
+impl From<ServiceError> for ApiError {
+    /// The status code and stable code of every service error.
+    fn from(e: ServiceError) -> ApiError {
+        use StatusCode as S;
+        match e {
+            ServiceError::BadRequest { message, details } => {
+                ApiError::new(S::BAD_REQUEST, "bad_request", message).with_service_details(details)
+            }
+            ServiceError::Invalid { message, details } => {
+                ApiError::new(S::UNPROCESSABLE_ENTITY, "invalid", message)
+                    .with_service_details(details)
+            }
+            ServiceError::SceneInvalid { message, at } => {
+                ApiError::new(S::UNPROCESSABLE_ENTITY, "scene_invalid", message)
+                    .with_service_details(Some(at))
+            }
+            ServiceError::NotFound { message, details } => {
+                ApiError::new(S::NOT_FOUND, "not_found", message).with_service_details(details)
+            }
+            e @ ServiceError::TooManyScenes { .. } => {
+                ApiError::new(S::CONFLICT, "too_many_scenes", e.to_string())
+            }
+            ServiceError::NoVersion { message } => {
+                ApiError::new(S::CONFLICT, "no_version", message)
+            }
+            ServiceError::Busy {
+                message,
+                what,
+                retry_after_s,
+            } => {
+                let code = match what {
+                    BusyWith::Renders => "busy",
+                    BusyWith::Jobs => "queue_full",
+                };
+                let mut e = ApiError::new(S::SERVICE_UNAVAILABLE, code, message);
+                e.retry_after = Some(retry_after_s);
+                e
+            }
+            ServiceError::Corrupt { message } => {
+                ApiError::new(S::INTERNAL_SERVER_ERROR, "corrupt_solution", message)
+            }
+            e @ (ServiceError::Storage(_) | ServiceError::Pipeline(_)) => ApiError::internal(e),
+        }
     }
 }
 

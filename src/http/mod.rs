@@ -1,4 +1,6 @@
 //! The HTTP service: one router over the scene service, the viewer and the API description.
+//! Handlers parse the request, call [`Service`] (the one door: nothing here names storage
+//! or pipeline types, which `.ci/run` checks) and format its answer.
 //!
 //! The route table ([`routes`]) is the single list the router is built from, and the test
 //! suite holds the OpenAPI document ([`openapi::document`]) to it, so neither can drift.
@@ -6,8 +8,8 @@
 pub mod error;
 pub mod image;
 pub mod image_cache;
-pub mod limits;
 pub mod openapi;
+pub mod query;
 pub mod scenes;
 pub mod viewer;
 
@@ -22,29 +24,16 @@ use axum::routing::{MethodRouter, delete, get, patch, post};
 use tower_http::limit::RequestBodyLimitLayer;
 
 pub use error::ApiError;
-pub use limits::Limits;
 
-use crate::service::jobs::Service;
-use crate::service::views::Cache;
-use crate::storage::db::Db;
+use crate::service::{Limits, Service};
 
 /// What every handler sees.
 #[derive(Clone)]
 pub struct AppState {
-    /// The scene service (database, data folder, jobs).
+    /// The scene service.
     pub svc: Arc<Service>,
-    /// The database (same as `svc.db`).
-    pub db: Db,
-    /// Loaded solution versions.
-    pub cache: Arc<Cache>,
     /// Encoded images of recent requests.
     pub images: Arc<image_cache::ImageCache>,
-    /// Renders running at once (tokio's semaphore is fair: waiters are served in order).
-    pub render_slots: Arc<tokio::sync::Semaphore>,
-    /// Renders running or waiting for a slot.
-    pub renders_pending: Arc<std::sync::atomic::AtomicUsize>,
-    /// Limits.
-    pub limits: Arc<Limits>,
 }
 
 /// Every route: method, path (axum syntax), handler.
@@ -81,7 +70,7 @@ pub fn route_table() -> Vec<(String, String)> {
 
 /// The whole service as a router.
 pub fn app(state: AppState) -> Router {
-    let limit = state.limits.max_body_bytes;
+    let limit = state.svc.limits().max_body_bytes;
     let mut r: Router<AppState> = Router::new();
     for (_, path, mr) in routes() {
         r = r.route(path, mr);
@@ -106,28 +95,19 @@ async fn no_route() -> ApiError {
 async fn healthz(
     axum::extract::State(st): axum::extract::State<AppState>,
 ) -> Result<axum::Json<serde_json::Value>, ApiError> {
-    st.db.ping().await?;
+    st.svc.health().await?;
     Ok(axum::Json(serde_json::json!({ "status": "ok" })))
 }
 
-/// Opens the data folder (database, migrations), starts the workers and returns the state.
+/// Opens the service on the data folder (database, migrations, workers) and returns the
+/// state.
 ///
 /// # Errors
-/// Database or migration errors.
+/// Storage errors.
 pub async fn state(data: PathBuf, limits: Limits) -> anyhow::Result<AppState> {
-    std::fs::create_dir_all(data.join("scenes"))?;
-    let db = Db::open(&data).await?;
-    let svc = Service::new(db.clone(), data);
-    svc.start(limits.workers).await?;
-    Ok(AppState {
-        svc,
-        db,
-        cache: Arc::new(Cache::default()),
-        images: Arc::new(image_cache::ImageCache::new(limits.image_cache_bytes)),
-        render_slots: Arc::new(tokio::sync::Semaphore::new(limits.render_slots.max(1))),
-        renders_pending: Arc::new(std::sync::atomic::AtomicUsize::new(0)),
-        limits: Arc::new(limits),
-    })
+    let images = Arc::new(image_cache::ImageCache::new(limits.image_cache_bytes));
+    let svc = Service::open(data, limits).await?;
+    Ok(AppState { svc, images })
 }
 
 /// Serves on `listener` until SIGINT or SIGTERM.

@@ -37,8 +37,6 @@
     reason = "NaN-safe guards: `!(x > 0.0)` is also true for NaN, `x <= 0.0` is not"
 )]
 
-pub mod plot;
-
 use std::f64::consts::FRAC_1_PI;
 use std::sync::atomic::{AtomicU64, Ordering};
 

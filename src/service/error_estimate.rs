@@ -99,25 +99,3 @@ pub struct ConvergenceRow {
     /// `None` when the version has none.
     pub rel_std_error: Option<f64>,
 }
-
-/// The convergence rows of a list of version stats (oldest first), as the solve commands
-/// return them or as stored in each version's manifest (`SolutionManifest::stats`).
-pub fn convergence_rows(stats: &[crate::service::solve::SolveStats]) -> Vec<ConvergenceRow> {
-    let mut total = 0.0;
-    stats
-        .iter()
-        .map(|s| {
-            total += s.seconds.trace + s.seconds.reconstruct + s.seconds.mesh;
-            ConvergenceRow {
-                version: s.version,
-                photons: s.photons,
-                cumulative_seconds: total,
-                rel_std_error: s
-                    .error_estimate
-                    .as_ref()
-                    .filter(|e| e.sides > 0)
-                    .map(|e| e.rel_std_error),
-            }
-        })
-        .collect()
-}

@@ -8,7 +8,7 @@
 //! was never committed, so the store is at its last committed batch), then publishes.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -16,10 +16,10 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use crate::pipeline::trace::Budget;
-use crate::scene::{Scene, json};
-use crate::service::solve::{self, SolveOptions, SolveParams, SolveStats};
-use crate::service::trace_job::open_store;
-use crate::storage::db::{Db, JobRow, VersionRow, now};
+use crate::storage::db::{JobRow, SceneStatus, VersionRow, now};
+
+use super::scenes::{Service, load_upload, scene_dir};
+use super::solve::{self, Phase, SolveOptions, SolveParams, SolveStats};
 
 /// What a queued job does (stored as the job's JSON payload).
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -39,8 +39,8 @@ pub struct JobPayload {
 /// Progress of the phase a scene's running job is in.
 #[derive(Debug, Clone, Serialize)]
 pub struct Progress {
-    /// tracing|reconstructing|meshing.
-    pub phase: String,
+    /// The phase.
+    pub phase: Phase,
     /// Fraction of the phase done, in [0, 1].
     pub fraction: f64,
     /// Estimated seconds until the phase ends (`None` until something is done).
@@ -49,45 +49,34 @@ pub struct Progress {
     pub elapsed_s: f64,
 }
 
+impl Phase {
+    /// The scene status a running job in this phase shows.
+    pub fn status(self) -> SceneStatus {
+        match self {
+            Phase::Tracing => SceneStatus::Tracing,
+            Phase::Reconstructing => SceneStatus::Reconstructing,
+            Phase::Meshing => SceneStatus::Meshing,
+        }
+    }
+}
+
 struct LiveProgress {
-    phase: String,
+    phase: Phase,
     done: u64,
     total: u64,
     since: Instant,
 }
 
-/// The scene service: database, data folder, live progress and the workers' wake-up.
-pub struct Service {
-    /// The database.
-    pub db: Db,
-    /// The data folder.
-    pub data: PathBuf,
+/// The live state of the jobs: progress, running jobs with their cancel flags, and the
+/// workers' wake-up.
+#[derive(Default)]
+pub struct Jobs {
     progress: Mutex<HashMap<String, LiveProgress>>,
-    /// Scenes with a running job, each with the flag that cancels it.
     running: Mutex<HashMap<String, Arc<AtomicBool>>>,
     wake: tokio::sync::Notify,
 }
 
-/// The folder of a scene's files under the data folder.
-pub fn scene_dir(data: &Path, id: &str) -> PathBuf {
-    data.join("scenes").join(id)
-}
-
-/// The scene as uploaded (native JSON), next to its solution.
-pub const UPLOAD_FILE: &str = "upload.json";
-
-impl Service {
-    /// A service over `db` and `data`.
-    pub fn new(db: Db, data: PathBuf) -> Arc<Service> {
-        Arc::new(Service {
-            db,
-            data,
-            progress: Mutex::new(HashMap::new()),
-            running: Mutex::new(HashMap::new()),
-            wake: tokio::sync::Notify::new(),
-        })
-    }
-
+impl Jobs {
     /// Wakes a worker (after queuing a job).
     pub fn wake(&self) {
         self.wake.notify_waiters();
@@ -102,7 +91,7 @@ impl Service {
     }
 
     /// Asks the running job of scene `id` (if any) to stop: it stops at its next wave of
-    /// photons or next side, discards its batch and publishes nothing. Used by `DELETE`.
+    /// photons or next side, discards its batch and publishes nothing.
     pub fn cancel(&self, id: &str) {
         if let Some(flag) = self
             .running
@@ -125,14 +114,14 @@ impl Service {
         };
         let elapsed = p.since.elapsed().as_secs_f64();
         Some(Progress {
-            phase: p.phase.clone(),
+            phase: p.phase,
             fraction,
             eta_s: (fraction > 0.0).then(|| elapsed / fraction * (1.0 - fraction)),
             elapsed_s: elapsed,
         })
     }
 
-    fn set_progress(&self, id: &str, phase: &str, done: u64, total: u64) {
+    fn set_progress(&self, id: &str, phase: Phase, done: u64, total: u64) {
         let mut map = self.progress.lock().unwrap_or_else(|p| p.into_inner());
         match map.get_mut(id) {
             Some(p) if p.phase == phase => {
@@ -143,7 +132,7 @@ impl Service {
                 map.insert(
                     id.to_string(),
                     LiveProgress {
-                        phase: phase.to_string(),
+                        phase,
                         done,
                         total,
                         since: Instant::now(),
@@ -152,126 +141,124 @@ impl Service {
             }
         }
     }
+}
 
-    /// Starts `n` workers on the current tokio runtime, after queuing again the jobs that were
-    /// running when the process last stopped.
-    ///
-    /// # Errors
-    /// SQLite errors.
-    pub async fn start(self: &Arc<Self>, n: usize) -> Result<(), sqlx::Error> {
-        let requeued = self.db.requeue_running().await?;
-        if requeued > 0 {
-            tracing::info!(requeued, "resuming jobs interrupted by the last stop");
-        }
-        for _ in 0..n.max(1) {
-            let svc = self.clone();
-            tokio::spawn(async move { svc.worker().await });
-        }
-        Ok(())
-    }
-
-    async fn worker(self: Arc<Self>) {
-        loop {
-            let notified = self.wake.notified();
-            match self.db.claim_job().await {
-                Ok(Some(job)) => self.run(job).await,
-                Ok(None) => {
-                    // Wait for a new job (or poll again: a wake-up may race the claim).
-                    let _ = tokio::time::timeout(Duration::from_millis(500), notified).await;
-                }
-                Err(e) => {
-                    tracing::error!(error = %e, "claiming a job failed");
-                    tokio::time::sleep(Duration::from_secs(1)).await;
-                }
+/// A worker: claims the next job whose scene has none running, runs it, and waits for a
+/// wake-up (or polls) when the queue is empty.
+pub async fn worker(svc: Arc<Service>) {
+    loop {
+        let notified = svc.jobs.wake.notified();
+        match svc.db.claim_job().await {
+            Ok(Some(job)) => run(&svc, job).await,
+            Ok(None) => {
+                // Wait for a new job (or poll again: a wake-up may race the claim).
+                let _ = tokio::time::timeout(Duration::from_millis(500), notified).await;
+            }
+            Err(e) => {
+                tracing::error!(error = %e, "claiming a job failed");
+                tokio::time::sleep(Duration::from_secs(1)).await;
             }
         }
     }
+}
 
-    async fn run(self: &Arc<Self>, job: JobRow) {
-        let id = job.scene_id.clone();
-        let Ok(Some(row)) = self.db.scene(&id).await else {
-            let _ = self
-                .db
-                .finish_job(job.id, Some("the scene was deleted"))
-                .await;
-            return;
-        };
-        let cancel = Arc::new(AtomicBool::new(false));
-        self.running
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .insert(id.clone(), cancel.clone());
-        let _ = self.db.set_status(&id, "tracing", None).await;
-        let svc = self.clone();
-        let (sid, params) = (id.clone(), row.params.clone());
-        let result = tokio::task::spawn_blocking(move || {
-            let progress = |phase: &str, done: u64, total: u64| {
-                svc.set_progress(&sid, phase, done, total);
-            };
-            run_job(&svc.data, &sid, &params, &job.payload, &progress, &cancel)
-        })
-        .await
-        .unwrap_or_else(|e| Err(format!("the job panicked: {e}")));
-        self.progress
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(&id);
-        // Publish the outcome, unless the scene was deleted meanwhile.
-        let still_there = matches!(self.db.scene(&id).await, Ok(Some(_)));
-        match (&result, still_there) {
-            (_, false) => {}
-            (Ok(stats), true) => {
-                let versions = self.db.versions(&id).await.unwrap_or_default();
-                let before: f64 = versions
-                    .iter()
-                    .rfind(|v| v.version < stats.version as i64)
-                    .map_or(0.0, |v| v.cumulative_s);
-                let s = &stats.seconds;
-                let v = VersionRow {
-                    scene_id: id.clone(),
-                    version: stats.version as i64,
-                    created_at: now(),
-                    photons: stats.photons as i64,
-                    emitted: serde_json::to_string(&stats.emitted).unwrap_or_default(),
-                    trace_s: s.trace,
-                    reconstruct_s: s.reconstruct,
-                    mesh_s: s.mesh,
-                    cumulative_s: before + s.trace + s.reconstruct + s.mesh,
-                    error_estimate: error_estimate(stats),
-                    solution_bytes: stats.solution_bytes as i64,
-                    hit_bytes: stats.hit_bytes as i64,
-                    stats: serde_json::to_string(stats).unwrap_or_default(),
-                };
-                if let Err(e) = self.db.insert_version(&v).await {
-                    tracing::error!(error = %e, "recording a version failed");
-                }
-            }
-            (Err(e), true) => tracing::warn!(scene = %id, error = %e, "job failed"),
-        }
-        let _ = self
+async fn run(svc: &Arc<Service>, job: JobRow) {
+    let id = job.scene_id.clone();
+    let Ok(Some(row)) = svc.db.scene(&id).await else {
+        let _ = svc
             .db
-            .finish_job(job.id, result.as_ref().err().map(String::as_str))
+            .finish_job(job.id, Some("the scene was deleted"))
             .await;
-        if still_there {
-            let (status, reason) = match &result {
-                Ok(_) => ("ready", None),
-                Err(e) => ("failed", Some(e.as_str())),
-            };
-            // Later jobs of the scene keep it busy: it is queued, not ready, until they run.
-            let status = if self.db.has_pending(&id).await.unwrap_or(false) && result.is_ok() {
-                "queued"
-            } else {
-                status
-            };
-            let _ = self.db.set_status(&id, status, reason).await;
-        }
-        self.running
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(&id);
-        if !still_there {
-            let _ = std::fs::remove_dir_all(scene_dir(&self.data, &id));
-        }
+        return;
+    };
+    let cancel = Arc::new(AtomicBool::new(false));
+    svc.jobs
+        .running
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .insert(id.clone(), cancel.clone());
+    let _ = svc.db.set_status(&id, SceneStatus::Tracing, None).await;
+    let worker = svc.clone();
+    let (sid, params) = (id.clone(), row.params.clone());
+    let result = tokio::task::spawn_blocking(move || {
+        let progress = |phase: Phase, done: u64, total: u64| {
+            worker.jobs.set_progress(&sid, phase, done, total);
+        };
+        run_job(
+            &worker.data,
+            &sid,
+            &params,
+            &job.payload,
+            &progress,
+            &cancel,
+        )
+    })
+    .await
+    .unwrap_or_else(|e| Err(format!("the job panicked: {e}")));
+    svc.jobs
+        .progress
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .remove(&id);
+    // Publish the outcome, unless the scene was deleted meanwhile.
+    let still_there = matches!(svc.db.scene(&id).await, Ok(Some(_)));
+    match (&result, still_there) {
+        (_, false) => {}
+        (Ok(stats), true) => record_version(svc, &id, stats).await,
+        (Err(e), true) => tracing::warn!(scene = %id, error = %e, "job failed"),
+    }
+    let _ = svc
+        .db
+        .finish_job(job.id, result.as_ref().err().map(String::as_str))
+        .await;
+    if still_there {
+        let (status, reason) = match &result {
+            Ok(_) => (SceneStatus::Ready, None),
+            Err(e) => (SceneStatus::Failed, Some(e.as_str())),
+        };
+        // Later jobs of the scene keep it busy: it is queued, not ready, until they run.
+        let status = if svc.db.has_pending(&id).await.unwrap_or(false) && result.is_ok() {
+            SceneStatus::Queued
+        } else {
+            status
+        };
+        let _ = svc.db.set_status(&id, status, reason).await;
+    }
+    svc.jobs
+        .running
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .remove(&id);
+    if !still_there {
+        let _ = std::fs::remove_dir_all(scene_dir(&svc.data, &id));
+    }
+}
+
+/// Records a published version's row (its seconds summed with the earlier versions').
+async fn record_version(svc: &Service, id: &str, stats: &SolveStats) {
+    let versions = svc.db.versions(id).await.unwrap_or_default();
+    let before: f64 = versions
+        .iter()
+        .rfind(|v| v.version < stats.version as i64)
+        .map_or(0.0, |v| v.cumulative_s);
+    let s = &stats.seconds;
+    let v = VersionRow {
+        scene_id: id.to_string(),
+        version: stats.version as i64,
+        created_at: now(),
+        photons: stats.photons as i64,
+        emitted: serde_json::to_string(&stats.emitted).unwrap_or_default(),
+        trace_s: s.trace,
+        reconstruct_s: s.reconstruct,
+        mesh_s: s.mesh,
+        cumulative_s: before + s.trace + s.reconstruct + s.mesh,
+        error_estimate: error_estimate(stats),
+        solution_bytes: stats.solution_bytes as i64,
+        hit_bytes: stats.hit_bytes as i64,
+        stats: serde_json::to_string(stats).unwrap_or_default(),
+    };
+    if let Err(e) = svc.db.insert_version(&v).await {
+        tracing::error!(error = %e, "recording a version failed");
     }
 }
 
@@ -286,25 +273,15 @@ fn error_estimate(stats: &SolveStats) -> Option<f64> {
         .filter(|x| x.is_finite())
 }
 
-/// Loads the uploaded scene of `id`.
-///
-/// # Errors
-/// A message when the file is missing or unreadable.
-pub fn load_upload(data: &Path, id: &str) -> Result<Scene, String> {
-    let p = scene_dir(data, id).join(UPLOAD_FILE);
-    let bytes = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
-    json::read_bytes(UPLOAD_FILE, &bytes)
-        .map(|l| l.scene)
-        .map_err(|e| e.to_string())
-}
-
-/// Runs one job to completion on the calling (blocking) thread.
+/// Runs one job to completion on the calling (blocking) thread: the photon count goes from
+/// the job's payload to the solve, which opens the hit store once and traces what is
+/// missing of the job's target.
 fn run_job(
     data: &Path,
     id: &str,
     params: &str,
     payload: &str,
-    progress: &(dyn Fn(&str, u64, u64) + Sync),
+    progress: &(dyn Fn(Phase, u64, u64) + Sync),
     cancel: &AtomicBool,
 ) -> Result<SolveStats, String> {
     let job: JobPayload =
@@ -312,22 +289,26 @@ fn run_job(
     let params: SolveParams =
         serde_json::from_str(params).map_err(|e| format!("parameters unreadable: {e}"))?;
     let scene = load_upload(data, id)?;
-    let dir = scene_dir(data, id);
-    // Trace only what the hit store lacks (all of it, unless this is a re-run).
-    let have: u64 = open_store(&scene, &params.trace, &dir.join("hits"))
-        .map_err(|e| e.to_string())?
-        .emitted()
-        .iter()
-        .sum();
-    let count = job.target.saturating_sub(have).min(job.count);
     let budget = match job.light {
-        Some(light) => Budget::Light { light, count },
-        None => Budget::All { count },
+        Some(light) => Budget::Light {
+            light,
+            count: job.count,
+        },
+        None => Budget::All { count: job.count },
     };
     let opts = SolveOptions {
         light_scale: job.light_scale.as_deref(),
+        until_total: Some(job.target),
         progress: Some(progress),
         cancel: Some(cancel),
     };
-    solve::solve_with(&scene, &params, &dir, budget, Vec::new(), &opts).map_err(|e| e.to_string())
+    solve::solve_with(
+        &scene,
+        &params,
+        &scene_dir(data, id),
+        budget,
+        Vec::new(),
+        &opts,
+    )
+    .map_err(|e| e.to_string())
 }

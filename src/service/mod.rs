@@ -1,10 +1,21 @@
-//! Use cases that connect the pipeline to storage. (The job state machine and the HTTP
-//! service arrive with the service issue.)
+//! The service room: the use cases that connect the pipeline to storage.
+//!
+//! [`Service`] is the one door for serving stored scenes (create, refine, relight, delete,
+//! status, list, render an image, convergence), with one error type, [`ServiceError`]. The
+//! solve use case ([`solve`]), the loaded solution ([`solution`]) and the one render entry
+//! point ([`render`]) are shared with the command line and the tools.
 
-pub mod bench;
-pub mod converge;
+pub mod error;
 pub mod error_estimate;
 pub mod jobs;
+pub mod limits;
+pub mod render;
+pub mod scenes;
+pub mod solution;
 pub mod solve;
 pub mod trace_job;
-pub mod views;
+pub mod upload;
+
+pub use error::ServiceError;
+pub use limits::Limits;
+pub use scenes::Service;

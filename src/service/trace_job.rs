@@ -10,7 +10,8 @@ use crate::pipeline::params::TraceParams;
 use crate::pipeline::trace::{self, Budget, TraceContext, TraceStats, hit::HIT_BYTES};
 use crate::scene::accel::SceneAccel;
 use crate::scene::{Scene, json};
-use crate::storage::hits::{FNV_OFFSET, HitStore, StoreError, fnv1a};
+use crate::storage::StorageError;
+use crate::storage::hits::{FNV_OFFSET, HitStore, fnv1a};
 
 /// What one trace batch did.
 #[derive(Debug, Clone, Serialize)]
@@ -47,7 +48,7 @@ pub enum TraceJobError {
     Invalid(String),
     /// The hit store failed.
     #[error(transparent)]
-    Store(#[from] StoreError),
+    Store(#[from] StorageError),
     /// Stopped by its caller (the scene was deleted); the batch was discarded.
     #[error("cancelled")]
     Cancelled,
@@ -66,8 +67,12 @@ pub fn store_tag(scene: &Scene, params: &TraceParams) -> String {
 /// Opens (or creates) the hit store of `scene` in `dir`.
 ///
 /// # Errors
-/// [`StoreError`] when the folder holds another scene's hits or is damaged.
-pub fn open_store(scene: &Scene, params: &TraceParams, dir: &Path) -> Result<HitStore, StoreError> {
+/// [`StorageError`] when the folder holds another scene's hits or is damaged.
+pub fn open_store(
+    scene: &Scene,
+    params: &TraceParams,
+    dir: &Path,
+) -> Result<HitStore, StorageError> {
     let meta = scene
         .surfaces
         .iter()
@@ -119,6 +124,17 @@ pub fn trace_batch_cancellable(
     progress: &mut dyn FnMut(u64, u64),
     cancel: Option<&AtomicBool>,
 ) -> Result<TraceReport, TraceJobError> {
+    check_trace(scene, params, budget)?;
+    let mut store = open_store(scene, params, dir)?;
+    trace_into(&mut store, scene, params, budget, progress, cancel)
+}
+
+/// Checks what a batch asks for before any file is touched: the parameters, the light
+/// index, and the lights a hit record can name.
+///
+/// # Errors
+/// [`TraceJobError::Invalid`].
+fn check_trace(scene: &Scene, params: &TraceParams, budget: Budget) -> Result<(), TraceJobError> {
     params.validate().map_err(TraceJobError::Invalid)?;
     if let Budget::Light { light, .. } = budget
         && light as usize >= scene.lights.len()
@@ -135,24 +151,51 @@ pub fn trace_batch_cancellable(
             trace::hit::MAX_LIGHTS
         )));
     }
-    let mut store = open_store(scene, params, dir)?;
+    Ok(())
+}
+
+/// Whether `requested` more photons fit one batch after `emitted` in all: the one check of
+/// a photon count (the service's per-request and per-scene limits come on top).
+///
+/// # Errors
+/// A message naming the limit.
+pub fn check_batch(requested: u64, emitted: u64) -> Result<(), String> {
+    if requested > MAX_BATCH_PHOTONS {
+        return Err(format!(
+            "a batch of {requested} photons exceeds the limit of {MAX_BATCH_PHOTONS} photons per batch (hours of tracing); add them in several refinements"
+        ));
+    }
+    if emitted.checked_add(requested).is_none() {
+        return Err(format!(
+            "{requested} more photons would overflow the 64-bit photon counter ({emitted} emitted)"
+        ));
+    }
+    Ok(())
+}
+
+/// Traces `budget` more photons into the open `store` and commits them as one batch; an
+/// error leaves the store at its previous committed state. The solve passes its own store,
+/// so that a job opens the hit store once.
+///
+/// # Errors
+/// As [`trace_batch_cancellable`].
+pub fn trace_into(
+    store: &mut HitStore,
+    scene: &Scene,
+    params: &TraceParams,
+    budget: Budget,
+    progress: &mut dyn FnMut(u64, u64),
+    cancel: Option<&AtomicBool>,
+) -> Result<TraceReport, TraceJobError> {
+    check_trace(scene, params, budget)?;
     let requested = match budget {
         Budget::All { count } | Budget::Light { count, .. } => count,
     };
-    if requested > MAX_BATCH_PHOTONS {
-        return Err(TraceJobError::Invalid(format!(
-            "a batch of {requested} photons exceeds the limit of {MAX_BATCH_PHOTONS} photons per batch (hours of tracing); add them in several refinements"
-        )));
-    }
     let done = store
         .emitted()
         .iter()
         .fold(0u64, |a, &b| a.saturating_add(b));
-    if done.checked_add(requested).is_none() {
-        return Err(TraceJobError::Invalid(format!(
-            "{requested} more photons would overflow the 64-bit photon counter ({done} emitted)"
-        )));
-    }
+    check_batch(requested, done).map_err(TraceJobError::Invalid)?;
     let t0 = Instant::now();
     let accel = SceneAccel::build(scene, params.segments);
     let build_s = t0.elapsed().as_secs_f64();

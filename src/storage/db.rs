@@ -9,10 +9,13 @@ use std::path::Path;
 use std::str::FromStr;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
 };
+
+use super::StorageError;
+use super::error::io_error;
 
 /// The embedded migrations (`migrations/`, relative to Cargo.toml).
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
@@ -22,6 +25,55 @@ pub fn now() -> f64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// A scene's status: the `status` column, and the `status` of the service's answers
+/// (where a running job's phase stands in for `tracing`). Stored and serialised as the
+/// lowercase names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, sqlx::Type)]
+#[serde(rename_all = "lowercase")]
+#[sqlx(rename_all = "lowercase")]
+pub enum SceneStatus {
+    /// Waiting for its next job.
+    Queued,
+    /// A job is tracing photons.
+    Tracing,
+    /// A job is reconstructing irradiance.
+    Reconstructing,
+    /// A job is meshing and writing function files.
+    Meshing,
+    /// Idle, with its latest version published.
+    Ready,
+    /// Its last job failed (`reason` says why).
+    Failed,
+}
+
+/// What a job does: the `kind` column.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, sqlx::Type)]
+#[serde(rename_all = "lowercase")]
+#[sqlx(rename_all = "lowercase")]
+pub enum JobKind {
+    /// The first solve of an uploaded scene.
+    Solve,
+    /// More photons.
+    Refine,
+    /// New light powers (reconstruction only).
+    Relight,
+}
+
+/// Where a job stands: the `state` column.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, sqlx::Type)]
+#[serde(rename_all = "lowercase")]
+#[sqlx(rename_all = "lowercase")]
+pub enum JobState {
+    /// Waiting for a worker.
+    Queued,
+    /// Claimed by a worker.
+    Running,
+    /// Finished and published.
+    Done,
+    /// Finished with an error.
+    Failed,
 }
 
 /// The database handle (cheap to clone).
@@ -47,8 +99,8 @@ pub struct SceneRow {
     pub lights: String,
     /// Per-light scale JSON.
     pub light_scale: String,
-    /// queued|tracing|reconstructing|meshing|ready|failed.
-    pub status: String,
+    /// Status as stored (a running job's live phase is the service's).
+    pub status: SceneStatus,
     /// Why it failed.
     pub reason: Option<String>,
     /// Latest complete version (0 before the first).
@@ -97,12 +149,12 @@ pub struct JobRow {
     pub id: i64,
     /// Scene id.
     pub scene_id: String,
-    /// solve|refine|relight.
-    pub kind: String,
+    /// What the job does.
+    pub kind: JobKind,
     /// Kind-specific JSON.
     pub payload: String,
-    /// queued|running|done|failed.
-    pub state: String,
+    /// Where it stands.
+    pub state: JobState,
 }
 
 /// A new scene.
@@ -131,8 +183,8 @@ impl Db {
     ///
     /// # Errors
     /// SQLite or migration errors.
-    pub async fn open(data: &Path) -> Result<Db, sqlx::Error> {
-        std::fs::create_dir_all(data)?;
+    pub async fn open(data: &Path) -> Result<Db, StorageError> {
+        std::fs::create_dir_all(data).map_err(io_error(data))?;
         let opts = SqliteConnectOptions::from_str("sqlite:")?
             .filename(data.join("photonstore.db"))
             .create_if_missing(true)
@@ -157,7 +209,7 @@ impl Db {
         s: &NewScene<'_>,
         photons: u64,
         job_payload: &str,
-    ) -> Result<(), sqlx::Error> {
+    ) -> Result<(), StorageError> {
         let mut tx = self.pool.begin().await?;
         sqlx::query(
             "INSERT INTO scenes (id, name, created_at, content_hash, params, lights, light_scale, \
@@ -184,40 +236,42 @@ impl Db {
         .bind(now())
         .execute(&mut *tx)
         .await?;
-        tx.commit().await
+        Ok(tx.commit().await?)
     }
 
     /// Number of stored scenes.
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn count_scenes(&self) -> Result<i64, sqlx::Error> {
-        sqlx::query_scalar("SELECT COUNT(*) FROM scenes")
+    pub async fn count_scenes(&self) -> Result<i64, StorageError> {
+        Ok(sqlx::query_scalar("SELECT COUNT(*) FROM scenes")
             .fetch_one(&self.pool)
-            .await
+            .await?)
     }
 
     /// One scene.
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn scene(&self, id: &str) -> Result<Option<SceneRow>, sqlx::Error> {
-        sqlx::query_as::<_, SceneRow>(&format!("SELECT {SCENE_COLUMNS} FROM scenes WHERE id = ?"))
-            .bind(id)
-            .fetch_optional(&self.pool)
-            .await
+    pub async fn scene(&self, id: &str) -> Result<Option<SceneRow>, StorageError> {
+        Ok(sqlx::query_as::<_, SceneRow>(&format!(
+            "SELECT {SCENE_COLUMNS} FROM scenes WHERE id = ?"
+        ))
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?)
     }
 
     /// All scenes, oldest first.
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn scenes(&self) -> Result<Vec<SceneRow>, sqlx::Error> {
-        sqlx::query_as::<_, SceneRow>(&format!(
+    pub async fn scenes(&self) -> Result<Vec<SceneRow>, StorageError> {
+        Ok(sqlx::query_as::<_, SceneRow>(&format!(
             "SELECT {SCENE_COLUMNS} FROM scenes ORDER BY created_at, id"
         ))
         .fetch_all(&self.pool)
-        .await
+        .await?)
     }
 
     /// Sets a scene's status (and failure reason).
@@ -227,16 +281,16 @@ impl Db {
     pub async fn set_status(
         &self,
         id: &str,
-        status: &str,
+        status: SceneStatus,
         reason: Option<&str>,
-    ) -> Result<(), sqlx::Error> {
+    ) -> Result<(), StorageError> {
         sqlx::query("UPDATE scenes SET status = ?, reason = ? WHERE id = ?")
             .bind(status)
             .bind(reason)
             .bind(id)
             .execute(&self.pool)
-            .await
-            .map(|_| ())
+            .await?;
+        Ok(())
     }
 
     /// Queues a job and adds `photons` to the scene's requested total, in one transaction;
@@ -247,11 +301,11 @@ impl Db {
     pub async fn queue_job(
         &self,
         scene: &str,
-        kind: &str,
+        kind: JobKind,
         photons: u64,
         light_scale: Option<&str>,
         payload: impl FnOnce(i64) -> String,
-    ) -> Result<(i64, i64), sqlx::Error> {
+    ) -> Result<(i64, i64), StorageError> {
         let mut tx = self.pool.begin().await?;
         let total: i64 = sqlx::query_scalar(
             "UPDATE scenes SET photons_requested = photons_requested + ?, \
@@ -280,17 +334,19 @@ impl Db {
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn pending_jobs(&self) -> Result<i64, sqlx::Error> {
-        sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state IN ('queued', 'running')")
-            .fetch_one(&self.pool)
-            .await
+    pub async fn pending_jobs(&self) -> Result<i64, StorageError> {
+        Ok(
+            sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state IN ('queued', 'running')")
+                .fetch_one(&self.pool)
+                .await?,
+        )
     }
 
     /// Claims the oldest queued job of a scene that has no running job, marking it running.
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn claim_job(&self) -> Result<Option<JobRow>, sqlx::Error> {
+    pub async fn claim_job(&self) -> Result<Option<JobRow>, StorageError> {
         let mut tx = self.pool.begin().await?;
         let job = sqlx::query_as::<_, JobRow>(
             "SELECT id, scene_id, kind, payload, state FROM jobs j WHERE state = 'queued' \
@@ -315,15 +371,19 @@ impl Db {
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn finish_job(&self, id: i64, error: Option<&str>) -> Result<(), sqlx::Error> {
+    pub async fn finish_job(&self, id: i64, error: Option<&str>) -> Result<(), StorageError> {
         sqlx::query("UPDATE jobs SET state = ?, error = ?, finished_at = ? WHERE id = ?")
-            .bind(if error.is_some() { "failed" } else { "done" })
+            .bind(if error.is_some() {
+                JobState::Failed
+            } else {
+                JobState::Done
+            })
             .bind(error)
             .bind(now())
             .bind(id)
             .execute(&self.pool)
-            .await
-            .map(|_| ())
+            .await?;
+        Ok(())
     }
 
     /// Puts jobs that were running when the process stopped back in the queue (they resume
@@ -331,18 +391,20 @@ impl Db {
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn requeue_running(&self) -> Result<u64, sqlx::Error> {
-        sqlx::query("UPDATE jobs SET state = 'queued', started_at = NULL WHERE state = 'running'")
-            .execute(&self.pool)
-            .await
-            .map(|r| r.rows_affected())
+    pub async fn requeue_running(&self) -> Result<u64, StorageError> {
+        let r = sqlx::query(
+            "UPDATE jobs SET state = 'queued', started_at = NULL WHERE state = 'running'",
+        )
+        .execute(&self.pool)
+        .await?;
+        Ok(r.rows_affected())
     }
 
     /// Whether a scene still has queued or running jobs.
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn has_pending(&self, scene: &str) -> Result<bool, sqlx::Error> {
+    pub async fn has_pending(&self, scene: &str) -> Result<bool, StorageError> {
         let n: i64 = sqlx::query_scalar(
             "SELECT COUNT(*) FROM jobs WHERE scene_id = ? AND state IN ('queued', 'running')",
         )
@@ -356,7 +418,7 @@ impl Db {
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn insert_version(&self, v: &VersionRow) -> Result<(), sqlx::Error> {
+    pub async fn insert_version(&self, v: &VersionRow) -> Result<(), StorageError> {
         let mut tx = self.pool.begin().await?;
         sqlx::query(
             "INSERT OR REPLACE INTO versions (scene_id, version, created_at, photons, emitted, \
@@ -383,29 +445,29 @@ impl Db {
             .bind(&v.scene_id)
             .execute(&mut *tx)
             .await?;
-        tx.commit().await
+        Ok(tx.commit().await?)
     }
 
     /// A scene's versions, oldest first.
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn versions(&self, scene: &str) -> Result<Vec<VersionRow>, sqlx::Error> {
-        sqlx::query_as::<_, VersionRow>(
+    pub async fn versions(&self, scene: &str) -> Result<Vec<VersionRow>, StorageError> {
+        Ok(sqlx::query_as::<_, VersionRow>(
             "SELECT scene_id, version, created_at, photons, emitted, trace_s, reconstruct_s, \
              mesh_s, cumulative_s, error_estimate, solution_bytes, hit_bytes, stats \
              FROM versions WHERE scene_id = ? ORDER BY version",
         )
         .bind(scene)
         .fetch_all(&self.pool)
-        .await
+        .await?)
     }
 
     /// Deletes a scene with its versions and jobs; `false` when it did not exist.
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn delete_scene(&self, id: &str) -> Result<bool, sqlx::Error> {
+    pub async fn delete_scene(&self, id: &str) -> Result<bool, StorageError> {
         let mut tx = self.pool.begin().await?;
         sqlx::query("DELETE FROM jobs WHERE scene_id = ?")
             .bind(id)
@@ -428,11 +490,11 @@ impl Db {
     ///
     /// # Errors
     /// SQLite errors.
-    pub async fn ping(&self) -> Result<(), sqlx::Error> {
+    pub async fn ping(&self) -> Result<(), StorageError> {
         sqlx::query_scalar::<_, i64>("SELECT 1")
             .fetch_one(&self.pool)
-            .await
-            .map(|_| ())
+            .await?;
+        Ok(())
     }
 }
 
@@ -460,12 +522,12 @@ mod tests {
         db.insert_scene(&scene("a"), 10, "{}").await.unwrap();
         db.insert_scene(&scene("b"), 10, "{}").await.unwrap();
         let (_, total) = db
-            .queue_job("a", "refine", 5, None, |t| format!("{{\"t\":{t}}}"))
+            .queue_job("a", JobKind::Refine, 5, None, |t| format!("{{\"t\":{t}}}"))
             .await
             .unwrap();
         assert_eq!(total, 15);
         let j1 = db.claim_job().await.unwrap().unwrap();
-        assert_eq!((j1.scene_id.as_str(), j1.kind.as_str()), ("a", "solve"));
+        assert_eq!((j1.scene_id.as_str(), j1.kind), ("a", JobKind::Solve));
         // a's refinement waits for a's solve; b's solve may run beside it.
         let j2 = db.claim_job().await.unwrap().unwrap();
         assert_eq!(j2.scene_id, "b");

@@ -18,12 +18,14 @@
 
 use std::collections::HashMap;
 use std::fs::{self, File, OpenOptions};
-use std::io::{self, Read, Seek, SeekFrom, Write};
+use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::StorageError;
 use super::atomic::write_atomic;
+use super::error::io_error as io_err;
 
 /// Magic bytes at the start of every hit file.
 pub const MAGIC: &[u8; 8] = b"PSHITS01";
@@ -90,28 +92,6 @@ fn continue_checksum(version: u32, state: u64, bytes: &[u8], record_bytes: usize
     }
 }
 
-/// Why the store failed.
-#[derive(Debug, thiserror::Error)]
-pub enum StoreError {
-    /// An I/O error on a named file.
-    #[error("{path}: {source}")]
-    Io {
-        path: String,
-        #[source]
-        source: io::Error,
-    },
-    /// The stored data does not match what the caller opened it with, or is damaged.
-    #[error("{path}: {message}")]
-    Corrupt { path: String, message: String },
-}
-
-fn io_err(path: &Path) -> impl FnOnce(io::Error) -> StoreError + '_ {
-    move |source| StoreError::Io {
-        path: path.display().to_string(),
-        source,
-    }
-}
-
 /// Committed state of one surface's file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SurfaceEntry {
@@ -160,7 +140,7 @@ impl HitStore {
     /// batch are truncated and stale headers repaired.
     ///
     /// # Errors
-    /// I/O errors, or [`StoreError::Corrupt`] when the stored manifest has other dimensions
+    /// I/O errors, or [`StorageError::Corrupt`] when the stored manifest has other dimensions
     /// or a file is shorter than its committed count.
     pub fn open(
         dir: &Path,
@@ -168,17 +148,17 @@ impl HitStore {
         meta: Vec<[f64; 4]>,
         lights: usize,
         record_bytes: usize,
-    ) -> Result<HitStore, StoreError> {
+    ) -> Result<HitStore, StorageError> {
         fs::create_dir_all(dir).map_err(io_err(dir))?;
         let mpath = dir.join(MANIFEST);
         let manifest = if mpath.exists() {
             let text = fs::read(&mpath).map_err(io_err(&mpath))?;
-            let m: Manifest = serde_json::from_slice(&text).map_err(|e| StoreError::Corrupt {
+            let m: Manifest = serde_json::from_slice(&text).map_err(|e| StorageError::Corrupt {
                 path: mpath.display().to_string(),
                 message: format!("unreadable manifest: {e}"),
             })?;
             if m.tag != tag {
-                return Err(StoreError::Corrupt {
+                return Err(StorageError::Corrupt {
                     path: mpath.display().to_string(),
                     message: format!(
                         "the hits belong to '{}', not to '{tag}' (another scene or other trace \
@@ -192,7 +172,7 @@ impl HitStore {
                 || m.surfaces.len() != meta.len()
                 || m.emitted.len() != lights
             {
-                return Err(StoreError::Corrupt {
+                return Err(StorageError::Corrupt {
                     path: mpath.display().to_string(),
                     message: format!(
                         "manifest is for {} surfaces, {} lights, {}-byte records (version {}); \
@@ -238,12 +218,12 @@ impl HitStore {
     }
 
     /// Truncates every file to its committed length and rewrites stale headers.
-    fn recover(&self) -> Result<(), StoreError> {
+    fn recover(&self) -> Result<(), StorageError> {
         for (i, e) in self.manifest.surfaces.iter().enumerate() {
             let path = self.path(i as u32);
             if !path.exists() {
                 if e.count > 0 {
-                    return Err(StoreError::Corrupt {
+                    return Err(StorageError::Corrupt {
                         path: path.display().to_string(),
                         message: format!("missing, but {} records are committed", e.count),
                     });
@@ -258,7 +238,7 @@ impl HitStore {
                 .map_err(io_err(&path))?;
             let len = f.metadata().map_err(io_err(&path))?.len();
             if len < want {
-                return Err(StoreError::Corrupt {
+                return Err(StorageError::Corrupt {
                     path: path.display().to_string(),
                     message: format!("{len} bytes, but {want} are committed"),
                 });
@@ -282,7 +262,7 @@ impl HitStore {
         surface: u32,
         e: SurfaceEntry,
         path: &Path,
-    ) -> Result<(), StoreError> {
+    ) -> Result<(), StorageError> {
         let mut h = Vec::with_capacity(HEADER_BYTES);
         h.extend_from_slice(MAGIC);
         h.extend_from_slice(&self.manifest.version.to_le_bytes());
@@ -299,9 +279,9 @@ impl HitStore {
         f.write_all(&h).map_err(io_err(path))
     }
 
-    fn write_manifest(&self) -> Result<(), StoreError> {
+    fn write_manifest(&self) -> Result<(), StorageError> {
         let path = self.dir.join(MANIFEST);
-        let text = serde_json::to_vec(&self.manifest).map_err(|e| StoreError::Corrupt {
+        let text = serde_json::to_vec(&self.manifest).map_err(|e| StorageError::Corrupt {
             path: path.display().to_string(),
             message: e.to_string(),
         })?;
@@ -321,12 +301,12 @@ impl HitStore {
     /// Appends `records` (a multiple of the record size) to `surface`'s file, uncommitted.
     ///
     /// # Errors
-    /// I/O errors; [`StoreError::Corrupt`] for a wrong length or surface index.
-    pub fn append(&mut self, surface: u32, records: &[u8]) -> Result<(), StoreError> {
+    /// I/O errors; [`StorageError::Corrupt`] for a wrong length or surface index.
+    pub fn append(&mut self, surface: u32, records: &[u8]) -> Result<(), StorageError> {
         let rb = self.manifest.record_bytes as usize;
         let path = self.path(surface);
         if surface as usize >= self.manifest.surfaces.len() || !records.len().is_multiple_of(rb) {
-            return Err(StoreError::Corrupt {
+            return Err(StorageError::Corrupt {
                 path: path.display().to_string(),
                 message: format!(
                     "append of {} bytes to surface {surface} of {}",
@@ -369,7 +349,7 @@ impl HitStore {
     }
 
     /// Closes every open file without syncing it (eviction: [`HitStore::commit`] syncs).
-    fn close_open(&mut self) -> Result<(), StoreError> {
+    fn close_open(&mut self) -> Result<(), StorageError> {
         for (s, _f) in self.open.drain() {
             self.closed_early.push(s);
         }
@@ -379,7 +359,7 @@ impl HitStore {
     /// Makes every appended record durable: the open files are synced, and the files closed
     /// early are synced once each; beyond [`SYNCFS_FILES`] of those, one `syncfs(2)` of the
     /// store's file system does it in one call on Linux.
-    fn sync_appended(&mut self) -> Result<(), StoreError> {
+    fn sync_appended(&mut self) -> Result<(), StorageError> {
         for f in self.open.values() {
             f.sync_all().map_err(io_err(&self.dir))?;
         }
@@ -411,7 +391,7 @@ impl HitStore {
     ///
     /// # Errors
     /// I/O errors; the store then still holds the previous committed state.
-    pub fn commit(&mut self, emitted: &[u64]) -> Result<(), StoreError> {
+    pub fn commit(&mut self, emitted: &[u64]) -> Result<(), StorageError> {
         self.sync_appended()?;
         let mut next = self.manifest.clone();
         for (s, e) in &self.pending {
@@ -444,7 +424,7 @@ impl HitStore {
     ///
     /// # Errors
     /// I/O errors while truncating.
-    pub fn abort(&mut self) -> Result<(), StoreError> {
+    pub fn abort(&mut self) -> Result<(), StorageError> {
         self.open.clear();
         self.pending.clear();
         self.closed_early.clear();
@@ -454,8 +434,8 @@ impl HitStore {
     /// The committed records of `surface`, checked against the manifest's checksum.
     ///
     /// # Errors
-    /// I/O errors; [`StoreError::Corrupt`] when the file is short or its checksum differs.
-    pub fn read(&self, surface: u32) -> Result<Vec<u8>, StoreError> {
+    /// I/O errors; [`StorageError::Corrupt`] when the file is short or its checksum differs.
+    pub fn read(&self, surface: u32) -> Result<Vec<u8>, StorageError> {
         let e = self.manifest.surfaces[surface as usize];
         if e.count == 0 {
             return Ok(Vec::new());
@@ -469,7 +449,7 @@ impl HitStore {
         f.read_exact(&mut buf).map_err(io_err(&path))?;
         let rb = self.manifest.record_bytes as usize;
         if continue_checksum(self.manifest.version, FNV_OFFSET, &buf, rb) != e.checksum {
-            return Err(StoreError::Corrupt {
+            return Err(StorageError::Corrupt {
                 path: path.display().to_string(),
                 message: "checksum mismatch".into(),
             });

@@ -1,7 +1,11 @@
-//! Storage at the edge: every file the pipeline keeps, written atomically. (SQL arrives with
-//! the service issue.) Nothing here knows the pipeline's types: it stores bytes.
+//! Storage at the edge: every file the pipeline keeps, written atomically, and the SQLite
+//! index of the service. Nothing here knows the pipeline's types: it stores bytes and rows.
+//! `sqlx` is named in this folder only ([`StorageError`] wraps its errors).
 
 pub mod atomic;
 pub mod db;
+pub mod error;
 pub mod hits;
 pub mod solution;
+
+pub use error::StorageError;

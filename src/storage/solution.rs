@@ -18,8 +18,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::StorageError;
 use super::atomic::write_atomic;
-use super::hits::StoreError;
+use super::error::io_error as io;
 
 /// Current manifest format version.
 pub const MANIFEST_VERSION: u32 = 1;
@@ -145,19 +146,12 @@ pub struct SolutionStore {
     dir: PathBuf,
 }
 
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
-    move |source| StoreError::Io {
-        path: path.display().to_string(),
-        source,
-    }
-}
-
 impl SolutionStore {
     /// Opens (creating) the folder `dir`.
     ///
     /// # Errors
     /// I/O errors creating it.
-    pub fn open(dir: &Path) -> Result<SolutionStore, StoreError> {
+    pub fn open(dir: &Path) -> Result<SolutionStore, StorageError> {
         fs::create_dir_all(dir.join("meshes")).map_err(io(dir))?;
         Ok(SolutionStore {
             dir: dir.to_path_buf(),
@@ -178,7 +172,7 @@ impl SolutionStore {
     ///
     /// # Errors
     /// I/O errors other than absence.
-    pub fn read_scene(&self) -> Result<Option<Vec<u8>>, StoreError> {
+    pub fn read_scene(&self) -> Result<Option<Vec<u8>>, StorageError> {
         let p = self.dir.join("scene.json");
         match fs::read(&p) {
             Ok(b) => Ok(Some(b)),
@@ -191,7 +185,7 @@ impl SolutionStore {
     ///
     /// # Errors
     /// I/O errors.
-    pub fn write_scene(&self, json: &[u8]) -> Result<(), StoreError> {
+    pub fn write_scene(&self, json: &[u8]) -> Result<(), StorageError> {
         let p = self.dir.join("scene.json");
         write_atomic(&p, json).map_err(io(&p))
     }
@@ -199,8 +193,8 @@ impl SolutionStore {
     /// The current manifest, or `None` before the first publication.
     ///
     /// # Errors
-    /// I/O errors; [`StoreError::Corrupt`] for an unreadable manifest.
-    pub fn manifest(&self) -> Result<Option<SolutionManifest>, StoreError> {
+    /// I/O errors; [`StorageError::Corrupt`] for an unreadable manifest.
+    pub fn manifest(&self) -> Result<Option<SolutionManifest>, StorageError> {
         let p = self.dir.join(MANIFEST);
         let bytes = match fs::read(&p) {
             Ok(b) => b,
@@ -208,12 +202,12 @@ impl SolutionStore {
             Err(e) => return Err(io(&p)(e)),
         };
         let m: SolutionManifest =
-            serde_json::from_slice(&bytes).map_err(|e| StoreError::Corrupt {
+            serde_json::from_slice(&bytes).map_err(|e| StorageError::Corrupt {
                 path: p.display().to_string(),
                 message: format!("unreadable manifest: {e}"),
             })?;
         if m.format != MANIFEST_VERSION {
-            return Err(StoreError::Corrupt {
+            return Err(StorageError::Corrupt {
                 path: p.display().to_string(),
                 message: format!(
                     "manifest format {} (this build reads {MANIFEST_VERSION})",
@@ -228,7 +222,7 @@ impl SolutionStore {
     ///
     /// # Errors
     /// I/O errors.
-    pub fn write_mesh(&self, file: &str, bytes: &[u8]) -> Result<(), StoreError> {
+    pub fn write_mesh(&self, file: &str, bytes: &[u8]) -> Result<(), StorageError> {
         let p = self.dir.join("meshes").join(file);
         write_atomic(&p, bytes).map_err(io(&p))
     }
@@ -237,7 +231,7 @@ impl SolutionStore {
     ///
     /// # Errors
     /// I/O errors.
-    pub fn read_mesh(&self, file: &str) -> Result<Vec<u8>, StoreError> {
+    pub fn read_mesh(&self, file: &str) -> Result<Vec<u8>, StorageError> {
         let p = self.dir.join("meshes").join(file);
         fs::read(&p).map_err(io(&p))
     }
@@ -247,9 +241,9 @@ impl SolutionStore {
     ///
     /// # Errors
     /// I/O errors; the previous version stays current when the manifest write fails.
-    pub fn publish(&self, manifest: &SolutionManifest) -> Result<(), StoreError> {
+    pub fn publish(&self, manifest: &SolutionManifest) -> Result<(), StorageError> {
         let p = self.dir.join(MANIFEST);
-        let bytes = serde_json::to_vec_pretty(manifest).map_err(|e| StoreError::Corrupt {
+        let bytes = serde_json::to_vec_pretty(manifest).map_err(|e| StorageError::Corrupt {
             path: p.display().to_string(),
             message: e.to_string(),
         })?;

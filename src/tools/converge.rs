@@ -19,16 +19,122 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use anyhow::Context;
+
 use serde::{Deserialize, Serialize};
 
-use crate::pipeline::render::{Image, PinholeCamera, RenderContext, RenderParams};
+use crate::pipeline::render::{Image, PinholeCamera};
 use crate::pipeline::trace::Budget;
 use crate::reference::{ReferenceParams, render_reference};
-use crate::scene::accel::SceneAccel;
 use crate::scene::{Camera, Scene};
 
-use super::bench::peak_rss_bytes;
-use super::solve::{self, PhaseSeconds, SolveParams};
+use crate::cli::progress::Progress;
+use crate::cli::{CameraArgs, TempDir, read_exr};
+use crate::process::peak_rss_bytes;
+use crate::service::render::{LoadedVersion, RenderRequest, View};
+use crate::service::solve::{self, PhaseSeconds, SolveParams};
+
+/// `photonstore converge`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Path to a .mgf or .json scene.
+    pub scene: PathBuf,
+    #[command(flatten)]
+    pub view: CameraArgs,
+    /// Reference EXR of this camera; without it one is rendered with the reference
+    /// path tracer at --reference-spp.
+    #[arg(long)]
+    pub reference: Option<PathBuf>,
+    /// A second reference EXR of the same camera, rendered independently (another
+    /// seed): the study compares against the mean of the two and also reports the
+    /// error with the references' own noise removed (estimated from their difference).
+    #[arg(long, requires = "reference")]
+    pub reference2: Option<PathBuf>,
+    /// Photon budgets, comma-separated (1e4 notation allowed).
+    #[arg(long, default_value = "1e4,3e4,1e5,3e5,1e6,3e6")]
+    pub photons: String,
+    /// Samples per pixel of the renders from stored solutions.
+    #[arg(long, default_value_t = 16)]
+    pub spp: u32,
+    /// Samples per pixel of the reference tracer's curve, comma-separated.
+    #[arg(long, default_value = "1,4,16,64,256")]
+    pub curve_spp: String,
+    /// Samples per pixel of a reference rendered here (without --reference).
+    #[arg(long, default_value_t = 1024)]
+    pub reference_spp: u32,
+    /// Random seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output JSON report.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Output SVG plot (log-log error against seconds).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// No progress on standard error.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// A comma-separated list of counts (`1e4` notation allowed).
+fn parse_list(s: &str) -> anyhow::Result<Vec<u64>> {
+    s.split(',')
+        .map(|t| {
+            let v: f64 = t
+                .trim()
+                .parse()
+                .with_context(|| format!("'{t}': not a number"))?;
+            anyhow::ensure!((0.0..=1e12).contains(&v), "'{t}': out of range");
+            Ok(v.round() as u64)
+        })
+        .collect()
+}
+
+/// Runs the study and writes the report (and the plot); prints the report too.
+///
+/// # Errors
+/// Reader, reference, solve or I/O errors.
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let loaded = crate::scene::load_path(&a.scene)?;
+    let read = |p: Option<PathBuf>| -> anyhow::Result<Option<(PathBuf, Image)>> {
+        p.map(|p| Ok((p.clone(), read_exr(&p)?))).transpose()
+    };
+    let work = TempDir::new("converge");
+    let study = Study {
+        photons: parse_list(&a.photons)?,
+        camera: a.view.camera(256),
+        render_spp: a.spp,
+        curve_spp: parse_list(&a.curve_spp)?
+            .into_iter()
+            .map(|v| v.clamp(1, u32::MAX as u64) as u32)
+            .collect(),
+        reference_spp: a.reference_spp,
+        reference: read(a.reference)?,
+        reference2: read(a.reference2)?,
+        seed: a.seed,
+        work: work.0.clone(),
+    };
+    let progress = Progress::new(a.quiet);
+    let report = run_study(
+        &loaded.scene,
+        &a.scene.display().to_string(),
+        study,
+        &mut |m| {
+            progress.line(m);
+            progress.message(m);
+        },
+    )
+    .map_err(anyhow::Error::msg)?;
+    drop(progress);
+    let text = serde_json::to_string_pretty(&report)?;
+    std::fs::write(&a.out, &text).with_context(|| format!("writing {}", a.out.display()))?;
+    if let Some(p) = a.plot {
+        let svg = plot(&report).map_err(anyhow::Error::msg)?;
+        std::fs::write(&p, svg).with_context(|| format!("writing {}", p.display()))?;
+    }
+    println!("{text}");
+    Ok(())
+}
 
 /// Image error metrics against a reference.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -209,13 +315,13 @@ pub struct Study {
 ///
 /// # Errors
 /// Camera, solve, storage or size-mismatch errors, as text.
-pub fn run(
+pub fn run_study(
     scene: &Scene,
     scene_name: &str,
     study: Study,
     progress: &mut dyn FnMut(&str),
 ) -> Result<Report, String> {
-    let cam = PinholeCamera::new(&study.camera)?;
+    PinholeCamera::new(&study.camera)?;
     let mut notes = Vec::new();
     let reference_seed = study.seed.wrapping_add(1_000_003);
     let curve_seed = study.seed.wrapping_add(2_000_003);
@@ -309,20 +415,14 @@ pub fn run(
             Vec::new(),
         )
         .map_err(|e| e.to_string())?;
-        let sol = solve::Solution::open(&dir).map_err(|e| e.to_string())?;
+        let sol = LoadedVersion::open(&dir).map_err(|e| e.to_string())?;
         let t = Instant::now();
-        let accel = SceneAccel::new(&sol.scene);
-        let ctx = RenderContext::new(
-            &sol.scene,
-            &accel,
-            &sol,
-            RenderParams {
-                spp: study.render_spp,
-                seed: study.seed,
-                ..RenderParams::default()
-            },
-        );
-        let img = ctx.render(&cam);
+        let img = sol.render(&RenderRequest {
+            camera: study.camera.clone(),
+            spp: study.render_spp,
+            seed: study.seed,
+            view: View::Beauty,
+        })?;
         let render_s = t.elapsed().as_secs_f64();
         let m = metrics(&img, &reference).ok_or("the reference is black")?;
         let mut seconds = st.seconds.clone();
@@ -475,12 +575,12 @@ pub fn floor_note(points: &[(u64, f64)], what: &str) -> Option<String> {
 }
 
 /// The plot of a report: rel RMSE against total seconds, log-log, both curves (and the
-/// trimmed photonstore curve dashed).
+/// trimmed photonstore curve dashed), as SVG.
 ///
 /// # Errors
-/// PNG encoding.
-pub fn plot(report: &Report) -> Result<Vec<u8>, String> {
-    use crate::reference::plot::{Series, log_log_png};
+/// The plot backend's message.
+pub fn plot(report: &Report) -> Result<String, String> {
+    use super::plot::{Series, log_log_svg};
     let label = |n: u64| format!("{:.0e}", n as f64).replace("e", "e");
     let mut series = vec![
         Series {
@@ -539,7 +639,7 @@ pub fn plot(report: &Report) -> Result<Vec<u8>, String> {
         .file_name()
         .map(|s| s.to_string_lossy().to_string())
         .unwrap_or_default();
-    log_log_png(
+    log_log_svg(
         &format!("error against run time: {name}"),
         "wall seconds (trace+reconstruct+mesh+render)",
         "relative RMSE vs reference",
@@ -547,7 +647,6 @@ pub fn plot(report: &Report) -> Result<Vec<u8>, String> {
         900,
         600,
     )
-    .map_err(|e| e.to_string())
 }
 
 #[cfg(test)]

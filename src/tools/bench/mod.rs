@@ -21,7 +21,10 @@
 //! process; where the reset is refused the figures are cumulative high-water marks and
 //! `peak_rss_per_phase` says so.
 
+mod command;
 pub mod family;
+
+pub use command::{Args, run};
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -32,13 +35,15 @@ use serde::Serialize;
 
 use crate::geom::rng::Rng;
 use crate::geom::sampling::square_to_uniform_sphere;
-use crate::pipeline::render::{PinholeCamera, RenderContext, RenderParams};
+use crate::pipeline::render::PinholeCamera;
 use crate::pipeline::trace::Budget;
 use crate::scene::accel::SceneAccel;
 use crate::scene::{Camera, Scene};
 
-use super::solve::{Solution, SolveError, SolveParams, solve};
-use super::trace_job::{TraceJobError, trace_batch};
+use crate::process::{peak_rss_bytes, reset_peak_rss};
+use crate::service::render::{Image, LoadedVersion, RenderRequest, View};
+use crate::service::solve::{SolveError, SolveParams, solve};
+use crate::service::trace_job::{TraceJobError, trace_batch};
 
 /// Why a benchmark failed.
 #[derive(Debug, thiserror::Error)]
@@ -52,25 +57,6 @@ pub enum BenchError {
     /// Something else (empty scene, bad camera, image I/O).
     #[error("{0}")]
     Invalid(String),
-}
-
-/// Peak resident set size of this process, bytes (Linux `VmHWM`; 0 elsewhere).
-pub fn peak_rss_bytes() -> u64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|kb| kb.parse::<u64>().ok())
-        })
-        .map_or(0, |kb| kb * 1024)
-}
-
-/// Resets this process's peak resident set size to its current size (Linux >= 4.0), so the
-/// next [`peak_rss_bytes`] is the peak since now. `false` where that is refused.
-pub fn reset_peak_rss() -> bool {
-    std::fs::write("/proc/self/clear_refs", "5").is_ok()
 }
 
 /// The median (upper median for an even count; 0 for none).
@@ -374,21 +360,20 @@ pub fn run_pipeline(
     // Phase 4: the stored version, as `render --solution` reads it.
     reset_peak_rss();
     let t = Instant::now();
-    let sol = Solution::open(&dir.0)?;
-    let accel = SceneAccel::new(&sol.scene);
+    let loaded = LoadedVersion::open(&dir.0)?;
     run.load_s = t.elapsed().as_secs_f64();
-    let cam = PinholeCamera::new(&Camera {
+    let cam = Camera {
         width: 512,
         height: 512,
         ..render.camera.clone()
-    })
-    .map_err(BenchError::Invalid)?;
+    };
+    PinholeCamera::new(&cam).map_err(BenchError::Invalid)?;
     let mut last = None;
     for spp in [1, 16] {
         if spp == 16 && !render.spp16 {
             continue;
         }
-        let (img, s) = timed_render(&sol, &accel, &cam, spp);
+        let (img, s) = timed_render(&loaded, &cam, spp)?;
         if spp == 1 {
             run.render_1spp_s = s;
         } else {
@@ -398,9 +383,8 @@ pub fn run_pipeline(
     }
     run.rss.render = peak_rss_bytes();
     if let Some(r) = &render.reference {
-        let cam = PinholeCamera::new(&r.camera).map_err(BenchError::Invalid)?;
         for spp in NEW_VIEW_SPP {
-            let (img, s) = timed_render(&sol, &accel, &cam, spp);
+            let (img, s) = timed_render(&loaded, &r.camera, spp)?;
             let rel =
                 crate::pipeline::render::image::relative_rmse(&img, &r.image).unwrap_or(f64::NAN);
             run.new_view.push((spp, s, rel));
@@ -416,22 +400,22 @@ pub fn run_pipeline(
     Ok(run)
 }
 
-/// Renders `cam` from the loaded solution at `spp` with the default parameters: the
-/// image and the render's wall seconds.
+/// Renders `camera` from the loaded version at `spp` with the default parameters, through
+/// the service's render entry point: the image and the render's wall seconds.
 fn timed_render(
-    sol: &Solution,
-    accel: &SceneAccel,
-    cam: &PinholeCamera,
+    loaded: &LoadedVersion,
+    camera: &Camera,
     spp: u32,
-) -> (crate::pipeline::render::Image, f64) {
-    let params = RenderParams {
+) -> Result<(Image, f64), BenchError> {
+    let req = RenderRequest {
+        camera: camera.clone(),
         spp,
-        ..RenderParams::default()
+        seed: crate::pipeline::render::RenderParams::default().seed,
+        view: View::Beauty,
     };
-    let ctx = RenderContext::new(&sol.scene, accel, sol, params);
     let t = Instant::now();
-    let img = ctx.render(cam);
-    (img, t.elapsed().as_secs_f64())
+    let img = loaded.render(&req).map_err(BenchError::Invalid)?;
+    Ok((img, t.elapsed().as_secs_f64()))
 }
 
 /// Peak resident memory of the phases, bytes, and how it was measured.
@@ -818,9 +802,7 @@ impl Machine {
         Machine {
             threads: rayon::current_num_threads(),
             cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
-            load_average_1m: std::fs::read_to_string("/proc/loadavg")
-                .ok()
-                .and_then(|s| s.split_whitespace().next()?.parse().ok()),
+            load_average_1m: crate::process::load_average_1m(),
         }
     }
 }

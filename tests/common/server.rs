@@ -1,8 +1,6 @@
 //! A real `photonstore serve` process on an ephemeral port with a real SQLite file in a
 //! fresh temporary folder, and the small HTTP helpers the service tests share.
 
-#![allow(dead_code)]
-
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -31,9 +29,7 @@ pub struct Server {
 
 /// A fresh temporary data folder named after `tag`.
 pub fn temp_data(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("photonstore-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+    super::temp_path(tag)
 }
 
 impl Server {

@@ -1,6 +1,8 @@
-//! Rendering a stored scene for the service: loaded versions kept in memory (so a request
-//! pays for the render, not for reading the solution and building a BVH), relighting of
-//! emitters, and the debug views.
+//! The one way to render a stored solution, for the HTTP service, the command line and the
+//! tools alike: a loaded version (its solution, the scene with relit emitters, the BVH),
+//! a [`RenderRequest`] (camera, samples, seed, view) and the encoding of the answer. The
+//! service keeps loaded versions in memory, so that a request pays for the render, not for
+//! reading the solution and building a BVH.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -9,13 +11,16 @@ use std::sync::{Arc, Mutex};
 use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 
-use crate::pipeline::render::{Image, IrradianceField, PinholeCamera, RenderContext, RenderParams};
+pub use crate::pipeline::render::Image;
+pub use crate::pipeline::render::image::ExrCompression;
+use crate::pipeline::render::{IrradianceField, PinholeCamera, RenderContext, RenderParams};
 use crate::scene::accel::SceneAccel;
-use crate::scene::{LightKind, Scene};
-use crate::service::solve::{Solution, SolveError};
+use crate::scene::{Camera, LightKind, Scene};
+use crate::service::solution::Solution;
+use crate::service::solve::SolveError;
 
 /// A complete solution version ready to render.
-pub struct Loaded {
+pub struct LoadedVersion {
     /// The version (from its manifest).
     pub version: u64,
     /// The solution (irradiance field).
@@ -59,38 +64,105 @@ pub fn relit_scene(scene: &Scene, scale: &[f64]) -> Scene {
     out
 }
 
-/// Loads the current complete version in `dir` (function files are checked on load: a
-/// damaged one is an error, never garbage pixels).
-///
-/// # Errors
-/// [`SolveError`] before the first version or for damaged files.
-pub fn load(dir: &Path) -> Result<Loaded, SolveError> {
-    let solution = Solution::open(dir)?;
-    let scene = relit_scene(&solution.scene, &solution.manifest.light_scale);
-    let accel = SceneAccel::new(&scene);
-    Ok(Loaded {
-        version: solution.manifest.version,
-        solution,
-        scene,
-        accel,
-    })
+impl LoadedVersion {
+    /// Loads the current complete version in `dir` (function files are checked on load: a
+    /// damaged one is an error, never garbage pixels).
+    ///
+    /// # Errors
+    /// [`SolveError`] before the first version or for damaged files.
+    pub fn open(dir: &Path) -> Result<LoadedVersion, SolveError> {
+        let solution = Solution::open(dir)?;
+        let scene = relit_scene(&solution.scene, &solution.manifest.light_scale);
+        let accel = SceneAccel::new(&scene);
+        Ok(LoadedVersion {
+            version: solution.manifest.version,
+            solution,
+            scene,
+            accel,
+        })
+    }
+
+    /// Renders `req`; call it on a blocking thread (rayon inside).
+    ///
+    /// # Errors
+    /// A message when the camera is unusable (coincident eye and target, `up` along the
+    /// view, a field of view outside (0, 180)).
+    pub fn render(&self, req: &RenderRequest) -> Result<Image, String> {
+        let camera = PinholeCamera::new(&req.camera)?;
+        Ok(render_view(self, &camera, req.spp, req.seed, req.view))
+    }
+}
+
+/// One image of a loaded version: the camera, samples per pixel, the pixel seed and what
+/// the image shows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderRequest {
+    /// The camera (its size is the image's).
+    pub camera: Camera,
+    /// Samples per pixel of the first pass.
+    pub spp: u32,
+    /// Pixel seed (the same request always gives the same image).
+    pub seed: u64,
+    /// What the image shows.
+    pub view: View,
+}
+
+/// How an image is encoded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Encoding {
+    /// sRGB PNG with an exposure factor (`None`: the 99th percentile of luminance maps to
+    /// white).
+    Png {
+        /// The exposure factor.
+        exposure: Option<f64>,
+    },
+    /// Linear radiance as OpenEXR.
+    Exr {
+        /// Its compression.
+        compression: ExrCompression,
+    },
+}
+
+impl Encoding {
+    /// The content type of the encoded image.
+    pub fn content_type(self) -> &'static str {
+        match self {
+            Encoding::Png { .. } => "image/png",
+            Encoding::Exr { .. } => "image/x-exr",
+        }
+    }
+
+    /// Encodes `img`.
+    ///
+    /// # Errors
+    /// The encoder's message.
+    pub fn encode(self, img: &Image) -> Result<Vec<u8>, String> {
+        match self {
+            Encoding::Png { exposure } => img
+                .to_png(exposure.unwrap_or_else(|| img.auto_exposure()))
+                .map_err(|e| e.to_string()),
+            Encoding::Exr { compression } => {
+                img.to_exr_with(compression).map_err(|e| e.to_string())
+            }
+        }
+    }
 }
 
 /// Loaded versions by scene id: the newest complete one each.
 #[derive(Default)]
-pub struct Cache {
-    map: Mutex<HashMap<String, Arc<Loaded>>>,
+pub struct VersionCache {
+    map: Mutex<HashMap<String, Arc<LoadedVersion>>>,
 }
 
-impl Cache {
+impl VersionCache {
     /// The cached version of `id` when it is at least `version`.
-    pub fn get(&self, id: &str, version: u64) -> Option<Arc<Loaded>> {
+    pub fn get(&self, id: &str, version: u64) -> Option<Arc<LoadedVersion>> {
         let map = self.map.lock().unwrap_or_else(|p| p.into_inner());
         map.get(id).filter(|l| l.version >= version).cloned()
     }
 
     /// Stores `l` unless a newer version is cached already.
-    pub fn put(&self, id: &str, l: Arc<Loaded>) {
+    pub fn put(&self, id: &str, l: Arc<LoadedVersion>) {
         let mut map = self.map.lock().unwrap_or_else(|p| p.into_inner());
         if map.get(id).is_none_or(|old| old.version <= l.version) {
             map.insert(id.to_string(), l);
@@ -120,8 +192,14 @@ pub enum View {
     Mesh,
 }
 
-/// Renders `view` of `l` through `camera`; call it on a blocking thread (rayon inside).
-pub fn render(l: &Loaded, camera: &PinholeCamera, spp: u32, seed: u64, view: View) -> Image {
+/// Renders `view` of `l` through `camera`.
+fn render_view(
+    l: &LoadedVersion,
+    camera: &PinholeCamera,
+    spp: u32,
+    seed: u64,
+    view: View,
+) -> Image {
     let params = RenderParams {
         spp,
         seed,
@@ -213,7 +291,7 @@ fn near_mesh_edge(sol: &Solution, surface: u32, front: bool, uv: DVec2) -> bool 
 
 /// One sample at each pixel centre: `f` of the first surface hit, black on a miss.
 fn first_hit_image(
-    l: &Loaded,
+    l: &LoadedVersion,
     camera: &PinholeCamera,
     f: impl Fn(&crate::scene::accel::SurfaceHit) -> DVec3 + Sync,
 ) -> Image {

@@ -1,0 +1,94 @@
+//! `serve`: the HTTP service on the embedded default (SQLite and blob files in a folder).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+use crate::service::Limits;
+
+/// `photonstore serve`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub addr: String,
+    /// Data folder (SQLite database and blob files).
+    #[arg(long, default_value = "./data")]
+    pub data: PathBuf,
+    /// Largest request body, bytes.
+    #[arg(long, default_value_t = Limits::default().max_body_bytes)]
+    pub max_body_bytes: usize,
+    /// Largest image, pixels.
+    #[arg(long, default_value_t = Limits::default().max_image_pixels)]
+    pub max_image_pixels: u64,
+    /// Largest samples per pixel.
+    #[arg(long, default_value_t = Limits::default().max_spp)]
+    pub max_spp: u32,
+    /// Most photons per request.
+    #[arg(long, default_value_t = Limits::default().max_photons_per_request)]
+    pub max_photons_per_request: u64,
+    /// Most photons per scene.
+    #[arg(long, default_value_t = Limits::default().max_photons_per_scene)]
+    pub max_photons_per_scene: u64,
+    /// Most scenes stored.
+    #[arg(long, default_value_t = Limits::default().max_scenes)]
+    pub max_scenes: i64,
+    /// Most surfaces an uploaded MGF scene may expand to.
+    #[arg(long, default_value_t = Limits::default().max_surfaces)]
+    pub max_surfaces: usize,
+    /// Renders at once (each uses every core).
+    #[arg(long, default_value_t = Limits::default().render_slots)]
+    pub render_slots: usize,
+    /// Renders waiting for a slot, in arrival order (more get 503 with Retry-After).
+    #[arg(long, default_value_t = Limits::default().render_queue)]
+    pub render_queue: usize,
+    /// Queued jobs in all (more get 503).
+    #[arg(long, default_value_t = Limits::default().max_queued_jobs)]
+    pub max_queued_jobs: i64,
+    /// Bytes of encoded images kept for repeated requests (0 turns the cache off).
+    #[arg(long, default_value_t = Limits::default().image_cache_bytes)]
+    pub image_cache_bytes: usize,
+}
+
+impl Args {
+    /// The limits these flags ask for.
+    pub fn limits(&self) -> Limits {
+        Limits {
+            max_body_bytes: self.max_body_bytes,
+            max_image_pixels: self.max_image_pixels,
+            max_spp: self.max_spp,
+            max_photons_per_request: self.max_photons_per_request,
+            max_photons_per_scene: self.max_photons_per_scene,
+            max_scenes: self.max_scenes,
+            max_surfaces: self.max_surfaces,
+            render_slots: self.render_slots,
+            render_queue: self.render_queue,
+            max_queued_jobs: self.max_queued_jobs,
+            image_cache_bytes: self.image_cache_bytes,
+            ..Limits::default()
+        }
+    }
+}
+
+/// Serves until SIGINT or SIGTERM; the first line on standard output is the bound address.
+///
+/// # Errors
+/// Binding, start-up or I/O errors.
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let limits = a.limits();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(async {
+        let listener = tokio::net::TcpListener::bind(&a.addr)
+            .await
+            .with_context(|| format!("binding {}", a.addr))?;
+        // Tests and scripts read the bound address (port 0 picks a free one).
+        println!("listening on http://{}", listener.local_addr()?);
+        crate::http::serve(listener, a.data, limits).await
+    })
+}

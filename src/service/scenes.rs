@@ -1,0 +1,868 @@
+//! The scene service: the one door to stored scenes. Every use case the HTTP layer (and
+//! anything else that serves scenes) offers is a method of [`Service`]: create a scene,
+//! refine it, relight it, delete it, report its status, list them all, render an image of
+//! the current version, and its convergence history. The service owns the database, the
+//! data folder, the job queue, the loaded versions and the render slots; callers pass plain
+//! values and get typed answers or a [`ServiceError`].
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use serde::{Deserialize, Serialize};
+
+use crate::scene::{Scene, json};
+use crate::storage::atomic::write_atomic;
+use crate::storage::db::{Db, JobKind, NewScene, SceneRow, SceneStatus, VersionRow};
+
+use super::error::{BusyWith, Details, ServiceError};
+use super::jobs::{self, JobPayload, Jobs, Progress};
+use super::limits::Limits;
+use super::render::{Encoding, LoadedVersion, RenderRequest, VersionCache};
+use super::solve::{LeftOut, SolveError, SolveParams, SolveStats};
+use super::trace_job::check_batch;
+use super::upload::{Preset, Upload, new_id};
+
+/// The folder of a scene's files under the data folder.
+pub fn scene_dir(data: &Path, id: &str) -> PathBuf {
+    data.join("scenes").join(id)
+}
+
+/// The scene as uploaded (native JSON), next to its solution.
+pub const UPLOAD_FILE: &str = "upload.json";
+
+/// Loads the uploaded scene of `id`.
+///
+/// # Errors
+/// A message when the file is missing or unreadable.
+pub fn load_upload(data: &Path, id: &str) -> Result<Scene, String> {
+    let p = scene_dir(data, id).join(UPLOAD_FILE);
+    let bytes = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+    json::read_bytes(UPLOAD_FILE, &bytes)
+        .map(|l| l.scene)
+        .map_err(|e| e.to_string())
+}
+
+/// What a client asks for when creating a scene, besides its files (every field optional).
+#[derive(Debug, Clone, Default)]
+pub struct CreateRequest {
+    /// Photons of the first solve (default: the preset's).
+    pub photons: Option<u64>,
+    /// Quality preset (default draft).
+    pub preset: Option<Preset>,
+    /// Display name (default: the main file's stem).
+    pub name: Option<String>,
+    /// Random seed.
+    pub seed: Option<u64>,
+    /// Reconstruction constant C1.
+    pub c1: Option<f64>,
+    /// Reconstruction constant C2.
+    pub c2: Option<f64>,
+    /// Meshing threshold, relative.
+    pub rel_threshold: Option<f64>,
+    /// Meshing vertex budget.
+    pub max_vertices: Option<usize>,
+}
+
+/// A checked [`CreateRequest`]: the photon count and the parameters of the first solve.
+#[derive(Debug, Clone)]
+pub struct CreatePlan {
+    photons: u64,
+    params: SolveParams,
+    name: Option<String>,
+}
+
+/// A scene just created: its id and the photons its first solve traces.
+#[derive(Debug, Clone, Serialize)]
+pub struct Created {
+    /// The scene's id.
+    pub id: String,
+    /// Photons of the first solve.
+    pub photons: u64,
+}
+
+/// A job just queued.
+#[derive(Debug, Clone, Serialize)]
+pub struct Queued {
+    /// The scene's id.
+    pub id: String,
+    /// The job's id.
+    pub job: i64,
+    /// Photons asked for in all, this job included.
+    pub photons_requested: i64,
+    /// Whether one light is raised alone (biases the solution).
+    pub biased: bool,
+}
+
+/// A new power for one light: exactly one of the two.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LightChange {
+    /// Factor on the light's power as uploaded.
+    pub scale: Option<f64>,
+    /// New power, watts (mean over the RGB channels).
+    pub power: Option<f64>,
+}
+
+/// A relighting just queued.
+#[derive(Debug, Clone, Serialize)]
+pub struct Relit {
+    /// The scene's id.
+    pub id: String,
+    /// The job's id.
+    pub job: i64,
+    /// The light.
+    pub light: String,
+    /// Its new scale factor.
+    pub scale: f64,
+}
+
+/// One light of a scene's status.
+#[derive(Debug, Clone, Serialize)]
+pub struct LightStatus {
+    /// Its name.
+    pub name: String,
+    /// Its power now (as uploaded times `scale`), watts per channel.
+    pub power: Vec<f64>,
+    /// Its scale factor.
+    pub scale: f64,
+    /// Photons it has emitted in the latest version.
+    pub photons_emitted: u64,
+}
+
+/// Wall seconds of the latest version.
+#[derive(Debug, Clone, Serialize)]
+pub struct VersionSeconds {
+    /// Its trace phase.
+    pub trace: f64,
+    /// Its reconstruction.
+    pub reconstruct: f64,
+    /// Its meshing.
+    pub mesh: f64,
+    /// Every version's solve seconds up to this one.
+    pub cumulative: f64,
+}
+
+/// Stored bytes of the latest version.
+#[derive(Debug, Clone, Serialize)]
+pub struct StorageBytes {
+    /// Hit files.
+    pub hits: i64,
+    /// Function files and manifest.
+    pub solution: i64,
+    /// Both.
+    pub total: i64,
+}
+
+/// A scene's status: `GET /scenes/{id}`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SceneView {
+    /// Its id.
+    pub id: String,
+    /// Display name.
+    pub name: String,
+    /// Where it stands (a running job's phase).
+    pub status: SceneStatus,
+    /// Why it failed.
+    pub reason: Option<String>,
+    /// Latest complete version (0 before the first).
+    pub version: i64,
+    /// Progress of the running job.
+    pub progress: Option<Progress>,
+    /// Photons emitted in the latest version.
+    pub photons: i64,
+    /// Photons asked for in all, queued jobs included.
+    pub photons_requested: i64,
+    /// The lights.
+    pub lights: Vec<LightStatus>,
+    /// Seconds of the latest version.
+    pub seconds: Option<VersionSeconds>,
+    /// Stored bytes.
+    pub storage_bytes: StorageBytes,
+    /// What the latest version leaves out.
+    pub left_out: Option<Vec<LeftOut>>,
+    /// Reader warnings.
+    pub warnings: serde_json::Value,
+    /// Hash of the uploaded files and parameters.
+    pub content_hash: String,
+    /// The solution's parameters.
+    pub params: serde_json::Value,
+    /// Split-half error estimate of the latest version.
+    pub error_estimate: Option<f64>,
+    /// Seconds since the epoch.
+    pub created_at: f64,
+    /// Where its images are.
+    pub image_url: String,
+}
+
+/// One version of a scene's convergence history.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConvergencePoint {
+    /// The version.
+    pub version: i64,
+    /// Photons emitted.
+    pub photons: i64,
+    /// Solve seconds up to this version.
+    pub seconds: f64,
+    /// Its split-half error estimate.
+    pub error_estimate: Option<f64>,
+}
+
+/// A scene's convergence history: `GET /scenes/{id}/convergence`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Convergence {
+    /// The scene.
+    pub id: String,
+    /// One point per version, oldest first.
+    pub versions: Vec<ConvergencePoint>,
+}
+
+/// An encoded image of a scene's version.
+#[derive(Debug, Clone)]
+pub struct RenderedImage {
+    /// The version rendered.
+    pub version: u64,
+    /// The encoded image.
+    pub bytes: Vec<u8>,
+    /// Its content type.
+    pub content_type: &'static str,
+}
+
+/// A light as stored with its scene: name and power as uploaded.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct StoredLight {
+    name: String,
+    power: Vec<f64>,
+}
+
+/// The service (see the module documentation).
+pub struct Service {
+    pub(crate) db: Db,
+    pub(crate) data: PathBuf,
+    pub(crate) jobs: Jobs,
+    limits: Limits,
+    versions: VersionCache,
+    /// Renders running at once (tokio's semaphore is fair: waiters are served in order).
+    render_slots: Arc<tokio::sync::Semaphore>,
+    /// Renders running or waiting for a slot.
+    renders_pending: Arc<AtomicUsize>,
+}
+
+impl Service {
+    /// Opens the data folder (database, migrations), queues again the jobs that were
+    /// running when the process last stopped, and starts the workers on the current tokio
+    /// runtime.
+    ///
+    /// # Errors
+    /// Storage errors.
+    pub async fn open(data: PathBuf, limits: Limits) -> Result<Arc<Service>, ServiceError> {
+        let scenes = data.join("scenes");
+        std::fs::create_dir_all(&scenes).map_err(crate::storage::error::io_error(&scenes))?;
+        let db = Db::open(&data).await?;
+        let svc = Arc::new(Service {
+            db,
+            data,
+            jobs: Jobs::default(),
+            versions: VersionCache::default(),
+            render_slots: Arc::new(tokio::sync::Semaphore::new(limits.render_slots.max(1))),
+            renders_pending: Arc::new(AtomicUsize::new(0)),
+            limits,
+        });
+        let requeued = svc.db.requeue_running().await?;
+        if requeued > 0 {
+            tracing::info!(requeued, "resuming jobs interrupted by the last stop");
+        }
+        for _ in 0..svc.limits.workers.max(1) {
+            tokio::spawn(jobs::worker(svc.clone()));
+        }
+        Ok(svc)
+    }
+
+    /// The limits the service enforces.
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
+    /// The data folder.
+    pub fn data(&self) -> &Path {
+        &self.data
+    }
+
+    /// Checks that the database answers.
+    ///
+    /// # Errors
+    /// [`ServiceError::Storage`].
+    pub async fn health(&self) -> Result<(), ServiceError> {
+        Ok(self.db.ping().await?)
+    }
+
+    /// Checks a creation request before its files are read: the photon count against the
+    /// limits, the parameters against their ranges.
+    ///
+    /// # Errors
+    /// [`ServiceError::Invalid`].
+    pub fn plan_create(&self, req: CreateRequest) -> Result<CreatePlan, ServiceError> {
+        let photons = req
+            .photons
+            .unwrap_or_else(|| req.preset.unwrap_or(Preset::Draft).photons());
+        self.check_photons(photons, 0)?;
+        let mut params = SolveParams::default();
+        if let Some(seed) = req.seed {
+            params.trace.seed = seed;
+        }
+        if let Some(c1) = req.c1 {
+            params.reconstruct.c1 = c1;
+        }
+        if let Some(c2) = req.c2 {
+            params.reconstruct.c2 = c2;
+        }
+        if let Some(t) = req.rel_threshold {
+            params.mesh.rel_threshold = t;
+        }
+        if let Some(n) = req.max_vertices {
+            params.mesh.max_vertices = n;
+        }
+        params
+            .trace
+            .validate()
+            .and_then(|()| params.reconstruct.validate())
+            .and_then(|()| params.mesh.validate())
+            .map_err(|e| ServiceError::invalid(format!("parameters: {e}")))?;
+        Ok(CreatePlan {
+            photons,
+            params,
+            name: req.name,
+        })
+    }
+
+    /// Stores an uploaded scene and queues its first solve.
+    ///
+    /// # Errors
+    /// [`ServiceError::BadRequest`] for an empty upload or a long name,
+    /// [`ServiceError::TooManyScenes`], [`ServiceError::SceneInvalid`] for a scene that does
+    /// not read or has no light, storage errors.
+    pub async fn create_scene(
+        &self,
+        plan: CreatePlan,
+        upload: Upload,
+    ) -> Result<Created, ServiceError> {
+        if upload.is_blank() {
+            return Err(ServiceError::bad_request("the scene is empty"));
+        }
+        if self.db.count_scenes().await? >= self.limits.max_scenes {
+            return Err(ServiceError::TooManyScenes {
+                limit: self.limits.max_scenes,
+            });
+        }
+        // Parse off the async threads: a large MGF file is real work.
+        let content_hash = upload.content_hash(&plan.params);
+        let max_surfaces = self.limits.max_surfaces;
+        let default_name = upload.stem();
+        let (scene, warnings) = tokio::task::spawn_blocking(move || upload.read(max_surfaces))
+            .await
+            .map_err(|e| ServiceError::Pipeline(format!("reading the upload: {e}")))??;
+        if scene.lights.is_empty() {
+            return Err(ServiceError::invalid(
+                "the scene has no lights (no emitting material, point or spot light)",
+            ));
+        }
+        let name = plan.name.unwrap_or(default_name);
+        if name.len() > 200 {
+            return Err(ServiceError::bad_request("name: at most 200 bytes"));
+        }
+        // Store the scene file, then the row that refers to it.
+        let id = new_id(&content_hash);
+        let dir = scene_dir(&self.data, &id);
+        std::fs::create_dir_all(&dir).map_err(crate::storage::error::io_error(&dir))?;
+        let file = dir.join(UPLOAD_FILE);
+        write_atomic(&file, json::to_string(&scene).as_bytes())
+            .map_err(crate::storage::error::io_error(&file))?;
+        let lights: Vec<StoredLight> = scene
+            .lights
+            .iter()
+            .enumerate()
+            .map(|(i, l)| StoredLight {
+                name: l.name.clone(),
+                power: scene.light_power(i).to_array().to_vec(),
+            })
+            .collect();
+        let payload = JobPayload {
+            count: plan.photons,
+            light: None,
+            target: plan.photons,
+            light_scale: None,
+        };
+        self.db
+            .insert_scene(
+                &NewScene {
+                    id: &id,
+                    name: &name,
+                    content_hash: &content_hash,
+                    params: &to_json(&plan.params)?,
+                    lights: &to_json(&lights)?,
+                    light_scale: &to_json(&vec![1.0; scene.lights.len()])?,
+                    warnings: &to_json(&warnings)?,
+                },
+                plan.photons,
+                &to_json(&payload)?,
+            )
+            .await?;
+        self.jobs.wake();
+        Ok(Created {
+            id,
+            photons: plan.photons,
+        })
+    }
+
+    /// Every scene's status, oldest first.
+    ///
+    /// # Errors
+    /// Storage errors.
+    pub async fn list(&self) -> Result<Vec<SceneView>, ServiceError> {
+        let mut out = Vec::new();
+        for row in self.db.scenes().await? {
+            out.push(self.describe(&row).await?);
+        }
+        Ok(out)
+    }
+
+    /// Scene `id`'s status.
+    ///
+    /// # Errors
+    /// [`ServiceError::NotFound`], storage errors.
+    pub async fn status(&self, id: &str) -> Result<SceneView, ServiceError> {
+        let row = self.scene(id).await?;
+        self.describe(&row).await
+    }
+
+    /// Scene `id`'s versions: photons, cumulative solve seconds and error estimate each.
+    ///
+    /// # Errors
+    /// [`ServiceError::NotFound`], storage errors.
+    pub async fn convergence(&self, id: &str) -> Result<Convergence, ServiceError> {
+        self.scene(id).await?;
+        let versions = self
+            .db
+            .versions(id)
+            .await?
+            .iter()
+            .map(|v| ConvergencePoint {
+                version: v.version,
+                photons: v.photons,
+                seconds: v.cumulative_s,
+                error_estimate: v.error_estimate,
+            })
+            .collect();
+        Ok(Convergence {
+            id: id.to_string(),
+            versions,
+        })
+    }
+
+    /// Deletes scene `id`: rows first (so nothing new starts), then the files; a running
+    /// job is cancelled, finishes its batch, and its worker removes the folder then.
+    ///
+    /// # Errors
+    /// [`ServiceError::NotFound`], storage errors.
+    pub async fn delete(&self, id: &str) -> Result<(), ServiceError> {
+        if !self.db.delete_scene(id).await? {
+            return Err(ServiceError::no_scene(id));
+        }
+        self.jobs.cancel(id);
+        self.versions.remove(id);
+        if !self.jobs.is_running(id) {
+            let _ = std::fs::remove_dir_all(scene_dir(&self.data, id));
+        }
+        Ok(())
+    }
+
+    /// Queues a refinement of scene `id` by `count` photons, for one light alone when
+    /// `light` names one (which biases the solution).
+    ///
+    /// # Errors
+    /// [`ServiceError::NotFound`] for the scene or the light, [`ServiceError::Invalid`]
+    /// beyond a photon limit, [`ServiceError::Busy`] when the job queue is full.
+    pub async fn refine(
+        &self,
+        id: &str,
+        count: u64,
+        light: Option<&str>,
+    ) -> Result<Queued, ServiceError> {
+        let row = self.scene(id).await?;
+        self.check_photons(count, row.photons_requested.max(0) as u64)?;
+        let light = match light {
+            None => None,
+            Some(name) => Some(light_index(&row, name)? as u32),
+        };
+        self.check_queue().await?;
+        let (job, total) = self
+            .db
+            .queue_job(id, JobKind::Refine, count, None, |target| {
+                serde_json::to_string(&JobPayload {
+                    count,
+                    light,
+                    target: target.max(0) as u64,
+                    light_scale: None,
+                })
+                .unwrap_or_default()
+            })
+            .await?;
+        self.jobs.wake();
+        Ok(Queued {
+            id: id.to_string(),
+            job,
+            photons_requested: total,
+            biased: light.is_some(),
+        })
+    }
+
+    /// Queues a relighting of light `name` of scene `id`: reconstruction and meshing only
+    /// (the hits keep their light's number).
+    ///
+    /// # Errors
+    /// [`ServiceError::NotFound`] for the scene or the light, [`ServiceError::Invalid`] for
+    /// a change that is not exactly one finite factor in [0, 1e6], [`ServiceError::Busy`]
+    /// when the job queue is full.
+    pub async fn relight(
+        &self,
+        id: &str,
+        name: &str,
+        change: LightChange,
+    ) -> Result<Relit, ServiceError> {
+        let row = self.scene(id).await?;
+        let i = light_index(&row, name)?;
+        let lights = stored_lights(&row);
+        let base: f64 = lights[i].power.iter().sum::<f64>() / 3.0;
+        let k = match (change.scale, change.power) {
+            (Some(s), None) => s,
+            (None, Some(p)) if base > 0.0 => p / base,
+            (None, Some(_)) => {
+                return Err(ServiceError::invalid("the light has no power to scale"));
+            }
+            _ => {
+                return Err(ServiceError::invalid(
+                    "give exactly one of \"scale\" and \"power\"",
+                ));
+            }
+        };
+        if !(k.is_finite() && (0.0..=1e6).contains(&k)) {
+            return Err(ServiceError::invalid(format!(
+                "scale {k}: expected a finite number in [0, 1e6]"
+            )));
+        }
+        let mut scale: Vec<f64> = serde_json::from_str(&row.light_scale).unwrap_or_default();
+        scale.resize(lights.len(), 1.0);
+        scale[i] = k;
+        self.check_queue().await?;
+        let scale_json = to_json(&scale)?;
+        let (job, _) = self
+            .db
+            .queue_job(id, JobKind::Relight, 0, Some(&scale_json), |target| {
+                serde_json::to_string(&JobPayload {
+                    count: 0,
+                    light: None,
+                    target: target.max(0) as u64,
+                    light_scale: Some(scale.clone()),
+                })
+                .unwrap_or_default()
+            })
+            .await?;
+        self.jobs.wake();
+        Ok(Relit {
+            id: id.to_string(),
+            job,
+            light: name.to_string(),
+            scale: k,
+        })
+    }
+
+    /// The latest complete version of scene `id` (what an image shows, and its ETag's).
+    ///
+    /// # Errors
+    /// [`ServiceError::NotFound`]; [`ServiceError::NoVersion`] before the first version.
+    pub async fn current_version(&self, id: &str) -> Result<u64, ServiceError> {
+        let row = self.scene(id).await?;
+        if row.version <= 0 {
+            return Err(ServiceError::NoVersion {
+                message: format!(
+                    "scene '{id}' has no complete solution yet (status {}); poll /scenes/{id}",
+                    status_name(row.status)
+                ),
+            });
+        }
+        Ok(row.version as u64)
+    }
+
+    /// Checks an image request against the limits (pixels, samples per pixel) and the
+    /// camera's own validity.
+    ///
+    /// # Errors
+    /// [`ServiceError::BadRequest`] naming the limit or the camera's problem.
+    pub fn check_image(&self, req: &RenderRequest) -> Result<(), ServiceError> {
+        let (width, height) = (req.camera.width, req.camera.height);
+        let pixels = u64::from(width) * u64::from(height);
+        if pixels > self.limits.max_image_pixels {
+            return Err(ServiceError::BadRequest {
+                message: format!(
+                    "image {width}x{height} has {pixels} pixels; the limit is {}",
+                    self.limits.max_image_pixels
+                ),
+                details: Some(Details::Limit {
+                    limit: self.limits.max_image_pixels,
+                }),
+            });
+        }
+        if req.spp > self.limits.max_spp {
+            return Err(ServiceError::bad_request(format!(
+                "spp = {} exceeds the limit of {}",
+                req.spp, self.limits.max_spp
+            )));
+        }
+        req.camera.validate().map_err(ServiceError::bad_request)
+    }
+
+    /// Renders `req` of scene `id`'s latest complete version and encodes it. Renders run
+    /// `render_slots` at a time in arrival order with at most `render_queue` waiting;
+    /// beyond that the answer is [`ServiceError::Busy`].
+    ///
+    /// # Errors
+    /// [`ServiceError::Busy`]; [`ServiceError::NoVersion`]; [`ServiceError::Corrupt`] for a
+    /// damaged stored solution; [`ServiceError::BadRequest`] for an unusable camera.
+    pub async fn render_image(
+        &self,
+        id: &str,
+        req: RenderRequest,
+        encoding: Encoding,
+    ) -> Result<RenderedImage, ServiceError> {
+        let pending = PendingRender::enter(&self.renders_pending);
+        let (slots, queue) = (self.limits.render_slots, self.limits.render_queue);
+        if pending.count > slots.max(1) + queue {
+            return Err(ServiceError::Busy {
+                message: format!(
+                    "{slots} renders are running and {queue} waiting; try again shortly"
+                ),
+                what: BusyWith::Renders,
+                retry_after_s: 1,
+            });
+        }
+        let permit = self
+            .render_slots
+            .clone()
+            .acquire_owned()
+            .await
+            .map_err(|e| ServiceError::Pipeline(format!("render slots: {e}")))?;
+        let loaded = self.loaded(id).await?;
+        let version = loaded.version;
+        let bytes = tokio::task::spawn_blocking(move || {
+            let _permit = permit;
+            let _pending = pending;
+            let img = loaded.render(&req).map_err(ServiceError::bad_request)?;
+            encoding.encode(&img).map_err(ServiceError::Pipeline)
+        })
+        .await
+        .map_err(|e| ServiceError::Pipeline(format!("the render panicked: {e}")))??;
+        Ok(RenderedImage {
+            version,
+            bytes,
+            content_type: encoding.content_type(),
+        })
+    }
+
+    /// The loaded latest version of scene `id`, from memory or from its folder.
+    async fn loaded(&self, id: &str) -> Result<Arc<LoadedVersion>, ServiceError> {
+        let version = self.current_version(id).await?;
+        if let Some(l) = self.versions.get(id, version) {
+            return Ok(l);
+        }
+        let dir = scene_dir(&self.data, id);
+        let l = tokio::task::spawn_blocking(move || LoadedVersion::open(&dir))
+            .await
+            .map_err(|e| ServiceError::Pipeline(format!("loading the solution: {e}")))?
+            .map_err(|e| load_error(id, e))?;
+        let l = Arc::new(l);
+        self.versions.put(id, l.clone());
+        Ok(l)
+    }
+
+    async fn scene(&self, id: &str) -> Result<SceneRow, ServiceError> {
+        self.db
+            .scene(id)
+            .await?
+            .ok_or_else(|| ServiceError::no_scene(id))
+    }
+
+    async fn describe(&self, row: &SceneRow) -> Result<SceneView, ServiceError> {
+        let versions = self.db.versions(&row.id).await?;
+        Ok(describe(row, versions.last(), self.jobs.progress(&row.id)))
+    }
+
+    /// Checks `count` more photons against the limits, with `have` asked for already.
+    fn check_photons(&self, count: u64, have: u64) -> Result<(), ServiceError> {
+        let lim = &self.limits;
+        if count == 0 {
+            return Err(ServiceError::invalid("photons: at least 1"));
+        }
+        if count > lim.max_photons_per_request {
+            return Err(ServiceError::Invalid {
+                message: format!(
+                    "photons = {count} exceeds the limit of {} per request",
+                    lim.max_photons_per_request
+                ),
+                details: Some(Details::Limit {
+                    limit: lim.max_photons_per_request,
+                }),
+            });
+        }
+        if have.saturating_add(count) > lim.max_photons_per_scene {
+            return Err(ServiceError::Invalid {
+                message: format!(
+                    "the scene would reach {} photons; the limit is {} per scene",
+                    have.saturating_add(count),
+                    lim.max_photons_per_scene
+                ),
+                details: Some(Details::Limit {
+                    limit: lim.max_photons_per_scene,
+                }),
+            });
+        }
+        check_batch(count, have).map_err(ServiceError::invalid)
+    }
+
+    async fn check_queue(&self) -> Result<(), ServiceError> {
+        let max = self.limits.max_queued_jobs;
+        if self.db.pending_jobs().await? >= max {
+            return Err(ServiceError::Busy {
+                message: format!("{max} jobs are waiting; try again later"),
+                what: BusyWith::Jobs,
+                retry_after_s: 5,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The status of `row` with its latest version and its running job's progress.
+fn describe(row: &SceneRow, latest: Option<&VersionRow>, progress: Option<Progress>) -> SceneView {
+    let stats: Option<SolveStats> = latest.and_then(|v| serde_json::from_str(&v.stats).ok());
+    let emitted: Vec<u64> = latest
+        .and_then(|v| serde_json::from_str(&v.emitted).ok())
+        .unwrap_or_default();
+    let scale: Vec<f64> = serde_json::from_str(&row.light_scale).unwrap_or_default();
+    let lights = stored_lights(row)
+        .into_iter()
+        .enumerate()
+        .map(|(i, l)| {
+            let k = scale.get(i).copied().unwrap_or(1.0);
+            LightStatus {
+                name: l.name,
+                power: l.power.iter().map(|p| p * k).collect(),
+                scale: k,
+                photons_emitted: emitted.get(i).copied().unwrap_or(0),
+            }
+        })
+        .collect();
+    let status = match &progress {
+        Some(p) => p.phase.status(),
+        None => row.status,
+    };
+    let (hits, solution) = latest.map_or((0, 0), |v| (v.hit_bytes, v.solution_bytes));
+    SceneView {
+        id: row.id.clone(),
+        name: row.name.clone(),
+        status,
+        reason: row.reason.clone(),
+        version: row.version,
+        progress,
+        photons: latest.map_or(0, |v| v.photons),
+        photons_requested: row.photons_requested,
+        lights,
+        seconds: latest.map(|v| VersionSeconds {
+            trace: v.trace_s,
+            reconstruct: v.reconstruct_s,
+            mesh: v.mesh_s,
+            cumulative: v.cumulative_s,
+        }),
+        storage_bytes: StorageBytes {
+            hits,
+            solution,
+            total: hits + solution,
+        },
+        left_out: stats.map(|s| s.left_out),
+        warnings: serde_json::from_str(&row.warnings).unwrap_or(serde_json::Value::Null),
+        content_hash: row.content_hash.clone(),
+        params: serde_json::from_str(&row.params).unwrap_or(serde_json::Value::Null),
+        error_estimate: latest.and_then(|v| v.error_estimate),
+        created_at: row.created_at,
+        image_url: format!("/scenes/{}/image", row.id),
+    }
+}
+
+fn stored_lights(row: &SceneRow) -> Vec<StoredLight> {
+    serde_json::from_str(&row.lights).unwrap_or_default()
+}
+
+/// The index of light `name` of the scene in `row`.
+fn light_index(row: &SceneRow, name: &str) -> Result<usize, ServiceError> {
+    let lights = stored_lights(row);
+    lights
+        .iter()
+        .position(|l| l.name == name)
+        .ok_or_else(|| ServiceError::NotFound {
+            message: format!("no light named '{name}'"),
+            details: Some(Details::Lights {
+                lights: lights.into_iter().map(|l| l.name).collect(),
+            }),
+        })
+}
+
+/// The status's name as the API spells it.
+fn status_name(s: SceneStatus) -> String {
+    serde_json::to_value(s)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
+}
+
+fn to_json<T: Serialize + ?Sized>(v: &T) -> Result<String, ServiceError> {
+    serde_json::to_string(v).map_err(|e| ServiceError::Pipeline(format!("encoding JSON: {e}")))
+}
+
+/// A solution that cannot be loaded: damaged files are reported as such (the data on the
+/// server is bad), a missing version as [`ServiceError::NoVersion`].
+fn load_error(id: &str, e: SolveError) -> ServiceError {
+    match e {
+        SolveError::NoVersion(_) => ServiceError::NoVersion {
+            message: format!("scene '{id}' has no complete solution yet"),
+        },
+        other => {
+            let msg = other.to_string();
+            tracing::error!(scene = %id, error = %msg, "stored solution damaged");
+            ServiceError::Corrupt {
+                message: format!("the stored solution of scene '{id}' is damaged: {msg}"),
+            }
+        }
+    }
+}
+
+/// A render counted in the pending renders until it is dropped (also when the client goes
+/// away while it waits).
+struct PendingRender {
+    counter: Arc<AtomicUsize>,
+    /// Renders pending including this one, when it entered.
+    count: usize,
+}
+
+impl PendingRender {
+    fn enter(counter: &Arc<AtomicUsize>) -> PendingRender {
+        let count = counter.fetch_add(1, Ordering::SeqCst) + 1;
+        PendingRender {
+            counter: counter.clone(),
+            count,
+        }
+    }
+}
+
+impl Drop for PendingRender {
+    fn drop(&mut self) {
+        self.counter.fetch_sub(1, Ordering::SeqCst);
+    }
+}

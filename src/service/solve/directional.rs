@@ -1,0 +1,159 @@
+//! Phases 2b and 3b: the directional irradiance D of the glossy sides that were
+//! reconstructed (formulas 3, 4, 7), from E's kernel width, and the meshing of every slice
+//! into one file per side.
+
+use std::collections::HashMap;
+use std::sync::Mutex;
+
+use glam::DVec3;
+use rayon::prelude::*;
+
+use crate::pipeline::mesh::{MeshStats, simplify};
+use crate::pipeline::reconstruct::directional::{
+    Directional, encode_slices, reconstruct_directional,
+};
+use crate::scene::Scene;
+use crate::storage::StorageError;
+use crate::storage::hits::HitStore;
+use crate::storage::solution::{DirectionalEntry, SolutionStore};
+
+use super::plan::Plan;
+use super::reconstruct::{SideResult, read_group_hits};
+use super::{SolveError, SolveParams, wants_directional};
+
+/// One glossy side's D, or why it has none: (group, front, D or the reason).
+pub(super) type DirectionalResult = (usize, bool, Result<Directional, String>);
+
+/// Reconstructs D on every reconstructed side whose group has a material that keeps D.
+///
+/// # Errors
+/// Storage errors reading hits.
+pub(super) fn reconstruct_directional_sides(
+    scene: &Scene,
+    params: &SolveParams,
+    plan: &Plan,
+    hits_store: &HitStore,
+    recon: &[SideResult],
+) -> Result<Vec<DirectionalResult>, SolveError> {
+    let groups = &plan.groups;
+    let d_jobs: Vec<(usize, bool, f64, f64, Vec<DVec3>)> = recon
+        .iter()
+        .filter_map(|(g, front, r)| {
+            let r = r.as_ref()?;
+            let alpha = groups[*g]
+                .surfaces
+                .iter()
+                .map(|&s| scene.material_of(s as usize))
+                .filter(|m| wants_directional(m, &params.reconstruct))
+                .map(|m| {
+                    let (au, av) = m.alpha_r_uv();
+                    au.min(av)
+                })
+                .reduce(f64::min)?;
+            // D's spatial kernel: `d_spatial_c1` in place of C1 (E's own h is the narrowest
+            // of the adaptive ladder; D = L_i / E needs the wider one it was tuned with).
+            let h = r.entry.h * params.reconstruct.d_spatial_c1 / params.reconstruct.c1;
+            (r.entry.h > 0.0).then(|| (*g, *front, h, alpha, r.ppp.clone()))
+        })
+        .collect();
+    let read_err = Mutex::new(None);
+    let directional: Vec<DirectionalResult> = d_jobs
+        .par_iter()
+        .map(
+            |(g, front, h, alpha, ppp)| match read_group_hits(scene, &groups[*g], hits_store) {
+                Ok(hits) => (
+                    *g,
+                    *front,
+                    reconstruct_directional(
+                        scene,
+                        &groups[*g],
+                        &hits,
+                        *front,
+                        ppp,
+                        *h,
+                        *alpha,
+                        &params.reconstruct,
+                    ),
+                ),
+                Err(e) => {
+                    *read_err.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+                    (*g, *front, Err("hits unreadable".into()))
+                }
+            },
+        )
+        .collect();
+    if let Some(e) = read_err.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        return Err(e.into());
+    }
+    Ok(directional)
+}
+
+/// The stored D of each side, by (group, front).
+pub(super) type DirectionalBySide = HashMap<(usize, bool), DirectionalEntry>;
+
+/// Meshes every slice of every side's D and writes one slice file per side. Returns the
+/// entries by side, and the sides that got no D with the reason.
+///
+/// # Errors
+/// Storage errors writing the files.
+pub(super) fn mesh_directional(
+    store: &SolutionStore,
+    params: &SolveParams,
+    version: u64,
+    directional: Vec<DirectionalResult>,
+) -> Result<(DirectionalBySide, Vec<String>), SolveError> {
+    let declined: Vec<String> = directional
+        .iter()
+        .filter_map(|(g, front, d)| {
+            d.as_ref()
+                .err()
+                .map(|e| format!("group {g} {}: {e}", if *front { "front" } else { "back" }))
+        })
+        .collect();
+    let d_entries: Vec<Result<(usize, bool, DirectionalEntry), StorageError>> = directional
+        .into_par_iter()
+        .filter_map(|(g, front, d)| d.ok().map(|d| (g, front, d)))
+        .map(|(g, front, d)| {
+            let meshed: Vec<(u32, Vec<u8>, MeshStats)> = d
+                .slices
+                .par_iter()
+                .map(|(c, grid)| {
+                    let (mesh, ms) = simplify(grid, &params.mesh);
+                    (*c, mesh.to_bytes(), ms)
+                })
+                .collect();
+            let mut e = DirectionalEntry {
+                file: format!(
+                    "g{g:06}-{}-d-v{version}.mesh",
+                    if front { "f" } else { "b" }
+                ),
+                n_theta: d.hemisphere.n_theta as u32,
+                n_phi: d.hemisphere.n_phi as u32,
+                h_dir: d.h_dir,
+                d_dir: d.d_dir,
+                slices: meshed.len() as u64,
+                empty_slices: d.empty as u64,
+                grid_points: 0,
+                vertices: 0,
+                triangles: 0,
+                bytes: 0,
+            };
+            for (_, _, ms) in &meshed {
+                e.grid_points += ms.grid_points as u64;
+                e.vertices += ms.vertices as u64;
+                e.triangles += ms.triangles as u64;
+            }
+            let files: Vec<(u32, Vec<u8>)> = meshed.into_iter().map(|(c, b, _)| (c, b)).collect();
+            let bytes = encode_slices(&d.hemisphere, &files);
+            e.bytes = bytes.len() as u64;
+            store.write_mesh(&e.file, &bytes)?;
+            Ok((g, front, e))
+        })
+        .collect();
+    let mut by_side = HashMap::new();
+    for r in d_entries {
+        let (g, front, e) = r?;
+        by_side.insert((g, front), e);
+    }
+    Ok((by_side, declined))
+}

@@ -1,0 +1,49 @@
+//! The one error type of the storage layer: files (hit store, solution folders) and the
+//! SQLite index. Nothing outside `storage/` sees `sqlx` or `std::io` errors from here.
+
+use std::io;
+use std::path::Path;
+
+/// Why storage failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StorageError {
+    /// An I/O error on a named file.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or folder.
+        path: String,
+        /// The operating system's error.
+        #[source]
+        source: io::Error,
+    },
+    /// The stored data does not match what the caller opened it with, or is damaged.
+    #[error("{path}: {message}")]
+    Corrupt {
+        /// The file.
+        path: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// The database failed.
+    #[error("database: {0}")]
+    Database(#[from] sqlx::Error),
+    /// The embedded migrations could not be applied.
+    #[error("database migrations: {0}")]
+    Migration(#[from] sqlx::migrate::MigrateError),
+}
+
+impl StorageError {
+    /// Whether the error says stored data is damaged or unreadable (as opposed to the
+    /// database being unavailable).
+    pub fn is_damage(&self) -> bool {
+        matches!(self, StorageError::Corrupt { .. } | StorageError::Io { .. })
+    }
+}
+
+/// Maps an I/O error on `path` into [`StorageError::Io`].
+pub fn io_error(path: &Path) -> impl FnOnce(io::Error) -> StorageError + '_ {
+    move |source| StorageError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
