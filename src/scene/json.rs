@@ -262,11 +262,7 @@ pub fn from_doc(file: &str, doc: SceneDoc) -> Result<Loaded, JsonError> {
             ));
         };
         if let Err(e) = s.shape.validate() {
-            if matches!(
-                e,
-                super::surface::ShapeError::Degenerate(_)
-                    | super::surface::ShapeError::TooFewVertices(_)
-            ) {
+            if e.is_degenerate() {
                 warn(
                     &mut warnings,
                     format!("surfaces[{i}] ('{}'): {e}; skipped", s.name),

@@ -10,6 +10,7 @@ pub mod light;
 pub mod material;
 pub mod mgf;
 pub mod surface;
+pub mod triangulate;
 
 use std::collections::HashMap;
 use std::fmt;

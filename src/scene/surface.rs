@@ -21,6 +21,8 @@ use std::f64::consts::{PI, TAU};
 use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
+use super::triangulate::{MAX_POLYGON_VERTICES, PolygonError, triangulate};
+
 /// Relative size below which a length, area or normal counts as degenerate.
 pub const DEGENERATE_EPS: f64 = 1e-12;
 
@@ -141,6 +143,20 @@ pub enum ShapeError {
     /// Shading normals do not match the vertices.
     #[error("polygon has {normals} normals for {vertices} vertices")]
     NormalCount { normals: usize, vertices: usize },
+    /// The polygon cannot be triangulated: too large, self-crossing or self-overlapping.
+    #[error(transparent)]
+    Polygon(#[from] PolygonError),
+}
+
+impl ShapeError {
+    /// Whether a reader skips the surface with a warning (zero area, too few vertices)
+    /// rather than refusing the scene.
+    pub fn is_degenerate(&self) -> bool {
+        matches!(
+            self,
+            ShapeError::Degenerate(_) | ShapeError::TooFewVertices(_)
+        )
+    }
 }
 
 /// The rectangle of the (u,v) chart that contains the surface, metres.
@@ -289,6 +305,7 @@ impl Shape {
                 {
                     return Err(ShapeError::Degenerate("polygon"));
                 }
+                triangulate(p, MAX_POLYGON_VERTICES)?;
                 Ok(())
             }
             Shape::Sphere { center, radius, .. } => {
@@ -880,28 +897,17 @@ impl Shape {
     }
 }
 
-/// Triangulates a planar polygon with holes by ear clipping (mapbox earcut, the `earcut`
-/// crate) in its plane frame, then orients every triangle to face the polygon's front.
+/// Triangulates a planar polygon with holes ([`super::triangulate`]), then orients every
+/// triangle to face the polygon's front. A polygon that cannot be triangulated (which
+/// [`Shape::validate`] refuses) gives no triangles.
 fn triangulate_polygon(p: &Polygon, out: &mut Vec<[DVec3; 3]>) {
+    let Ok(t) = triangulate(p, MAX_POLYGON_VERTICES) else {
+        return;
+    };
     let f = p.frame();
     let pts: Vec<DVec3> = p.contours().flatten().copied().collect();
-    let flat: Vec<[f64; 2]> = pts
-        .iter()
-        .map(|v| {
-            let l = f.local(*v);
-            [l.x, l.y]
-        })
-        .collect();
-    let mut holes = Vec::with_capacity(p.holes.len());
-    let mut start = p.vertices.len();
-    for h in &p.holes {
-        holes.push(start as u32);
-        start += h.len();
-    }
-    let mut idx: Vec<u32> = Vec::new();
-    earcut::Earcut::new().earcut(flat.iter().copied(), &holes, &mut idx);
-    for t in idx.chunks_exact(3) {
-        let tri = [pts[t[0] as usize], pts[t[1] as usize], pts[t[2] as usize]];
+    for t in &t.triangles {
+        let tri = t.map(|i| pts[i as usize]);
         let g = (tri[1] - tri[0]).cross(tri[2] - tri[0]);
         if g.length_squared() == 0.0 {
             continue;

@@ -27,6 +27,7 @@ use super::include;
 use super::lexer::{self, Lexed};
 use super::transform::{Transform, XfSpec, parse_xf};
 use super::{FileSource, MgfError, MgfOptions};
+use crate::scene::surface::ShapeError;
 use crate::scene::{Diagnostic, Loaded, Material, Scene, Shape, Surface};
 
 /// Warnings kept at most; further ones are counted in one final warning.
@@ -623,9 +624,15 @@ impl Reader<'_> {
     /// # Errors
     /// More than `max_surfaces` surfaces, or a material that cannot be made valid.
     pub(super) fn emit(&mut self, shape: Shape, here: &Here) -> Result<(), MgfError> {
-        if let Err(e) = shape.validate() {
-            self.warn(here.diag(format!("{} skipped (degenerate): {e}", shape.kind())));
-            return Ok(());
+        match shape.validate() {
+            Ok(()) => {}
+            // A polygon that cannot be triangulated is refused, not skipped: it is either
+            // past a size limit or not a surface at all (a contour wound around twice).
+            Err(ShapeError::Polygon(e)) => return Err(here.fail(e)),
+            Err(e) => {
+                self.warn(here.diag(format!("{} skipped (degenerate): {e}", shape.kind())));
+                return Ok(());
+            }
         }
         if self.surfaces.len() >= self.opts.max_surfaces {
             return Err(here.fail(format!(
