@@ -38,6 +38,10 @@ fn default_size() -> u32 {
 /// Largest image side accepted, pixels.
 pub const MAX_IMAGE_SIDE: u32 = 16384;
 
+/// Largest magnitude of a camera coordinate (eye, look, up), metres: far enough for any
+/// scene, and small enough that `look - eye` and its length cannot overflow `f64`.
+pub const MAX_CAMERA_COORDINATE: f64 = 1e100;
+
 /// A camera with the name a scene file gave it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NamedCamera {
@@ -58,6 +62,14 @@ impl Camera {
         for (field, v) in [("eye", self.eye), ("look", self.look), ("up", self.up)] {
             if !v.is_finite() {
                 return Err(format!("camera field {field} is not finite"));
+            }
+            // Checked before any difference or length: 1e308 would overflow them and read
+            // as "eye and look coincide".
+            if v.abs().max_element() > MAX_CAMERA_COORDINATE {
+                return Err(format!(
+                    "camera field {field} = {v} overflows: coordinates must lie within \
+                     +-{MAX_CAMERA_COORDINATE:e} m"
+                ));
             }
         }
         let forward = self.look - self.eye;
