@@ -3,7 +3,9 @@
 //!
 //! The module map follows the direction of dependencies (ARCHITECTURE.md):
 //! `scene -> geom`. Later phases (`pipeline`, `storage`, `service`, `http`) stand on these.
+//! `cancel` depends on nothing and is used by every layer.
 
+pub mod cancel;
 pub mod geom;
 pub mod http;
 pub mod material;

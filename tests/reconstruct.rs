@@ -38,7 +38,7 @@ fn trace(scene: &Scene, photons: u64, seed: u64) -> (BTreeMap<u32, Vec<Hit>>, Ve
     let add = allocate(scene, &emitted, Budget::All { count: photons });
     let units = work_units(&emitted, &add, &params);
     let mut files: BTreeMap<u32, Vec<u8>> = BTreeMap::new();
-    run_batch::<()>(
+    run_batch::<photonstore::cancel::Cancelled>(
         &ctx,
         &units,
         &mut |s, b| {

@@ -30,7 +30,7 @@ fn trace_to_memory(
     let ctx = TraceContext::new(scene, accel, params.clone());
     let add = allocate(scene, emitted, budget);
     let units = work_units(emitted, &add, params);
-    let stats = run_batch::<()>(
+    let stats = run_batch::<photonstore::cancel::Cancelled>(
         &ctx,
         &units,
         &mut |s, b| {

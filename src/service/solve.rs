@@ -396,15 +396,19 @@ pub fn solve_with(
             prepared
                 .into_iter()
                 .map(|(front, p)| {
-                    let r = p.filter(|_| !cancelled()).map(|(lights, samples)| {
+                    let r = p.filter(|_| !cancelled()).and_then(|(lights, samples)| {
+                        // A cancelled estimate is None, as a skipped side; the check after
+                        // the loop reports the cancellation.
                         let rec = reconstruct_group_samples(
                             scene,
                             &groups[g],
                             &samples,
                             &params.reconstruct,
-                        );
+                            &crate::cancel::CancelToken::never(),
+                        )
+                        .ok()?;
                         drop(samples);
-                        reconstructed_side(rec, lights, &emitted, params)
+                        Some(reconstructed_side(rec, lights, &emitted, params))
                     });
                     let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                     report_progress("reconstructing", k, n_jobs);

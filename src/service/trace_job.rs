@@ -53,6 +53,12 @@ pub enum TraceJobError {
     Cancelled,
 }
 
+impl From<crate::cancel::Cancelled> for TraceJobError {
+    fn from(_: crate::cancel::Cancelled) -> Self {
+        TraceJobError::Cancelled
+    }
+}
+
 /// The identity of a scene's hit store: a hash of the scene (as JSON) and of the parameters
 /// that change which hits a photon makes (seed, triangulation).
 pub fn store_tag(scene: &Scene, params: &TraceParams) -> String {

@@ -23,6 +23,7 @@ use spade::{DelaunayTriangulation, HasPosition, Point2, Triangulation};
 
 use super::scan::{self, ScanVertex};
 use super::{IrradianceMesh, MeshStats, error_mask};
+use crate::cancel::{CancelToken, Cancelled};
 use crate::pipeline::grid::Grid;
 use crate::pipeline::params::MeshParams;
 
@@ -154,6 +155,39 @@ impl Greedy<'_> {
 /// If the grid is malformed: `nu` or `nv` under 2 or above 65,536 (vertices are stored as
 /// u16 lattice indices), or `values`/`inside` not of length `nu * nv`.
 pub fn simplify(grid: &Grid, params: &MeshParams) -> (IrradianceMesh, MeshStats) {
+    greedy(grid, params, &CancelToken::never())
+        .unwrap_or_else(|| unreachable!("only a cancelled token stops the greedy insertion early"))
+}
+
+/// Insertions between two looks at the cancellation token (each is a point location, a
+/// Delaunay insertion and the rescans of a few faces: microseconds).
+pub const CANCEL_CHECK_INSERTIONS: usize = 256;
+
+/// [`simplify`] that stops once `cancel` is cancelled: checked before the base mesh's scan,
+/// every [`CANCEL_CHECK_INSERTIONS`] insertions and before the error is measured.
+///
+/// # Errors
+/// [`Cancelled`] once `cancel` is cancelled; no partial mesh is returned.
+///
+/// # Panics
+/// As [`simplify`].
+pub fn simplify_cancellable(
+    grid: &Grid,
+    params: &MeshParams,
+    cancel: &CancelToken,
+) -> Result<(IrradianceMesh, MeshStats), Cancelled> {
+    cancel.check()?;
+    let out = greedy(grid, params, cancel);
+    cancel.check()?;
+    out.ok_or(Cancelled::Requested)
+}
+
+/// The greedy insertion of [`simplify`]; `None` when `cancel` stopped it.
+fn greedy(
+    grid: &Grid,
+    params: &MeshParams,
+    cancel: &CancelToken,
+) -> Option<(IrradianceMesh, MeshStats)> {
     let (nu, nv) = (grid.nu, grid.nv);
     assert!(
         (2..=super::MAX_LATTICE).contains(&nu) && (2..=super::MAX_LATTICE).contains(&nv),
@@ -198,9 +232,14 @@ pub fn simplify(grid: &Grid, params: &MeshParams) -> (IrradianceMesh, MeshStats)
 
     // Greedy loop: insert the worst point until it is good enough or the budget is spent.
     if zmax > 0.0 {
+        let mut inserted = 0usize;
         while let Some(c) = s.heap.pop() {
             if c.err <= threshold || s.tin.num_vertices() >= budget {
                 break;
+            }
+            inserted += 1;
+            if inserted.is_multiple_of(CANCEL_CHECK_INSERTIONS) && cancel.is_cancelled() {
+                return None;
             }
             if s.stamps[c.face.index()] != c.stamp {
                 continue; // stale: the face has changed since this entry was pushed
@@ -239,6 +278,9 @@ pub fn simplify(grid: &Grid, params: &MeshParams) -> (IrradianceMesh, MeshStats)
     )
     .expect("a Delaunay triangulation of lattice points with the corners tiles the chart");
 
+    if cancel.is_cancelled() {
+        return None;
+    }
     let stats = super::measure(&mesh, grid, params.inside_only_error, rel);
-    (mesh, stats)
+    Some((mesh, stats))
 }

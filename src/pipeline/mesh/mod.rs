@@ -30,7 +30,7 @@ use crate::scene::surface::ChartBounds;
 
 pub use crate::pipeline::params::MeshParams;
 pub use function_file::{FORMAT_VERSION, MAGIC};
-pub use greedy::simplify;
+pub use greedy::{CANCEL_CHECK_INSERTIONS, simplify, simplify_cancellable};
 use lookup::TriangleIndex;
 
 /// Largest lattice side a mesh can index (vertices are stored as u16 indices).

@@ -40,6 +40,7 @@ use super::bandwidth::c1_growth;
 use super::border::copy_seams;
 use super::domain::{Domain, Metric};
 use super::irradiance::{FixedEstimate, Sample, estimate_fixed, hits_per_half, split_half_of};
+use crate::cancel::CancelToken;
 use crate::pipeline::grid::Grid;
 use crate::pipeline::params::ReconstructParams;
 use crate::scene::surface::ChartBounds;
@@ -84,6 +85,7 @@ pub(crate) fn reconstruct_adaptive(
     domain: &Domain,
     samples: &[Sample],
     params: &ReconstructParams,
+    cancel: &CancelToken,
 ) -> Reconstruction {
     let halves = hits_per_half(samples);
     let with_split = |mut r: Reconstruction, diff: &[f64]| {
@@ -94,7 +96,7 @@ pub(crate) fn reconstruct_adaptive(
         rec: mut base,
         variance: v0,
         diff: d0,
-    } = estimate_fixed(domain, samples, samples.len(), params);
+    } = estimate_fixed(domain, samples, samples.len(), params, cancel);
     let wanted = (params.adaptive_scales as usize).clamp(1, MAX_SCALES);
     // (v0 is empty exactly when there is no grid.)
     if wanted == 1 || v0.is_empty() {
@@ -114,6 +116,9 @@ pub(crate) fn reconstruct_adaptive(
     let mut last_h = base.h;
     let flat = matches!(domain.metric, Metric::Flat);
     for k in 1..wanted {
+        if cancel.is_cancelled() {
+            break;
+        }
         let f = params.adaptive_ratio.powi(k as i32);
         // Spacing adaptive_spacing h_k, but never finer than the narrowest scale's lattice
         // (the split-half error estimate asks for a coarse one).
@@ -146,6 +151,7 @@ pub(crate) fn reconstruct_adaptive(
             merged.as_deref().unwrap_or(samples),
             samples.len(),
             &pk,
+            cancel,
         );
         let Some(grid) = r.grid else { break };
         // A width held by the size cap (max_h_fraction) ends the ladder: a scale no wider
@@ -161,7 +167,7 @@ pub(crate) fn reconstruct_adaptive(
             h: r.h,
         });
     }
-    if wide.is_empty() {
+    if wide.is_empty() || cancel.is_cancelled() {
         return with_split(base, &d0);
     }
     let Some(fine) = base.grid.as_mut() else {

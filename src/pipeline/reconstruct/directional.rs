@@ -54,6 +54,7 @@ use rayon::prelude::*;
 use super::border::{Lattice, extrapolate};
 use super::groups::{ChartGroup, MemberMap, group_domain};
 use super::irradiance::inside_flags;
+use crate::cancel::{CancelToken, Cancelled};
 use crate::pipeline::grid::Grid;
 use crate::pipeline::params::ReconstructParams;
 use crate::pipeline::trace::hit::Hit;
@@ -231,6 +232,53 @@ pub fn reconstruct_directional(
     alpha: f64,
     params: &ReconstructParams,
 ) -> Result<Directional, String> {
+    let side = (hits_per_member, front, power_per_photon);
+    estimate_directional(scene, group, side, h, alpha, params, &CancelToken::never())
+}
+
+/// [`reconstruct_directional`] that stops once `cancel` is cancelled: checked by every
+/// band of lattice rows and by every row.
+///
+/// # Errors
+/// [`Cancelled`] once `cancel` is cancelled (no partial D is returned); otherwise
+/// [`reconstruct_directional`]'s result.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "reconstruct_directional's arguments and the token"
+)]
+pub fn reconstruct_directional_cancellable(
+    scene: &Scene,
+    group: &ChartGroup,
+    hits_per_member: &[(u32, Vec<Hit>)],
+    front: bool,
+    power_per_photon: &[DVec3],
+    h: f64,
+    alpha: f64,
+    params: &ReconstructParams,
+    cancel: &CancelToken,
+) -> Result<Result<Directional, String>, Cancelled> {
+    cancel.check()?;
+    let side = (hits_per_member, front, power_per_photon);
+    let d = estimate_directional(scene, group, side, h, alpha, params, cancel);
+    // Sticky: a D cut short by the token is never returned.
+    cancel.check()?;
+    Ok(d)
+}
+
+/// A side to reconstruct D on: its members' hits, which side, Phi_i / m_i per light.
+type DirectionalSideHits<'h> = (&'h [(u32, Vec<Hit>)], bool, &'h [DVec3]);
+
+/// The estimate of [`reconstruct_directional`]; meaningless (an `Err`) once `cancel` is
+/// cancelled.
+fn estimate_directional(
+    scene: &Scene,
+    group: &ChartGroup,
+    (hits_per_member, front, power_per_photon): DirectionalSideHits<'_>,
+    h: f64,
+    alpha: f64,
+    params: &ReconstructParams,
+    cancel: &CancelToken,
+) -> Result<Directional, String> {
     let maps = group.member_maps(scene);
     let domain = group_domain(scene, group, &maps);
     // The side's samples in the group chart and frame.
@@ -400,6 +448,9 @@ pub fn reconstruct_directional(
         .into_par_iter()
         .map(|b| {
             let (j0, j1) = (b * band_rows, ((b + 1) * band_rows).min(nv));
+            if cancel.is_cancelled() {
+                return Vec::new();
+            }
             let (y0, y1) = (
                 lat.min.y + j0 as f64 * lat.dv,
                 lat.min.y + (j1 - 1) as f64 * lat.dv,
@@ -428,9 +479,14 @@ pub fn reconstruct_directional(
                     w
                 })
                 .collect();
-            (j0..j1).map(|j| directional_row(j, &weights)).collect()
+            (j0..j1)
+                .map_while(|j| (!cancel.is_cancelled()).then(|| directional_row(j, &weights)))
+                .collect()
         })
         .collect();
+    if cancel.is_cancelled() {
+        return Err("cancelled".into());
+    }
     let rows: Vec<DirectionalRow> = bands.into_iter().flatten().collect();
 
     // The samples are spent; freed before the slices are built beside `rows`.

@@ -33,6 +33,7 @@ use glam::{DVec2, DVec3};
 use super::Reconstruction;
 use super::domain::Domain;
 use super::irradiance::{Sample, reconstruct_domain, side_samples};
+use crate::cancel::{CancelToken, Cancelled};
 use crate::pipeline::params::ReconstructParams;
 use crate::pipeline::trace::hit::Hit;
 use crate::scene::Scene;
@@ -526,7 +527,7 @@ pub fn reconstruct_group(
     params: &ReconstructParams,
 ) -> Reconstruction {
     let samples = group_samples(scene, group, hits_per_member, front, power_per_photon);
-    reconstruct_group_samples(scene, group, &samples, params)
+    estimate_group(scene, group, &samples, params, &CancelToken::never())
 }
 
 /// One side's samples of a group, in the group chart, made from its members' hits by
@@ -603,14 +604,34 @@ pub(crate) fn group_domain(scene: &Scene, group: &ChartGroup, maps: &[MemberMap]
 }
 
 /// The second half of [`reconstruct_group`]: the estimate from the side's samples.
+/// `cancel` is checked between the estimate's stages and by every row band of its splat.
+///
+/// # Errors
+/// [`Cancelled`] once `cancel` is cancelled; no partial estimate is returned.
 pub(crate) fn reconstruct_group_samples(
     scene: &Scene,
     group: &ChartGroup,
     samples: &GroupSamples,
     params: &ReconstructParams,
+    cancel: &CancelToken,
+) -> Result<Reconstruction, Cancelled> {
+    cancel.check()?;
+    let r = estimate_group(scene, group, samples, params, cancel);
+    // Sticky: an estimate cut short by the token is never returned.
+    cancel.check()?;
+    Ok(r)
+}
+
+/// The estimate of [`reconstruct_group_samples`], meaningless once `cancel` is cancelled.
+fn estimate_group(
+    scene: &Scene,
+    group: &ChartGroup,
+    samples: &GroupSamples,
+    params: &ReconstructParams,
+    cancel: &CancelToken,
 ) -> Reconstruction {
     let domain = group_domain(scene, group, &group.member_maps(scene));
-    let mut r = reconstruct_domain(&domain, &samples.samples, params);
+    let mut r = reconstruct_domain(&domain, &samples.samples, params, cancel);
     if samples.dropped > 0 {
         r.add_note(format!(
             "{} hits dropped (light index without power, or non-finite values)",

@@ -24,6 +24,7 @@ use super::border::{
     flat_moments, row_moments, support_cells,
 };
 use super::domain::{Domain, Region, in_spans};
+use crate::cancel::CancelToken;
 use crate::pipeline::grid::Grid;
 use crate::pipeline::params::ReconstructParams;
 use crate::pipeline::trace::hit::Hit;
@@ -188,7 +189,7 @@ pub fn reconstruct_irradiance(
     let mut samples = Vec::new();
     let dropped = side_samples(hits, front, power_per_photon, |uv| uv, &mut samples);
     let domain = Domain::of_shape(shape);
-    let mut r = reconstruct_domain(&domain, &samples, params);
+    let mut r = reconstruct_domain(&domain, &samples, params, &CancelToken::never());
     if dropped > 0 {
         r.add_note(format!(
             "{dropped} hits dropped (light index without power, or non-finite values)"
@@ -199,13 +200,15 @@ pub fn reconstruct_irradiance(
 
 /// The estimator over a prepared domain: one kernel width (formula 6's), or several
 /// combined point by point where [`ReconstructParams::adaptive_scales`] asks
-/// ([`super::adaptive`]).
+/// ([`super::adaptive`]). Once `cancel` is cancelled the estimate stops early and its
+/// result is meaningless: the caller checks the token (sticky) and discards it.
 pub(crate) fn reconstruct_domain(
     domain: &Domain,
     samples: &[Sample],
     params: &ReconstructParams,
+    cancel: &CancelToken,
 ) -> Reconstruction {
-    super::adaptive::reconstruct_adaptive(domain, samples, params)
+    super::adaptive::reconstruct_adaptive(domain, samples, params, cancel)
 }
 
 /// A fixed-width estimate ([`estimate_fixed`]) with what the adaptive width and the
@@ -224,12 +227,14 @@ pub(crate) struct FixedEstimate {
 /// The fixed-width estimate over a prepared domain. Points off the surface carry their
 /// nearest valid point's variance factor and difference. `hits` is the number of hits the
 /// samples stand for (more than `samples.len()` where hits were merged per bin): formula 6
-/// counts hits.
+/// counts hits. Once `cancel` is cancelled it returns early without a grid (checked
+/// between stages and by every row band of the splat).
 pub(crate) fn estimate_fixed(
     domain: &Domain,
     samples: &[Sample],
     hits: usize,
     params: &ReconstructParams,
+    cancel: &CancelToken,
 ) -> FixedEstimate {
     let empty = |rec| FixedEstimate {
         rec,
@@ -259,6 +264,9 @@ pub(crate) fn estimate_fixed(
             "{n} hits, fewer than min_hits = {}: no grid",
             params.min_hits.max(1)
         ));
+        return empty(out);
+    }
+    if cancel.is_cancelled() {
         return empty(out);
     }
     let periods = (domain.period_u, domain.period_v);
@@ -329,6 +337,9 @@ pub(crate) fn estimate_fixed(
                 }
             }
         }
+    }
+    if cancel.is_cancelled() {
+        return empty(out);
     }
     // The linear weights: only local linear points with moments carry first-moment sums.
     let full = Moments::full(kernel);
@@ -413,9 +424,14 @@ pub(crate) fn estimate_fixed(
             rest1 = r1;
             j0 = j1;
         }
-        bands
-            .into_par_iter()
-            .for_each(|(j0, a0, a1)| splat.band(a0, a1, j0, &buckets));
+        bands.into_par_iter().for_each(|(j0, a0, a1)| {
+            if !cancel.is_cancelled() {
+                splat.band(a0, a1, j0, &buckets);
+            }
+        });
+    }
+    if cancel.is_cancelled() {
+        return empty(out);
     }
 
     // The estimate at every point on the surface.
@@ -951,7 +967,7 @@ mod tests {
                     adaptive_scales: 1,
                     ..ReconstructParams::default()
                 };
-                let r = reconstruct_domain(&domain, &samples, &params);
+                let r = reconstruct_domain(&domain, &samples, &params, &CancelToken::never());
                 let g = r.grid.as_ref().unwrap();
                 let want = brute_force(&domain, &samples, g, r.h, kernel);
                 let scale = want.iter().map(|v| v.max_element()).fold(0.0, f64::max);
@@ -991,9 +1007,10 @@ mod tests {
                     .map(|s| Sample::new(s.uv, s.phi * 2.0, a))
                     .collect()
             };
-            let f = estimate_fixed(&domain, &samples, n, &params);
-            let a = estimate_fixed(&domain, &half(true), n, &params);
-            let b = estimate_fixed(&domain, &half(false), n, &params);
+            let never = CancelToken::never();
+            let f = estimate_fixed(&domain, &samples, n, &params, &never);
+            let a = estimate_fixed(&domain, &half(true), n, &params, &never);
+            let b = estimate_fixed(&domain, &half(false), n, &params, &never);
             let (gf, ga, gb) = (
                 f.rec.grid.as_ref().unwrap(),
                 a.rec.grid.as_ref().unwrap(),

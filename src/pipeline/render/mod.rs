@@ -20,6 +20,7 @@ use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::cancel::{CancelToken, Cancelled};
 use crate::geom::rng::Rng;
 use crate::material::Bsdf;
 use crate::material::dielectric::{fresnel_dielectric, refract};
@@ -290,6 +291,31 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     /// every pixel near an edge, the more where the edge is that of something bright (see
     /// [`resampling`]).
     pub fn render(&self, camera: &PinholeCamera) -> Image {
+        self.render_stripes(camera, &CancelToken::never())
+    }
+
+    /// [`RenderContext::render`] that stops once `cancel` is cancelled (a client that went
+    /// away): checked by every stripe, every row of tiles within a stripe and every row of
+    /// the second pass, so a cancelled render returns within one row of tiles' work per
+    /// thread.
+    ///
+    /// # Errors
+    /// [`Cancelled`] once `cancel` is cancelled; no partial image is returned.
+    pub fn render_cancellable(
+        &self,
+        camera: &PinholeCamera,
+        cancel: &CancelToken,
+    ) -> Result<Image, Cancelled> {
+        cancel.check()?;
+        let img = self.render_stripes(camera, cancel);
+        // Sticky: an image with stripes left out is never returned.
+        cancel.check()?;
+        Ok(img)
+    }
+
+    /// The two passes of [`RenderContext::render`]; the image is incomplete once `cancel`
+    /// is cancelled.
+    fn render_stripes(&self, camera: &PinholeCamera, cancel: &CancelToken) -> Image {
         let w = camera.width() as usize;
         let p = &self.params;
         let spp = p.spp.max(1) as usize;
@@ -329,6 +355,9 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             .zip(seen.par_chunks_mut(stripe.max(1)))
             .enumerate()
             .map(|(s, ((rows, bound_rows), seen_rows))| {
+                if cancel.is_cancelled() {
+                    return 0.0;
+                }
                 let r0 = s * stripe / w.max(1);
                 let mut out = FirstPassStripe {
                     rows,
@@ -346,7 +375,7 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                 // shaded without asking the bins pixel by pixel; and a tile that does not,
                 // by its quarters, which may.
                 let mut y0 = r0;
-                while y0 < r1 {
+                while y0 < r1 && !cancel.is_cancelled() {
                     let y1 = ((y0 / TILE + 1) * TILE).min(r1);
                     for x0 in (0..w).step_by(TILE) {
                         let x1 = (x0 + TILE).min(w);
@@ -391,8 +420,8 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             .collect();
         let mean = sums.iter().sum::<f64>() / n.max(1) as f64;
         let h = camera.height() as usize;
-        // No second pass without adaptive sampling.
-        if p.adaptive_factor <= 1 {
+        // No second pass without adaptive sampling (nor once cancelled).
+        if p.adaptive_factor <= 1 || cancel.is_cancelled() {
             return img;
         }
         img.pixels
@@ -403,6 +432,9 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                 let mut mixed = Vec::new();
                 let y0 = s * stripe / w.max(1);
                 for (r, row) in rows.chunks_mut(w.max(1)).enumerate() {
+                    if cancel.is_cancelled() {
+                        break;
+                    }
                     let y = y0 + r;
                     // Which pixels of the row saw more than one surface around them (or a
                     // mirror or glass): only those may need resampling ([`resampling`]).

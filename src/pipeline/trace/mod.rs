@@ -14,10 +14,14 @@ pub mod transport;
 
 use rayon::prelude::*;
 
-pub use transport::{SurfaceRecord, TraceContext, TraceStats, trace_photon, trace_photon_in_run};
+pub use transport::{
+    CANCEL_CHECK_PHOTONS, SurfaceRecord, TraceContext, TraceStats, trace_photon,
+    trace_photon_in_run,
+};
 
 use hit::HIT_BYTES;
 
+use crate::cancel::Cancelled;
 use crate::pipeline::params::TraceParams;
 use crate::scene::Scene;
 
@@ -146,12 +150,22 @@ pub fn work_units(emitted: &[u64], add: &[u64], params: &TraceParams) -> Vec<Wor
     units
 }
 
-/// Traces one unit, appending its records to `out`.
+/// Traces one unit, appending its records to `out`. Stops early, with part of the unit's
+/// records, once the context's token is cancelled (checked every
+/// [`CANCEL_CHECK_PHOTONS`] photons): [`run_batch`] then hands none of them on.
 pub fn trace_unit(ctx: &TraceContext, unit: WorkUnit, out: &mut Vec<SurfaceRecord>) -> TraceStats {
     let mut stats = TraceStats::default();
     let mut halton = ctx.halton_run(unit.light);
-    for k in unit.start..unit.end {
-        trace_photon_in_run(ctx, unit.light, k, &mut halton, out, &mut stats);
+    let mut k = unit.start;
+    while k < unit.end {
+        if ctx.cancel.is_cancelled() {
+            break;
+        }
+        let end = unit.end.min(k.saturating_add(CANCEL_CHECK_PHOTONS));
+        for k in k..end {
+            trace_photon_in_run(ctx, unit.light, k, &mut halton, out, &mut stats);
+        }
+        k = end;
     }
     stats
 }
@@ -163,9 +177,14 @@ pub type Sink<'a, E> = dyn FnMut(u32, &[u8]) -> Result<(), E> + 'a;
 /// surface (`sink(surface, records)`, records concatenated, photon order kept). `progress`
 /// is told the photons done so far and the total after every wave.
 ///
+/// A cancelled context's token ([`TraceContext::cancel`]) stops the batch within
+/// [`CANCEL_CHECK_PHOTONS`] photons per unit in flight; no wave traced after the
+/// cancellation reaches the sink.
+///
 /// # Errors
-/// The first error the sink returns; the batch is then incomplete and must not be committed.
-pub fn run_batch<E>(
+/// The first error the sink returns, or [`Cancelled`] (as `E`); the batch is then
+/// incomplete and must not be committed.
+pub fn run_batch<E: From<Cancelled>>(
     ctx: &TraceContext,
     units: &[WorkUnit],
     sink: &mut Sink<'_, E>,
@@ -184,6 +203,9 @@ pub fn run_batch<E>(
     let mut ready = waves.first().map(|w| trace_wave(ctx, w, Vec::new()));
     for i in 0..waves.len() {
         let Some(current) = ready.take() else { break };
+        // Sticky: a unit that stopped early set the flag before it stopped, so a wave cut
+        // short is never written.
+        ctx.cancel.check()?;
         let next = waves.get(i + 1).copied();
         let buffers = std::mem::take(&mut spare);
         let mut traced = None;

@@ -5,6 +5,7 @@ use glam::{DVec2, DVec3};
 
 use super::emit::Emitter;
 use super::hit::{self, ChartQuantiser, HIT_BYTES};
+use crate::cancel::CancelToken;
 use crate::geom::lds::HaltonRun;
 use crate::geom::rng::{Rng, RngStream};
 use crate::material::{Bsdf, ScatterEvent};
@@ -88,9 +89,24 @@ pub struct TraceContext<'a> {
     pub photon_streams: Vec<RngStream>,
     /// Parameters.
     pub params: TraceParams,
+    /// Stops the batch: checked every [`CANCEL_CHECK_PHOTONS`] photons of a unit and before
+    /// every wave is handed on (never cancelled unless [`TraceContext::with_cancel`] set it).
+    pub cancel: CancelToken,
 }
 
+/// Photons a work unit traces between two looks at the cancellation token (about a
+/// millisecond of one core's tracing).
+pub const CANCEL_CHECK_PHOTONS: u64 = 1024;
+
 impl<'a> TraceContext<'a> {
+    /// The context with a cancellation token: a cancelled batch stops within
+    /// [`CANCEL_CHECK_PHOTONS`] photons per unit in flight and returns
+    /// [`Cancelled`](crate::cancel::Cancelled) from [`super::run_batch`].
+    pub fn with_cancel(mut self, cancel: CancelToken) -> Self {
+        self.cancel = cancel;
+        self
+    }
+
     /// The Halton sequence light `light`'s emission draws from (its shifted points, see
     /// [`TraceContext::halton_shift`]).
     pub fn halton_run(&self, light: u32) -> HaltonRun<6> {
@@ -135,6 +151,7 @@ impl<'a> TraceContext<'a> {
                 .map(|i| RngStream::new(params.seed, i))
                 .collect(),
             params,
+            cancel: CancelToken::never(),
         }
     }
 }
