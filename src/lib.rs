@@ -3,8 +3,10 @@
 //!
 //! The module map follows the direction of dependencies (ARCHITECTURE.md):
 //! `http -> service -> {storage, pipeline} -> scene -> geom`; `cli` and `tools` stand on the
-//! service and the pipeline, and nothing below depends on them.
+//! service and the pipeline, and nothing below depends on them. `cancel` depends on nothing
+//! and is used by every layer.
 
+pub mod cancel;
 pub mod cli;
 pub mod geom;
 pub mod http;
