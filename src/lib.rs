@@ -12,3 +12,4 @@ pub mod reference;
 pub mod scene;
 pub mod service;
 pub mod storage;
+pub mod tools;

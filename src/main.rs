@@ -506,6 +506,9 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Score a validation set of cameras against the reference path tracer, per method
+    /// (see docs/validation/).
+    Validate(photonstore::tools::validate::Args),
     /// Convergence study: error against run time of stored solutions at increasing photon
     /// budgets, beside the reference path tracer's own curve; writes JSON (and a PNG plot).
     Converge {
@@ -816,6 +819,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             std::fs::write(&out, bytes).with_context(|| format!("writing {}", out.display()))?;
             println!("{}", serde_json::to_string_pretty(&st)?);
         }
+        Command::Validate(args) => photonstore::tools::validate::run(args)?,
         Command::Converge {
             scene,
             view,
