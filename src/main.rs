@@ -40,6 +40,9 @@ enum Command {
     /// Render a reference image with the unbiased path tracer (next-event estimation, MIS),
     /// independent of any stored solution; prints its statistics as JSON.
     Reference(cli::reference::Args),
+    /// Score a validation set of cameras against the reference path tracer, per method
+    /// (see docs/validation/).
+    Validate(tools::validate::Args),
     /// Convergence study: error against run time of stored solutions at increasing photon
     /// budgets, beside the reference path tracer's own curve; writes JSON (and an SVG plot).
     Converge(tools::converge::Args),
@@ -59,6 +62,7 @@ fn main() -> ExitCode {
         Command::Compare(a) => cli::solve::compare(a),
         Command::Bench(a) => tools::bench::run(a),
         Command::Reference(a) => cli::reference::run(a),
+        Command::Validate(a) => tools::validate::run(a),
         Command::Converge(a) => tools::converge::run(a),
         Command::Serve(a) => cli::serve::run(a),
     };

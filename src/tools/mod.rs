@@ -6,3 +6,4 @@
 pub mod bench;
 pub mod converge;
 pub mod plot;
+pub mod validate;
