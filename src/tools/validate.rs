@@ -38,8 +38,8 @@ use crate::pipeline::trace::Budget;
 use crate::reference::{ReferenceParams, render_reference};
 use crate::scene::accel::SceneAccel;
 use crate::scene::{Camera, Scene};
-use crate::tools::converge::combine_references;
 use crate::service::solve::{self, SolveParams};
+use crate::tools::converge::combine_references;
 
 /// Changes whenever the path tracer's estimator changes, so that cached references made
 /// by an older one are not reused (the `-r` part of every reference's file name).

@@ -93,20 +93,22 @@ pub(super) fn reconstruct_sides(
             prepared
                 .into_iter()
                 .map(|(front, p)| {
-                    let r = p.filter(|_| !opts.cancelled()).and_then(|(lights, samples)| {
-                        // A cancelled estimate is None, as a skipped side; the check after
-                        // the loop reports the cancellation.
-                        let rec = reconstruct_group_samples(
-                            scene,
-                            &groups[g],
-                            &samples,
-                            &params.reconstruct,
-                            &crate::cancel::CancelToken::never(),
-                        )
-                        .ok()?;
-                        drop(samples);
-                        Some(reconstructed_side(rec, lights, &plan.emitted, params))
-                    });
+                    let r = p
+                        .filter(|_| !opts.cancelled())
+                        .and_then(|(lights, samples)| {
+                            // A cancelled estimate is None, as a skipped side; the check after
+                            // the loop reports the cancellation.
+                            let rec = reconstruct_group_samples(
+                                scene,
+                                &groups[g],
+                                &samples,
+                                &params.reconstruct,
+                                &crate::cancel::CancelToken::never(),
+                            )
+                            .ok()?;
+                            drop(samples);
+                            Some(reconstructed_side(rec, lights, &plan.emitted, params))
+                        });
                     let k = done.fetch_add(1, Ordering::Relaxed) + 1;
                     opts.report(Phase::Reconstructing, k, n_jobs);
                     (g, front, r)
