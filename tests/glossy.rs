@@ -316,7 +316,7 @@ fn ward_albedo(ward: &Ward, wo: DVec3) -> f64 {
 fn a_rough_plane_under_uniform_radiance_reflects_its_directional_albedo() {
     let alpha = 0.5;
     let scene = sky_scene(alpha);
-    let (dir, stats) = solve_scene(&scene, "sky", 400_000, &SolveParams::default());
+    let (dir, stats) = solve_scene(&scene, "sky", 1_600_000, &SolveParams::default());
     assert!(stats.directional_grids > 0);
     let sol = Solution::open(&dir).unwrap();
     let accel = SceneAccel::new(&sol.scene);
