@@ -422,7 +422,7 @@ pub struct Args {
     #[arg(long)]
     pub scene: Option<String>,
     /// With --draw: the scene's up direction x,y,z (a new set).
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::cli::parse_vec3, allow_hyphen_values = true)]
     pub up: Option<DVec3>,
     /// With --draw: the random cameras' seed.
     #[arg(long, default_value_t = 1)]
@@ -464,18 +464,6 @@ pub struct Args {
     /// Seed of the solutions and renders.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-}
-
-/// Parses `x,y,z`.
-fn parse_vec3(s: &str) -> Result<DVec3, String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|t| t.trim().parse::<f64>().map_err(|e| format!("'{t}': {e}")))
-        .collect::<Result<_, _>>()?;
-    match v.as_slice() {
-        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(DVec3::new(*x, *y, *z)),
-        _ => Err(format!("'{s}': expected three finite numbers x,y,z")),
-    }
 }
 
 /// Reads a set file.
