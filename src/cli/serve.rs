@@ -36,12 +36,36 @@ pub struct Args {
     /// Most surfaces an uploaded MGF scene may expand to.
     #[arg(long, default_value_t = Limits::default().max_surfaces)]
     pub max_surfaces: usize,
+    /// Most bytes an uploaded scene may expand to (stored as native JSON).
+    #[arg(long, default_value_t = Limits::default().max_scene_bytes)]
+    pub max_scene_bytes: u64,
+    /// Bytes of loaded solutions kept in memory.
+    #[arg(long, default_value_t = Limits::default().version_cache_bytes)]
+    pub version_cache_bytes: u64,
     /// Renders at once (each uses every core).
     #[arg(long, default_value_t = Limits::default().render_slots)]
     pub render_slots: usize,
     /// Renders waiting for a slot, in arrival order (more get 503 with Retry-After).
     #[arg(long, default_value_t = Limits::default().render_queue)]
     pub render_queue: usize,
+    /// Most first-pass samples of one render (width x height x spp).
+    #[arg(long, default_value_t = Limits::default().max_render_samples)]
+    pub max_render_samples: u64,
+    /// Seconds a render may run before it is stopped.
+    #[arg(long, default_value_t = Limits::default().render_timeout_s)]
+    pub render_timeout_s: f64,
+    /// Workers running jobs (a scene's jobs run one at a time).
+    #[arg(long, default_value_t = Limits::default().workers)]
+    pub workers: usize,
+    /// Connections open at once (more wait in the listen backlog).
+    #[arg(long, default_value_t = Limits::default().max_connections)]
+    pub max_connections: usize,
+    /// Seconds to send a request's headers (and idle seconds of a kept-alive connection).
+    #[arg(long, default_value_t = Limits::default().header_timeout_s)]
+    pub header_timeout_s: f64,
+    /// Seconds to send a request's body.
+    #[arg(long, default_value_t = Limits::default().body_timeout_s)]
+    pub body_timeout_s: f64,
     /// Queued jobs in all (more get 503).
     #[arg(long, default_value_t = Limits::default().max_queued_jobs)]
     pub max_queued_jobs: i64,
@@ -64,6 +88,14 @@ impl Args {
             render_slots: self.render_slots,
             render_queue: self.render_queue,
             max_queued_jobs: self.max_queued_jobs,
+            max_render_samples: self.max_render_samples,
+            render_timeout_s: self.render_timeout_s,
+            workers: self.workers,
+            max_connections: self.max_connections,
+            header_timeout_s: self.header_timeout_s,
+            body_timeout_s: self.body_timeout_s,
+            max_scene_bytes: self.max_scene_bytes,
+            version_cache_bytes: self.version_cache_bytes,
             image_cache_bytes: self.image_cache_bytes,
             ..Limits::default()
         }
@@ -83,12 +115,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let rt = tokio::runtime::Runtime::new()?;
-    rt.block_on(async {
+    let result = rt.block_on(async {
+        let st = crate::http::state(a.data, limits).await?;
         let listener = tokio::net::TcpListener::bind(&a.addr)
             .await
             .with_context(|| format!("binding {}", a.addr))?;
         // Tests and scripts read the bound address (port 0 picks a free one).
         println!("listening on http://{}", listener.local_addr()?);
-        crate::http::serve(listener, a.data, limits).await
-    })
+        crate::http::serve(listener, st).await
+    });
+    // A blocking task that missed its cancellation must not keep the process alive: the
+    // store is consistent at any point (batches commit atomically, versions publish last).
+    rt.shutdown_timeout(crate::http::SHUTDOWN_GRACE);
+    result
 }

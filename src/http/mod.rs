@@ -8,6 +8,7 @@
 pub mod error;
 pub mod image;
 pub mod image_cache;
+pub mod listen;
 pub mod openapi;
 pub mod query;
 pub mod scenes;
@@ -76,9 +77,14 @@ pub fn app(state: AppState) -> Router {
         r = r.route(path, mr);
     }
     // The JSON error mapping wraps the body limit, so that its 413 has the JSON shape too.
+    let body_timeout =
+        std::time::Duration::from_secs_f64(state.svc.limits().body_timeout_s.clamp(0.001, 1e6));
     r.fallback(no_route)
         .layer(DefaultBodyLimit::max(limit))
         .layer(RequestBodyLimitLayer::new(limit))
+        .layer(tower_http::timeout::RequestBodyTimeoutLayer::new(
+            body_timeout,
+        ))
         .layer(axum::middleware::map_response(error::json_errors))
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
@@ -95,8 +101,14 @@ async fn no_route() -> ApiError {
 async fn healthz(
     axum::extract::State(st): axum::extract::State<AppState>,
 ) -> Result<axum::Json<serde_json::Value>, ApiError> {
-    st.svc.health().await?;
-    Ok(axum::Json(serde_json::json!({ "status": "ok" })))
+    let h = st.svc.health().await?;
+    Ok(axum::Json(serde_json::json!({
+        "status": "ok",
+        "loaded_versions": h.loaded_versions,
+        "loaded_bytes": h.loaded_bytes,
+        "jobs_running": h.jobs_running,
+        "renders_pending": h.renders_pending,
+    })))
 }
 
 /// Opens the service on the data folder (database, migrations, workers) and returns the
@@ -110,21 +122,40 @@ pub async fn state(data: PathBuf, limits: Limits) -> anyhow::Result<AppState> {
     Ok(AppState { svc, images })
 }
 
-/// Serves on `listener` until SIGINT or SIGTERM.
+/// Seconds the shutdown gives running jobs and renders, then open connections, to stop.
+pub const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// Serves `st` (from [`state`]: opened first, so that a locked data folder is reported
+/// before anything listens) on `listener` until SIGINT or SIGTERM, then drains: accepts
+/// nothing more, cancels running jobs (they resume at the next start) and renders, and
+/// closes the connections within [`SHUTDOWN_GRACE`] each.
 ///
 /// # Errors
-/// Start-up or I/O errors.
-pub async fn serve(
-    listener: tokio::net::TcpListener,
-    data: PathBuf,
-    limits: Limits,
-) -> anyhow::Result<()> {
-    let st = state(data, limits).await?;
+/// I/O errors.
+pub async fn serve(listener: tokio::net::TcpListener, st: AppState) -> anyhow::Result<()> {
+    let secs = |s: f64| std::time::Duration::from_secs_f64(s.clamp(0.001, 1e6));
+    let limits = st.svc.limits();
+    let bounds = listen::ListenLimits {
+        max_connections: limits.max_connections,
+        header_timeout: secs(limits.header_timeout_s),
+        max_uri_bytes: limits.max_uri_bytes,
+    };
+    let svc = st.svc.clone();
     let addr: SocketAddr = listener.local_addr()?;
     tracing::info!(%addr, "photonstore listening");
-    axum::serve(listener, app(st))
-        .with_graceful_shutdown(shutdown_signal())
-        .await?;
+    let drain = async move {
+        tracing::info!("stopping: cancelling running jobs and renders");
+        svc.shutdown(SHUTDOWN_GRACE).await;
+    };
+    listen::serve(
+        listener,
+        app(st),
+        bounds,
+        shutdown_signal(),
+        drain,
+        SHUTDOWN_GRACE,
+    )
+    .await?;
     Ok(())
 }
 

@@ -38,9 +38,9 @@ fn default_size() -> u32 {
 /// Largest image side accepted, pixels.
 pub const MAX_IMAGE_SIDE: u32 = 16384;
 
-/// Largest magnitude of a camera coordinate (eye, look, up), metres: far enough for any
-/// scene, and small enough that `look - eye` and its length cannot overflow `f64`.
-pub const MAX_CAMERA_COORDINATE: f64 = 1e100;
+/// Largest magnitude of a camera coordinate (eye, look, up), metres: the scenes' own range
+/// ([`super::MAX_COORDINATE`]), so that `look - eye` and its length cannot overflow `f64`.
+pub const MAX_CAMERA_COORDINATE: f64 = super::MAX_COORDINATE;
 
 /// A camera with the name a scene file gave it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -416,6 +416,30 @@ mod tests {
     }
 
     #[test]
+    fn coordinates_beyond_the_mgf_range_are_overflows() {
+        let e = err(
+            r#"{"format":"photonstore-scene","version":1,"materials":[{"name":"a"}],
+            "surfaces":[{"material":"a","shape":{"type":"sphere","center":[1e308,1e308,1e308],"radius":1}}]}"#,
+        );
+        assert!(
+            e.contains("surfaces[0].shape") && e.contains("overflows"),
+            "{e}"
+        );
+        let e = err(
+            r#"{"format":"photonstore-scene","version":1,"materials":[{"name":"a"}],
+            "surfaces":[{"material":"a","shape":{"type":"polygon","vertices":[[0,0,0],[1,0,0],[0,2e100,0]]}}]}"#,
+        );
+        assert!(e.contains("overflows"), "{e}");
+        let e = err(r#"{"format":"photonstore-scene","version":1,
+            "lights":[{"name":"p","type":"point","position":[0,-1e101,0],"intensity":[1,1,1]}]}"#);
+        assert!(e.contains("lights") && e.contains("overflows"), "{e}");
+        // The largest magnitude both readers accept still reads.
+        let ok = r#"{"format":"photonstore-scene","version":1,"materials":[{"name":"a"}],
+            "surfaces":[{"material":"a","shape":{"type":"sphere","center":[1e100,0,0],"radius":1}}]}"#;
+        read_bytes("ok.json", ok.as_bytes()).unwrap();
+    }
+
+    #[test]
     fn anisotropic_ward_reads_and_round_trips() {
         let text = br#"{"format":"photonstore-scene","version":1,
             "materials":[{"name":"brushed","rd":[0.1,0.1,0.1],"rs":[0.6,0.6,0.6],"alpha_r":0.05,"alpha_r_v":0.3}],

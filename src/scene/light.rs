@@ -87,7 +87,7 @@ impl LightKind {
                 position,
                 intensity,
             } => {
-                check_vec("position", *position)?;
+                check_position(*position)?;
                 check_colour("intensity", *intensity)
             }
             LightKind::Spot {
@@ -97,7 +97,7 @@ impl LightKind {
                 cutoff_deg,
                 exponent,
             } => {
-                check_vec("position", *position)?;
+                check_position(*position)?;
                 check_vec("direction", *direction)?;
                 if (direction.length() - 1.0).abs() > 1e-6 {
                     return Err("field direction must be a unit vector".into());
@@ -115,6 +115,17 @@ impl LightKind {
             }
         }
     }
+}
+
+fn check_position(v: DVec3) -> Result<(), String> {
+    check_vec("position", v)?;
+    if v.abs().max_element() > super::MAX_COORDINATE {
+        return Err(format!(
+            "field position = {v} overflows: coordinates must lie within +-{:e} m",
+            super::MAX_COORDINATE
+        ));
+    }
+    Ok(())
 }
 
 fn check_vec(field: &str, v: DVec3) -> Result<(), String> {

@@ -20,6 +20,12 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 pub use camera::{Camera, NamedCamera};
+
+/// Largest magnitude, in metres, of a world coordinate, radius or length, for every reader
+/// (MGF and native JSON) and every camera. Far beyond any scene (the observable universe is
+/// ~1e27 m), and small enough that areas, normals and differences computed from such values
+/// cannot overflow `f64`.
+pub const MAX_COORDINATE: f64 = 1e100;
 pub use light::{Light, LightKind};
 pub use material::{Material, MaterialClass, Rgb};
 pub use surface::{Polygon, Shape, Surface};

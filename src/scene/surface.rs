@@ -140,6 +140,18 @@ pub enum ShapeError {
     /// A radius or length has an invalid value.
     #[error("{0}")]
     Invalid(String),
+    /// A coordinate or radius is finite but beyond the readers' range.
+    #[error(
+        "{what} coordinate or radius {value:e} overflows: coordinates and radii must lie \
+         within +-{max:e} m",
+        max = super::MAX_COORDINATE
+    )]
+    Overflow {
+        /// The shape's kind.
+        what: &'static str,
+        /// The largest magnitude found.
+        value: f64,
+    },
     /// Shading normals do not match the vertices.
     #[error("polygon has {normals} normals for {vertices} vertices")]
     NormalCount { normals: usize, vertices: usize },
@@ -254,6 +266,41 @@ impl Polygon {
 }
 
 impl Shape {
+    /// The largest magnitude among the shape's coordinates and radii (normals excluded);
+    /// NaN is skipped (`f64::max`), infinity kept.
+    pub fn magnitude(&self) -> f64 {
+        let v = |p: &DVec3| p.abs().max_element();
+        match self {
+            Shape::Polygon(p) => p.contours().flatten().map(v).fold(0.0, f64::max),
+            Shape::Sphere { center, radius, .. } => v(center).max(radius.abs()),
+            Shape::Cylinder {
+                base, top, radius, ..
+            } => v(base).max(v(top)).max(radius.abs()),
+            Shape::Cone {
+                base,
+                base_radius,
+                top,
+                top_radius,
+                ..
+            } => v(base)
+                .max(v(top))
+                .max(base_radius.abs())
+                .max(top_radius.abs()),
+            Shape::Ring {
+                center,
+                r_inner,
+                r_outer,
+                ..
+            }
+            | Shape::Torus {
+                center,
+                r_inner,
+                r_outer,
+                ..
+            } => v(center).max(r_inner.abs()).max(r_outer.abs()),
+        }
+    }
+
     /// Short kind name used in reports: `polygon`, `sphere`, `cylinder`, `cone`, `ring`,
     /// `torus`.
     pub fn kind(&self) -> &'static str {
@@ -272,6 +319,14 @@ impl Shape {
     /// # Errors
     /// [`ShapeError`] naming the problem; readers turn it into a warning and skip the surface.
     pub fn validate(&self) -> Result<(), ShapeError> {
+        // The range first (NaN and infinity are the checks' below): MGF refuses the same.
+        let m = self.magnitude();
+        if m.is_finite() && m > super::MAX_COORDINATE {
+            return Err(ShapeError::Overflow {
+                what: self.kind(),
+                value: m,
+            });
+        }
         match self {
             Shape::Polygon(p) => {
                 let total: usize = p.contours().map(Vec::len).sum();

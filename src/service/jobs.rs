@@ -9,12 +9,12 @@
 
 use std::collections::HashMap;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
+use crate::cancel::CancelToken;
 use crate::pipeline::trace::Budget;
 use crate::storage::db::{JobRow, SceneStatus, VersionRow, now};
 
@@ -67,16 +67,31 @@ struct LiveProgress {
     since: Instant,
 }
 
-/// The live state of the jobs: progress, running jobs with their cancel flags, and the
-/// workers' wake-up.
+/// The live state of the jobs: progress, running jobs with their cancellation tokens, the
+/// workers' wake-up and the shutdown token every job's token is a child of.
 #[derive(Default)]
 pub struct Jobs {
     progress: Mutex<HashMap<String, LiveProgress>>,
-    running: Mutex<HashMap<String, Arc<AtomicBool>>>,
+    running: Mutex<HashMap<String, CancelToken>>,
     wake: tokio::sync::Notify,
+    /// Cancelled when the service stops: workers claim nothing more and running jobs stop.
+    shutdown: CancelToken,
 }
 
 impl Jobs {
+    /// The jobs' state under `shutdown`.
+    pub fn new(shutdown: CancelToken) -> Jobs {
+        Jobs {
+            shutdown,
+            ..Jobs::default()
+        }
+    }
+
+    /// How many jobs are running now.
+    pub fn running_count(&self) -> usize {
+        self.running.lock().unwrap_or_else(|p| p.into_inner()).len()
+    }
+
     /// Wakes a worker (after queuing a job).
     pub fn wake(&self) {
         self.wake.notify_waiters();
@@ -90,16 +105,17 @@ impl Jobs {
             .contains_key(id)
     }
 
-    /// Asks the running job of scene `id` (if any) to stop: it stops at its next wave of
-    /// photons or next side, discards its batch and publishes nothing.
+    /// Asks the running job of scene `id` (if any) to stop: every phase checks its token
+    /// at bounded intervals, so it stops within about a second, discards its batch and
+    /// publishes nothing.
     pub fn cancel(&self, id: &str) {
-        if let Some(flag) = self
+        if let Some(token) = self
             .running
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .get(id)
         {
-            flag.store(true, Ordering::Relaxed);
+            token.cancel();
         }
     }
 
@@ -146,7 +162,7 @@ impl Jobs {
 /// A worker: claims the next job whose scene has none running, runs it, and waits for a
 /// wake-up (or polls) when the queue is empty.
 pub async fn worker(svc: Arc<Service>) {
-    loop {
+    while !svc.jobs.shutdown.is_cancelled() {
         let notified = svc.jobs.wake.notified();
         match svc.db.claim_job().await {
             Ok(Some(job)) => run(&svc, job).await,
@@ -171,7 +187,7 @@ async fn run(svc: &Arc<Service>, job: JobRow) {
             .await;
         return;
     };
-    let cancel = Arc::new(AtomicBool::new(false));
+    let cancel = svc.jobs.shutdown.child();
     svc.jobs
         .running
         .lock()
@@ -184,14 +200,7 @@ async fn run(svc: &Arc<Service>, job: JobRow) {
         let progress = |phase: Phase, done: u64, total: u64| {
             worker.jobs.set_progress(&sid, phase, done, total);
         };
-        run_job(
-            &worker.data,
-            &sid,
-            &params,
-            &job.payload,
-            &progress,
-            &cancel,
-        )
+        run_job(&worker.data, &sid, &params, &job.payload, &progress, cancel)
     })
     .await
     .unwrap_or_else(|e| Err(format!("the job panicked: {e}")));
@@ -202,6 +211,16 @@ async fn run(svc: &Arc<Service>, job: JobRow) {
         .remove(&id);
     // Publish the outcome, unless the scene was deleted meanwhile.
     let still_there = matches!(svc.db.scene(&id).await, Ok(Some(_)));
+    if still_there && svc.jobs.shutdown.is_cancelled() && result.is_err() {
+        // Stopped by the shutdown: the job stays `running` in the database, so the next
+        // start queues it again and it traces what its batch did not commit.
+        svc.jobs
+            .running
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(&id);
+        return;
+    }
     match (&result, still_there) {
         (_, false) => {}
         (Ok(stats), true) => record_version(svc, &id, stats).await,
@@ -282,7 +301,7 @@ fn run_job(
     params: &str,
     payload: &str,
     progress: &(dyn Fn(Phase, u64, u64) + Sync),
-    cancel: &AtomicBool,
+    cancel: CancelToken,
 ) -> Result<SolveStats, String> {
     let job: JobPayload =
         serde_json::from_str(payload).map_err(|e| format!("job payload unreadable: {e}"))?;
@@ -300,7 +319,7 @@ fn run_job(
         light_scale: job.light_scale.as_deref(),
         until_total: Some(job.target),
         progress: Some(progress),
-        cancel: Some(cancel),
+        cancel,
     };
     solve::solve_with(
         &scene,

@@ -11,6 +11,7 @@ use std::sync::{Arc, Mutex};
 use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 
+use crate::cancel::{CancelToken, Cancelled};
 pub use crate::pipeline::render::Image;
 pub use crate::pipeline::render::image::ExrCompression;
 use crate::pipeline::render::{IrradianceField, PinholeCamera, RenderContext, RenderParams};
@@ -29,6 +30,8 @@ pub struct LoadedVersion {
     pub scene: Scene,
     /// Ray casting structure of `scene`.
     pub accel: SceneAccel,
+    /// Estimated bytes in memory (what the cache of loaded versions counts).
+    pub bytes: u64,
 }
 
 /// The scene as rendered after relighting: emitters show `scale_i` times their radiance
@@ -74,11 +77,13 @@ impl LoadedVersion {
         let solution = Solution::open(dir)?;
         let scene = relit_scene(&solution.scene, &solution.manifest.light_scale);
         let accel = SceneAccel::new(&scene);
+        let bytes = loaded_bytes(&solution, &accel);
         Ok(LoadedVersion {
             version: solution.manifest.version,
             solution,
             scene,
             accel,
+            bytes,
         })
     }
 
@@ -88,9 +93,50 @@ impl LoadedVersion {
     /// A message when the camera is unusable (coincident eye and target, `up` along the
     /// view, a field of view outside (0, 180)).
     pub fn render(&self, req: &RenderRequest) -> Result<Image, String> {
-        let camera = PinholeCamera::new(&req.camera)?;
-        Ok(render_view(self, &camera, req.spp, req.seed, req.view))
+        self.render_cancellable(req, &CancelToken::never())
+            .map_err(|e| e.to_string())
     }
+
+    /// [`LoadedVersion::render`] that stops soon after `cancel` is cancelled (a client that
+    /// went away, a render past its time limit, a shutdown): every view checks the token at
+    /// least once a row of pixels.
+    ///
+    /// # Errors
+    /// [`RenderError::Camera`] for an unusable camera, [`RenderError::Cancelled`].
+    pub fn render_cancellable(
+        &self,
+        req: &RenderRequest,
+        cancel: &CancelToken,
+    ) -> Result<Image, RenderError> {
+        let camera = PinholeCamera::new(&req.camera).map_err(RenderError::Camera)?;
+        Ok(render_view(self, &camera, req, cancel)?)
+    }
+}
+
+/// Estimated memory of a loaded version: its function files as stored (meshes decode to
+/// about their stored size), and per triangle of the scene its BVH node, triangle and
+/// chart records.
+fn loaded_bytes(solution: &Solution, accel: &SceneAccel) -> u64 {
+    let sides: u64 = solution
+        .manifest
+        .groups
+        .iter()
+        .flat_map(|g| [&g.front, &g.back])
+        .flatten()
+        .map(|e| e.bytes + e.directional.as_ref().map_or(0, |d| d.bytes))
+        .sum();
+    sides + 256 * accel.triangle_count() as u64 + 4096
+}
+
+/// Why a render gave no image.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    /// The camera is unusable (the message says why).
+    #[error("{0}")]
+    Camera(String),
+    /// Stopped by its token; no partial image is returned.
+    #[error(transparent)]
+    Cancelled(#[from] Cancelled),
 }
 
 /// One image of a loaded version: the camera, samples per pixel, the pixel seed and what
@@ -148,33 +194,85 @@ impl Encoding {
     }
 }
 
-/// Loaded versions by scene id: the newest complete one each.
-#[derive(Default)]
+/// Loaded versions by scene id, the newest complete one each, bounded by their estimated
+/// bytes (least recently used first out).
 pub struct VersionCache {
-    map: Mutex<HashMap<String, Arc<LoadedVersion>>>,
+    state: Mutex<CacheState>,
+    capacity: u64,
+}
+
+#[derive(Default)]
+struct CacheState {
+    map: HashMap<String, (Arc<LoadedVersion>, u64)>,
+    /// Use counter: larger is more recent.
+    clock: u64,
+    bytes: u64,
 }
 
 impl VersionCache {
-    /// The cached version of `id` when it is at least `version`.
-    pub fn get(&self, id: &str, version: u64) -> Option<Arc<LoadedVersion>> {
-        let map = self.map.lock().unwrap_or_else(|p| p.into_inner());
-        map.get(id).filter(|l| l.version >= version).cloned()
+    /// An empty cache holding at most about `capacity` bytes of loaded versions (one
+    /// version larger than that is still kept alone, so its scene can render at all).
+    pub fn new(capacity: u64) -> VersionCache {
+        VersionCache {
+            state: Mutex::new(CacheState::default()),
+            capacity,
+        }
     }
 
-    /// Stores `l` unless a newer version is cached already.
+    /// The cached version of `id` when it is at least `version` (marks it used).
+    pub fn get(&self, id: &str, version: u64) -> Option<Arc<LoadedVersion>> {
+        let mut st = self.state.lock().unwrap_or_else(|p| p.into_inner());
+        st.clock += 1;
+        let now = st.clock;
+        let (l, used) = st.map.get_mut(id).filter(|(l, _)| l.version >= version)?;
+        *used = now;
+        Some(l.clone())
+    }
+
+    /// Stores `l` unless a newer version is cached already, then drops the least recently
+    /// used versions until the cache fits its capacity.
     pub fn put(&self, id: &str, l: Arc<LoadedVersion>) {
-        let mut map = self.map.lock().unwrap_or_else(|p| p.into_inner());
-        if map.get(id).is_none_or(|old| old.version <= l.version) {
-            map.insert(id.to_string(), l);
+        let mut st = self.state.lock().unwrap_or_else(|p| p.into_inner());
+        if st
+            .map
+            .get(id)
+            .is_some_and(|(old, _)| old.version > l.version)
+        {
+            return;
+        }
+        st.clock += 1;
+        let now = st.clock;
+        st.bytes += l.bytes;
+        if let Some((old, _)) = st.map.insert(id.to_string(), (l, now)) {
+            st.bytes -= old.bytes;
+        }
+        while st.bytes > self.capacity && st.map.len() > 1 {
+            let Some(oldest) = st
+                .map
+                .iter()
+                .min_by_key(|(_, (_, used))| *used)
+                .map(|(k, _)| k.clone())
+            else {
+                break;
+            };
+            if let Some((old, _)) = st.map.remove(&oldest) {
+                st.bytes -= old.bytes;
+            }
         }
     }
 
     /// Forgets `id`.
     pub fn remove(&self, id: &str) {
-        self.map
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(id);
+        let mut st = self.state.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((old, _)) = st.map.remove(id) {
+            st.bytes -= old.bytes;
+        }
+    }
+
+    /// Versions cached and their estimated bytes.
+    pub fn usage(&self) -> (usize, u64) {
+        let st = self.state.lock().unwrap_or_else(|p| p.into_inner());
+        (st.map.len(), st.bytes)
     }
 }
 
@@ -196,18 +294,18 @@ pub enum View {
 fn render_view(
     l: &LoadedVersion,
     camera: &PinholeCamera,
-    spp: u32,
-    seed: u64,
-    view: View,
-) -> Image {
+    req: &RenderRequest,
+    cancel: &CancelToken,
+) -> Result<Image, Cancelled> {
     let params = RenderParams {
-        spp,
-        seed,
+        spp: req.spp,
+        seed: req.seed,
         ..RenderParams::default()
     };
-    match view {
-        View::Beauty => RenderContext::new(&l.scene, &l.accel, &l.solution, params).render(camera),
-        View::Irradiance => first_hit_image(l, camera, |h| {
+    let img = match req.view {
+        View::Beauty => RenderContext::new(&l.scene, &l.accel, &l.solution, params)
+            .render_cancellable(camera, cancel)?,
+        View::Irradiance => first_hit_image(l, camera, cancel, |h| {
             l.solution.irradiance(h.surface, h.front, h.uv, h.point)
         }),
         View::Hits => {
@@ -228,14 +326,14 @@ fn render_view(
                 })
                 .collect();
             let max = density.iter().copied().fold(0.0, f64::max).max(1e-300);
-            first_hit_image(l, camera, |h| {
+            first_hit_image(l, camera, cancel, |h| {
                 DVec3::splat(density[h.surface as usize] / max)
             })
         }
         View::Mesh => {
-            let mut img =
-                RenderContext::new(&l.scene, &l.accel, &l.solution, params).render(camera);
-            let edges = first_hit_image(l, camera, |h| {
+            let mut img = RenderContext::new(&l.scene, &l.accel, &l.solution, params)
+                .render_cancellable(camera, cancel)?;
+            let edges = first_hit_image(l, camera, cancel, |h| {
                 DVec3::splat(f64::from(near_mesh_edge(
                     &l.solution,
                     h.surface,
@@ -256,7 +354,10 @@ fn render_view(
             }
             img
         }
-    }
+    };
+    // Sticky: a first-hit view whose rows stopped early is never returned.
+    cancel.check()?;
+    Ok(img)
 }
 
 /// Whether chart point `uv` of a side lies within 0.4% of its mesh's chart diagonal of a
@@ -293,6 +394,7 @@ fn near_mesh_edge(sol: &Solution, surface: u32, front: bool, uv: DVec2) -> bool 
 fn first_hit_image(
     l: &LoadedVersion,
     camera: &PinholeCamera,
+    cancel: &CancelToken,
     f: impl Fn(&crate::scene::accel::SurfaceHit) -> DVec3 + Sync,
 ) -> Image {
     let w = camera.width() as usize;
@@ -301,6 +403,9 @@ fn first_hit_image(
         .par_chunks_mut(w.max(1))
         .enumerate()
         .for_each(|(y, row)| {
+            if cancel.is_cancelled() {
+                return;
+            }
             for (x, px) in row.iter_mut().enumerate() {
                 let (o, d) = camera.ray(DVec2::new(x as f64 + 0.5, y as f64 + 0.5));
                 let v = l

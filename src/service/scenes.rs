@@ -8,17 +8,22 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
+use crate::cancel::CancelToken;
 use crate::scene::{Scene, json};
-use crate::storage::atomic::write_atomic;
-use crate::storage::db::{Db, JobKind, NewScene, SceneRow, SceneStatus, VersionRow};
+use crate::storage::db::{
+    Admission, AdmissionLimits, Db, JobKind, NewScene, Queuing, SceneRow, SceneStatus, VersionRow,
+};
+use crate::storage::lock::DataLock;
+use crate::storage::solution::{SolutionStore, folder_bytes};
 
 use super::error::{BusyWith, Details, ServiceError};
 use super::jobs::{self, JobPayload, Jobs, Progress};
 use super::limits::Limits;
-use super::render::{Encoding, LoadedVersion, RenderRequest, VersionCache};
+use super::render::{Encoding, LoadedVersion, RenderError, RenderRequest, VersionCache};
 use super::solve::{LeftOut, SolveError, SolveParams, SolveStats};
 use super::trace_job::check_batch;
 use super::upload::{Preset, Upload, new_id};
@@ -28,17 +33,27 @@ pub fn scene_dir(data: &Path, id: &str) -> PathBuf {
     data.join("scenes").join(id)
 }
 
-/// The scene as uploaded (native JSON), next to its solution.
+/// The scene as uploaded by servers before the scene was stored once (read only when its
+/// folder has no `scene.json`).
 pub const UPLOAD_FILE: &str = "upload.json";
 
-/// Loads the uploaded scene of `id`.
+/// Loads the stored scene of `id`: the solution folder's `scene.json`, the one copy of the
+/// expanded scene.
 ///
 /// # Errors
 /// A message when the file is missing or unreadable.
 pub fn load_upload(data: &Path, id: &str) -> Result<Scene, String> {
-    let p = scene_dir(data, id).join(UPLOAD_FILE);
-    let bytes = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
-    json::read_bytes(UPLOAD_FILE, &bytes)
+    let dir = scene_dir(data, id);
+    let store = SolutionStore::open_existing(&dir).map_err(|e| e.to_string())?;
+    let (name, bytes) = match store.read_scene().map_err(|e| e.to_string())? {
+        Some(b) => ("scene.json", b),
+        None => {
+            let p = dir.join(UPLOAD_FILE);
+            let b = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+            (UPLOAD_FILE, b)
+        }
+    };
+    json::read_bytes(name, &bytes)
         .map(|l| l.scene)
         .map_err(|e| e.to_string())
 }
@@ -79,6 +94,19 @@ pub struct Created {
     pub id: String,
     /// Photons of the first solve.
     pub photons: u64,
+}
+
+/// What `/healthz` reports besides "ok".
+#[derive(Debug, Clone, Serialize)]
+pub struct Health {
+    /// Solutions loaded in memory (the cache of loaded versions).
+    pub loaded_versions: usize,
+    /// Their estimated bytes (bounded by `serve --version-cache-bytes`).
+    pub loaded_bytes: u64,
+    /// Jobs running now.
+    pub jobs_running: usize,
+    /// Renders running or waiting for a slot.
+    pub renders_pending: usize,
 }
 
 /// A job just queued.
@@ -142,14 +170,15 @@ pub struct VersionSeconds {
     pub cumulative: f64,
 }
 
-/// Stored bytes of the latest version.
+/// Stored bytes of a scene.
 #[derive(Debug, Clone, Serialize)]
 pub struct StorageBytes {
-    /// Hit files.
+    /// Hit files of the latest version.
     pub hits: i64,
-    /// Function files and manifest.
+    /// Function files and manifest of the latest version.
     pub solution: i64,
-    /// Both.
+    /// Every byte under the scene's folder now: hits, solution, the stored scene, and the
+    /// files of a running job.
     pub total: i64,
 }
 
@@ -245,6 +274,10 @@ pub struct Service {
     render_slots: Arc<tokio::sync::Semaphore>,
     /// Renders running or waiting for a slot.
     renders_pending: Arc<AtomicUsize>,
+    /// Cancelled by [`Service::shutdown`]; every job's and render's token is its child.
+    shutdown: CancelToken,
+    /// The data folder's exclusive lock, held while the service lives.
+    _lock: DataLock,
 }
 
 impl Service {
@@ -257,24 +290,69 @@ impl Service {
     pub async fn open(data: PathBuf, limits: Limits) -> Result<Arc<Service>, ServiceError> {
         let scenes = data.join("scenes");
         std::fs::create_dir_all(&scenes).map_err(crate::storage::error::io_error(&scenes))?;
+        let lock = DataLock::acquire(&data)?;
         let db = Db::open(&data).await?;
+        let shutdown = CancelToken::new();
         let svc = Arc::new(Service {
             db,
             data,
-            jobs: Jobs::default(),
-            versions: VersionCache::default(),
+            jobs: Jobs::new(shutdown.clone()),
+            versions: VersionCache::new(limits.version_cache_bytes),
             render_slots: Arc::new(tokio::sync::Semaphore::new(limits.render_slots.max(1))),
             renders_pending: Arc::new(AtomicUsize::new(0)),
             limits,
+            shutdown,
+            _lock: lock,
         });
         let requeued = svc.db.requeue_running().await?;
         if requeued > 0 {
             tracing::info!(requeued, "resuming jobs interrupted by the last stop");
         }
+        let swept = svc.sweep_orphans().await?;
+        if swept > 0 {
+            tracing::info!(
+                swept,
+                "removed scene folders with no scene (left by a stop)"
+            );
+        }
         for _ in 0..svc.limits.workers.max(1) {
             tokio::spawn(jobs::worker(svc.clone()));
         }
         Ok(svc)
+    }
+
+    /// Stops the service: workers claim nothing more, running jobs and renders are
+    /// cancelled (a job stopped this way stays in the queue and resumes at the next start),
+    /// and this waits up to `grace` for them to stop.
+    pub async fn shutdown(&self, grace: Duration) {
+        self.shutdown.cancel();
+        self.jobs.wake();
+        let until = Instant::now() + grace;
+        while (self.jobs.running_count() > 0 || self.renders_pending.load(Ordering::Relaxed) > 0)
+            && Instant::now() < until
+        {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    /// Removes every scene folder that no scene row names (a scene deleted while its job
+    /// ran, when the process stopped before the job noticed). Returns how many went.
+    async fn sweep_orphans(&self) -> Result<usize, ServiceError> {
+        let known: std::collections::HashSet<String> =
+            self.db.scenes().await?.into_iter().map(|r| r.id).collect();
+        let scenes = self.data.join("scenes");
+        let entries =
+            std::fs::read_dir(&scenes).map_err(crate::storage::error::io_error(&scenes))?;
+        let mut swept = 0;
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if e.path().is_dir() && !known.contains(&name) {
+                std::fs::remove_dir_all(e.path())
+                    .map_err(crate::storage::error::io_error(&e.path()))?;
+                swept += 1;
+            }
+        }
+        Ok(swept)
     }
 
     /// The limits the service enforces.
@@ -287,12 +365,20 @@ impl Service {
         &self.data
     }
 
-    /// Checks that the database answers.
+    /// Checks that the database answers, and reports what the process holds: loaded
+    /// versions and their estimated bytes, running jobs and renders.
     ///
     /// # Errors
     /// [`ServiceError::Storage`].
-    pub async fn health(&self) -> Result<(), ServiceError> {
-        Ok(self.db.ping().await?)
+    pub async fn health(&self) -> Result<Health, ServiceError> {
+        self.db.ping().await?;
+        let (loaded_versions, loaded_bytes) = self.versions.usage();
+        Ok(Health {
+            loaded_versions,
+            loaded_bytes,
+            jobs_running: self.jobs.running_count(),
+            renders_pending: self.renders_pending.load(Ordering::Relaxed),
+        })
     }
 
     /// Checks a creation request before its files are read: the photon count against the
@@ -348,11 +434,13 @@ impl Service {
         if upload.is_blank() {
             return Err(ServiceError::bad_request("the scene is empty"));
         }
+        // Early answers before the parse; the insert checks both limits again atomically.
         if self.db.count_scenes().await? >= self.limits.max_scenes {
             return Err(ServiceError::TooManyScenes {
                 limit: self.limits.max_scenes,
             });
         }
+        self.check_queue().await?;
         // Parse off the async threads: a large MGF file is real work.
         let content_hash = upload.content_hash(&plan.params);
         let max_surfaces = self.limits.max_surfaces;
@@ -369,13 +457,22 @@ impl Service {
         if name.len() > 200 {
             return Err(ServiceError::bad_request("name: at most 200 bytes"));
         }
-        // Store the scene file, then the row that refers to it.
+        let scene_json = json::to_string(&scene);
+        let max_scene = self.limits.max_scene_bytes;
+        if scene_json.len() as u64 > max_scene {
+            return Err(ServiceError::Invalid {
+                message: format!(
+                    "the scene expands to {} bytes of geometry and materials; the limit is {max_scene}",
+                    scene_json.len()
+                ),
+                details: Some(Details::Limit { limit: max_scene }),
+            });
+        }
+        // Store the scene file (once: the solution folder's own copy), then the row that
+        // refers to it; a refused row takes its folder with it.
         let id = new_id(&content_hash);
         let dir = scene_dir(&self.data, &id);
-        std::fs::create_dir_all(&dir).map_err(crate::storage::error::io_error(&dir))?;
-        let file = dir.join(UPLOAD_FILE);
-        write_atomic(&file, json::to_string(&scene).as_bytes())
-            .map_err(crate::storage::error::io_error(&file))?;
+        SolutionStore::open(&dir)?.write_scene(scene_json.as_bytes())?;
         let lights: Vec<StoredLight> = scene
             .lights
             .iter()
@@ -391,7 +488,8 @@ impl Service {
             target: plan.photons,
             light_scale: None,
         };
-        self.db
+        let admission = self
+            .db
             .insert_scene(
                 &NewScene {
                     id: &id,
@@ -404,8 +502,23 @@ impl Service {
                 },
                 plan.photons,
                 &to_json(&payload)?,
+                self.admission(),
             )
-            .await?;
+            .await;
+        match admission {
+            Ok(Admission::Admitted) => {}
+            refused => {
+                let _ = std::fs::remove_dir_all(&dir);
+                match refused? {
+                    Admission::TooManyScenes => {
+                        return Err(ServiceError::TooManyScenes {
+                            limit: self.limits.max_scenes,
+                        });
+                    }
+                    _ => return Err(self.queue_full()),
+                }
+            }
+        }
         self.jobs.wake();
         Ok(Created {
             id,
@@ -493,19 +606,26 @@ impl Service {
             None => None,
             Some(name) => Some(light_index(&row, name)? as u32),
         };
-        self.check_queue().await?;
-        let (job, total) = self
+        let queuing = self
             .db
-            .queue_job(id, JobKind::Refine, count, None, |target| {
-                serde_json::to_string(&JobPayload {
-                    count,
-                    light,
-                    target: target.max(0) as u64,
-                    light_scale: None,
-                })
-                .unwrap_or_default()
-            })
+            .queue_job(
+                id,
+                JobKind::Refine,
+                count,
+                None,
+                self.admission(),
+                |target| {
+                    serde_json::to_string(&JobPayload {
+                        count,
+                        light,
+                        target: target.max(0) as u64,
+                        light_scale: None,
+                    })
+                    .unwrap_or_default()
+                },
+            )
             .await?;
+        let (job, total) = self.queued(id, queuing)?;
         self.jobs.wake();
         Ok(Queued {
             id: id.to_string(),
@@ -552,20 +672,27 @@ impl Service {
         let mut scale: Vec<f64> = serde_json::from_str(&row.light_scale).unwrap_or_default();
         scale.resize(lights.len(), 1.0);
         scale[i] = k;
-        self.check_queue().await?;
         let scale_json = to_json(&scale)?;
-        let (job, _) = self
+        let queuing = self
             .db
-            .queue_job(id, JobKind::Relight, 0, Some(&scale_json), |target| {
-                serde_json::to_string(&JobPayload {
-                    count: 0,
-                    light: None,
-                    target: target.max(0) as u64,
-                    light_scale: Some(scale.clone()),
-                })
-                .unwrap_or_default()
-            })
+            .queue_job(
+                id,
+                JobKind::Relight,
+                0,
+                Some(&scale_json),
+                self.admission(),
+                |target| {
+                    serde_json::to_string(&JobPayload {
+                        count: 0,
+                        light: None,
+                        target: target.max(0) as u64,
+                        light_scale: Some(scale.clone()),
+                    })
+                    .unwrap_or_default()
+                },
+            )
             .await?;
+        let (job, _) = self.queued(id, queuing)?;
         self.jobs.wake();
         Ok(Relit {
             id: id.to_string(),
@@ -617,6 +744,18 @@ impl Service {
                 req.spp, self.limits.max_spp
             )));
         }
+        let samples = pixels.saturating_mul(u64::from(req.spp.max(1)));
+        let max = self.limits.max_render_samples;
+        if samples > max {
+            return Err(ServiceError::BadRequest {
+                message: format!(
+                    "{width}x{height} at {} spp is {samples} samples; the limit is {max} samples \
+                     per render (fewer pixels or fewer spp)",
+                    req.spp
+                ),
+                details: Some(Details::Limit { limit: max }),
+            });
+        }
         req.camera.validate().map_err(ServiceError::bad_request)
     }
 
@@ -652,14 +791,24 @@ impl Service {
             .map_err(|e| ServiceError::Pipeline(format!("render slots: {e}")))?;
         let loaded = self.loaded(id).await?;
         let version = loaded.version;
+        // Cancelled when this future is dropped (the client went away), when the time limit
+        // passes, or by the shutdown.
+        let timeout = Duration::from_secs_f64(self.limits.render_timeout_s.clamp(0.001, 1e6));
+        let guard = CancelOnDrop(self.shutdown.child_until(Instant::now() + timeout));
+        let cancel = guard.0.clone();
         let bytes = tokio::task::spawn_blocking(move || {
             let _permit = permit;
             let _pending = pending;
-            let img = loaded.render(&req).map_err(ServiceError::bad_request)?;
+            let img = match loaded.render_cancellable(&req, &cancel) {
+                Ok(img) => img,
+                Err(RenderError::Camera(m)) => return Err(ServiceError::bad_request(m)),
+                Err(RenderError::Cancelled(c)) => return Err(render_stopped(c, timeout)),
+            };
             encoding.encode(&img).map_err(ServiceError::Pipeline)
         })
         .await
         .map_err(|e| ServiceError::Pipeline(format!("the render panicked: {e}")))??;
+        drop(guard);
         Ok(RenderedImage {
             version,
             bytes,
@@ -673,12 +822,39 @@ impl Service {
         if let Some(l) = self.versions.get(id, version) {
             return Ok(l);
         }
-        let dir = scene_dir(&self.data, id);
-        let l = tokio::task::spawn_blocking(move || LoadedVersion::open(&dir))
+        let open = || {
+            let dir = scene_dir(&self.data, id);
+            tokio::task::spawn_blocking(move || LoadedVersion::open(&dir))
+        };
+        let mut l = open()
             .await
-            .map_err(|e| ServiceError::Pipeline(format!("loading the solution: {e}")))?
-            .map_err(|e| load_error(id, e))?;
-        let l = Arc::new(l);
+            .map_err(|e| ServiceError::Pipeline(format!("loading the solution: {e}")))?;
+        // A version published during the load deletes the files the load was reading:
+        // load the new one.
+        if l.is_err()
+            && self
+                .db
+                .scene(id)
+                .await?
+                .is_some_and(|r| r.version as u64 != version)
+        {
+            l = open()
+                .await
+                .map_err(|e| ServiceError::Pipeline(format!("loading the solution: {e}")))?;
+        }
+        let l = match l {
+            Ok(l) => Arc::new(l),
+            // A DELETE that raced this load removed the folder: the scene is gone, not
+            // damaged.
+            Err(_) if self.db.scene(id).await?.is_none() => {
+                return Err(ServiceError::no_scene(id));
+            }
+            Err(e) => return Err(load_error(id, e)),
+        };
+        // A scene deleted while it loaded is not cached again.
+        if self.db.scene(id).await?.is_none() {
+            return Err(ServiceError::no_scene(id));
+        }
         self.versions.put(id, l.clone());
         Ok(l)
     }
@@ -692,7 +868,13 @@ impl Service {
 
     async fn describe(&self, row: &SceneRow) -> Result<SceneView, ServiceError> {
         let versions = self.db.versions(&row.id).await?;
-        Ok(describe(row, versions.last(), self.jobs.progress(&row.id)))
+        let mut view = describe(row, versions.last(), self.jobs.progress(&row.id));
+        let dir = scene_dir(&self.data, &row.id);
+        let on_disk = tokio::task::spawn_blocking(move || folder_bytes(&dir))
+            .await
+            .unwrap_or(0);
+        view.storage_bytes.total = i64::try_from(on_disk).unwrap_or(i64::MAX);
+        Ok(view)
     }
 
     /// Checks `count` more photons against the limits, with `have` asked for already.
@@ -728,15 +910,49 @@ impl Service {
     }
 
     async fn check_queue(&self) -> Result<(), ServiceError> {
-        let max = self.limits.max_queued_jobs;
-        if self.db.pending_jobs().await? >= max {
-            return Err(ServiceError::Busy {
-                message: format!("{max} jobs are waiting; try again later"),
-                what: BusyWith::Jobs,
-                retry_after_s: 5,
-            });
+        if self.db.pending_jobs().await? >= self.limits.max_queued_jobs {
+            return Err(self.queue_full());
         }
         Ok(())
+    }
+
+    fn queue_full(&self) -> ServiceError {
+        ServiceError::Busy {
+            message: format!(
+                "{} jobs are queued or running; try again later",
+                self.limits.max_queued_jobs
+            ),
+            what: BusyWith::Jobs,
+            retry_after_s: 5,
+        }
+    }
+
+    /// The limits the database admits scenes and jobs under.
+    fn admission(&self) -> AdmissionLimits {
+        let lim = &self.limits;
+        AdmissionLimits {
+            max_scenes: lim.max_scenes,
+            max_queued_jobs: lim.max_queued_jobs,
+            max_photons_per_scene: i64::try_from(lim.max_photons_per_scene).unwrap_or(i64::MAX),
+        }
+    }
+
+    /// The job and photon total of a queuing, or the limit that refused it.
+    fn queued(&self, id: &str, q: Queuing) -> Result<(i64, i64), ServiceError> {
+        match q {
+            Queuing::Queued { job, total } => Ok((job, total)),
+            Queuing::NoScene => Err(ServiceError::no_scene(id)),
+            Queuing::QueueFull => Err(self.queue_full()),
+            Queuing::TooManyPhotons { total } => Err(ServiceError::Invalid {
+                message: format!(
+                    "the scene would reach {total} photons; the limit is {} per scene",
+                    self.limits.max_photons_per_scene
+                ),
+                details: Some(Details::Limit {
+                    limit: self.limits.max_photons_per_scene,
+                }),
+            }),
+        }
     }
 }
 
@@ -828,6 +1044,33 @@ fn to_json<T: Serialize + ?Sized>(v: &T) -> Result<String, ServiceError> {
 
 /// A solution that cannot be loaded: damaged files are reported as such (the data on the
 /// server is bad), a missing version as [`ServiceError::NoVersion`].
+/// Cancels its token when dropped: a render whose request future is dropped (the client
+/// disconnected) stops.
+struct CancelOnDrop(CancelToken);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.cancel();
+    }
+}
+
+/// The answer for a render its token stopped: past its time limit (503, try smaller), or
+/// stopped by the shutdown or a client that left (nobody reads it).
+fn render_stopped(c: crate::cancel::Cancelled, timeout: Duration) -> ServiceError {
+    let message = match c {
+        crate::cancel::Cancelled::Deadline => format!(
+            "the render ran past its limit of {} s; ask for fewer pixels or spp",
+            timeout.as_secs_f64()
+        ),
+        crate::cancel::Cancelled::Requested => "the render was stopped".to_string(),
+    };
+    ServiceError::Busy {
+        message,
+        what: BusyWith::Renders,
+        retry_after_s: 1,
+    }
+}
+
 fn load_error(id: &str, e: SolveError) -> ServiceError {
     match e {
         SolveError::NoVersion(_) => ServiceError::NoVersion {

@@ -45,7 +45,7 @@ impl Solution {
     /// [`SolveError::NoVersion`] before the first version; [`SolveError::Invalid`] or storage
     /// errors for damaged files.
     pub fn open(dir: &Path) -> Result<Solution, SolveError> {
-        let store = SolutionStore::open(dir)?;
+        let store = SolutionStore::open_existing(dir)?;
         let scene_json = store
             .read_scene()?
             .ok_or_else(|| SolveError::Invalid(format!("{} holds no solution", dir.display())))?;

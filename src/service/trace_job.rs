@@ -1,11 +1,11 @@
 //! Tracing a batch of photons into a scene's hit store, committed atomically.
 
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use serde::Serialize;
 
+use crate::cancel::CancelToken;
 use crate::pipeline::params::TraceParams;
 use crate::pipeline::trace::{self, Budget, TraceContext, TraceStats, hit::HIT_BYTES};
 use crate::scene::accel::SceneAccel;
@@ -113,12 +113,12 @@ pub fn trace_batch(
     budget: Budget,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<TraceReport, TraceJobError> {
-    trace_batch_cancellable(scene, params, dir, budget, progress, None)
+    trace_batch_cancellable(scene, params, dir, budget, progress, &CancelToken::never())
 }
 
-/// [`trace_batch`] that stops with [`TraceJobError::Cancelled`] soon after `cancel` is set
-/// (at the next wave of work units): the batch is aborted like any failed one, so the store
-/// keeps its previous committed state.
+/// [`trace_batch`] that stops with [`TraceJobError::Cancelled`] soon after `cancel` is
+/// cancelled (within a few thousand photons per unit in flight): the batch is aborted like
+/// any failed one, so the store keeps its previous committed state.
 ///
 /// # Errors
 /// As [`trace_batch`], and [`TraceJobError::Cancelled`].
@@ -128,7 +128,7 @@ pub fn trace_batch_cancellable(
     dir: &Path,
     budget: Budget,
     progress: &mut dyn FnMut(u64, u64),
-    cancel: Option<&AtomicBool>,
+    cancel: &CancelToken,
 ) -> Result<TraceReport, TraceJobError> {
     check_trace(scene, params, budget)?;
     let mut store = open_store(scene, params, dir)?;
@@ -191,7 +191,7 @@ pub fn trace_into(
     params: &TraceParams,
     budget: Budget,
     progress: &mut dyn FnMut(u64, u64),
-    cancel: Option<&AtomicBool>,
+    cancel: &CancelToken,
 ) -> Result<TraceReport, TraceJobError> {
     check_trace(scene, params, budget)?;
     let requested = match budget {
@@ -205,7 +205,7 @@ pub fn trace_into(
     let t0 = Instant::now();
     let accel = SceneAccel::build(scene, params.segments);
     let build_s = t0.elapsed().as_secs_f64();
-    let ctx = TraceContext::new(scene, &accel, params.clone());
+    let ctx = TraceContext::new(scene, &accel, params.clone()).with_cancel(cancel.clone());
     let emitted_before = store.emitted().to_vec();
     let added = trace::allocate(scene, &emitted_before, budget);
     let units = trace::work_units(&emitted_before, &added, params);
@@ -215,9 +215,7 @@ pub fn trace_into(
         &ctx,
         &units,
         &mut |s, bytes| {
-            if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
-                return Err(TraceJobError::Cancelled);
-            }
+            cancel.check()?;
             touched.insert(s);
             store.append(s, bytes).map_err(TraceJobError::from)
         },

@@ -4,6 +4,10 @@
 use std::fs::{self, File};
 use std::io::{self, Write};
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Tells apart the temporary files of writes that run at once in this process.
+static NEXT_TMP: AtomicU64 = AtomicU64::new(0);
 
 /// Replaces `path` with `bytes` atomically: readers see the old or the new content, never a
 /// mix, and a crash leaves one of the two.
@@ -15,7 +19,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
     let name = path
         .file_name()
         .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "path has no file name"))?;
-    let tmp = dir.join(format!(".{}.tmp", name.to_string_lossy()));
+    // Unique per process and write, so that two writers of one file (two threads, or two
+    // processes on one folder) never share a temporary file.
+    let tmp = dir.join(format!(
+        ".{}.{}-{}.tmp",
+        name.to_string_lossy(),
+        std::process::id(),
+        NEXT_TMP.fetch_add(1, Ordering::Relaxed)
+    ));
     {
         let mut f = File::create(&tmp)?;
         f.write_all(bytes)?;

@@ -20,6 +20,49 @@ use super::error::io_error;
 /// The embedded migrations (`migrations/`, relative to Cargo.toml).
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
 
+/// The limits a new scene or job is admitted under (checked atomically by the database).
+#[derive(Debug, Clone, Copy)]
+pub struct AdmissionLimits {
+    /// Most scenes stored.
+    pub max_scenes: i64,
+    /// Most jobs queued or running, in all.
+    pub max_queued_jobs: i64,
+    /// Most photons a scene may have asked for, in all.
+    pub max_photons_per_scene: i64,
+}
+
+/// What [`Db::insert_scene`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Admission {
+    /// The scene and its first job are stored.
+    Admitted,
+    /// Nothing stored: the scene limit is reached.
+    TooManyScenes,
+    /// Nothing stored: the job queue is full.
+    QueueFull,
+}
+
+/// What [`Db::queue_job`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Queuing {
+    /// Queued: the job's id and the scene's photons asked for in all.
+    Queued {
+        /// The job's id.
+        job: i64,
+        /// Photons the scene has asked for in all, this job included.
+        total: i64,
+    },
+    /// Nothing stored: no such scene (deleted meanwhile).
+    NoScene,
+    /// Nothing stored: the job queue is full.
+    QueueFull,
+    /// Nothing stored: the scene would pass its photon limit.
+    TooManyPhotons {
+        /// The total it would have reached.
+        total: i64,
+    },
+}
+
 /// Seconds since the Unix epoch, for timestamps.
 pub fn now() -> f64 {
     SystemTime::now()
@@ -200,7 +243,10 @@ impl Db {
         Ok(Db { pool })
     }
 
-    /// Inserts a scene with its first job (one transaction: no scene without its solve).
+    /// Inserts a scene with its first job (one transaction: no scene without its solve),
+    /// unless the scenes stored or the jobs queued have reached their limits: the counts
+    /// are read by the inserting statement itself, which holds the database's write lock,
+    /// so concurrent creations cannot pass one limit together.
     ///
     /// # Errors
     /// SQLite errors.
@@ -209,12 +255,15 @@ impl Db {
         s: &NewScene<'_>,
         photons: u64,
         job_payload: &str,
-    ) -> Result<(), StorageError> {
+        limits: AdmissionLimits,
+    ) -> Result<Admission, StorageError> {
         let mut tx = self.pool.begin().await?;
-        sqlx::query(
+        let inserted = sqlx::query(
             "INSERT INTO scenes (id, name, created_at, content_hash, params, lights, light_scale, \
              status, version, photons_requested, warnings) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, 'queued', 0, ?, ?)",
+             SELECT ?, ?, ?, ?, ?, ?, ?, 'queued', 0, ?, ? \
+             WHERE (SELECT COUNT(*) FROM scenes) < ? \
+             AND (SELECT COUNT(*) FROM jobs WHERE state IN ('queued', 'running')) < ?",
         )
         .bind(s.id)
         .bind(s.name)
@@ -225,8 +274,23 @@ impl Db {
         .bind(s.light_scale)
         .bind(photons as i64)
         .bind(s.warnings)
+        .bind(limits.max_scenes)
+        .bind(limits.max_queued_jobs)
         .execute(&mut *tx)
-        .await?;
+        .await?
+        .rows_affected();
+        if inserted == 0 {
+            // Which limit: read again under the same transaction.
+            let scenes: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM scenes")
+                .fetch_one(&mut *tx)
+                .await?;
+            tx.rollback().await?;
+            return Ok(if scenes >= limits.max_scenes {
+                Admission::TooManyScenes
+            } else {
+                Admission::QueueFull
+            });
+        }
         sqlx::query(
             "INSERT INTO jobs (scene_id, kind, payload, state, created_at) \
              VALUES (?, 'solve', ?, 'queued', ?)",
@@ -236,7 +300,8 @@ impl Db {
         .bind(now())
         .execute(&mut *tx)
         .await?;
-        Ok(tx.commit().await?)
+        tx.commit().await?;
+        Ok(Admission::Admitted)
     }
 
     /// Number of stored scenes.
@@ -304,18 +369,37 @@ impl Db {
         kind: JobKind,
         photons: u64,
         light_scale: Option<&str>,
+        limits: AdmissionLimits,
         payload: impl FnOnce(i64) -> String,
-    ) -> Result<(i64, i64), StorageError> {
+    ) -> Result<Queuing, StorageError> {
         let mut tx = self.pool.begin().await?;
-        let total: i64 = sqlx::query_scalar(
+        // The update takes the write lock first, so the checks below see every committed
+        // job and no other writer can pass them at the same time.
+        let Some(total): Option<i64> = sqlx::query_scalar(
             "UPDATE scenes SET photons_requested = photons_requested + ?, \
              light_scale = COALESCE(?, light_scale) WHERE id = ? RETURNING photons_requested",
         )
         .bind(photons as i64)
         .bind(light_scale)
         .bind(scene)
-        .fetch_one(&mut *tx)
-        .await?;
+        .fetch_optional(&mut *tx)
+        .await?
+        else {
+            tx.rollback().await?;
+            return Ok(Queuing::NoScene);
+        };
+        let pending: i64 =
+            sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state IN ('queued', 'running')")
+                .fetch_one(&mut *tx)
+                .await?;
+        if pending >= limits.max_queued_jobs {
+            tx.rollback().await?;
+            return Ok(Queuing::QueueFull);
+        }
+        if total > limits.max_photons_per_scene {
+            tx.rollback().await?;
+            return Ok(Queuing::TooManyPhotons { total });
+        }
         let id: i64 = sqlx::query_scalar(
             "INSERT INTO jobs (scene_id, kind, payload, state, created_at) \
              VALUES (?, ?, ?, 'queued', ?) RETURNING id",
@@ -327,7 +411,7 @@ impl Db {
         .fetch_one(&mut *tx)
         .await?;
         tx.commit().await?;
-        Ok((id, total))
+        Ok(Queuing::Queued { job: id, total })
     }
 
     /// Jobs queued or running, in all.
@@ -347,24 +431,19 @@ impl Db {
     /// # Errors
     /// SQLite errors.
     pub async fn claim_job(&self) -> Result<Option<JobRow>, StorageError> {
-        let mut tx = self.pool.begin().await?;
-        let job = sqlx::query_as::<_, JobRow>(
-            "SELECT id, scene_id, kind, payload, state FROM jobs j WHERE state = 'queued' \
-             AND NOT EXISTS (SELECT 1 FROM jobs r WHERE r.scene_id = j.scene_id \
-                             AND (r.state = 'running' OR (r.state = 'queued' AND r.id < j.id))) \
-             ORDER BY id LIMIT 1",
+        // One statement: it takes the write lock before it reads, so two workers never
+        // claim one job and a claim never fails on a stale read snapshot.
+        Ok(sqlx::query_as::<_, JobRow>(
+            "UPDATE jobs SET state = 'running', started_at = ? WHERE id = ( \
+               SELECT id FROM jobs j WHERE state = 'queued' \
+               AND NOT EXISTS (SELECT 1 FROM jobs r WHERE r.scene_id = j.scene_id \
+                               AND (r.state = 'running' OR (r.state = 'queued' AND r.id < j.id))) \
+               ORDER BY id LIMIT 1) \
+             RETURNING id, scene_id, kind, payload, state",
         )
-        .fetch_optional(&mut *tx)
-        .await?;
-        if let Some(j) = &job {
-            sqlx::query("UPDATE jobs SET state = 'running', started_at = ? WHERE id = ?")
-                .bind(now())
-                .bind(j.id)
-                .execute(&mut *tx)
-                .await?;
-        }
-        tx.commit().await?;
-        Ok(job)
+        .bind(now())
+        .fetch_optional(&self.pool)
+        .await?)
     }
 
     /// Marks a job done or failed.
@@ -514,18 +593,95 @@ mod tests {
         }
     }
 
+    const LOOSE: AdmissionLimits = AdmissionLimits {
+        max_scenes: 100,
+        max_queued_jobs: 100,
+        max_photons_per_scene: 1_000_000,
+    };
+
+    #[tokio::test]
+    async fn concurrent_creations_and_jobs_never_pass_their_limits_together() {
+        let dir = std::env::temp_dir().join(format!("photonstore-db-adm-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let db = std::sync::Arc::new(Db::open(&dir).await.unwrap());
+        let limits = AdmissionLimits {
+            max_scenes: 3,
+            max_queued_jobs: 5,
+            max_photons_per_scene: 100,
+        };
+        let ids: Vec<String> = (0..8).map(|i| format!("s{i}")).collect();
+        let mut tasks = Vec::new();
+        for id in ids.clone() {
+            let db = db.clone();
+            tasks.push(tokio::spawn(async move {
+                db.insert_scene(&scene(&id), 10, "{}", limits)
+                    .await
+                    .unwrap()
+            }));
+        }
+        let mut admitted = 0;
+        for t in tasks {
+            admitted += usize::from(t.await.unwrap() == Admission::Admitted);
+        }
+        assert_eq!(admitted, 3);
+        assert_eq!(db.count_scenes().await.unwrap(), 3);
+        // Three solves are queued; of eight refinements at once, two fit the queue.
+        let stored: Vec<String> = db
+            .scenes()
+            .await
+            .unwrap()
+            .into_iter()
+            .map(|r| r.id)
+            .collect();
+        let mut tasks = Vec::new();
+        for i in 0..8 {
+            let (db, id) = (db.clone(), stored[i % 3].clone());
+            tasks.push(tokio::spawn(async move {
+                db.queue_job(&id, JobKind::Refine, 10, None, limits, |_| "{}".into())
+                    .await
+                    .unwrap()
+            }));
+        }
+        let mut queued = 0;
+        for t in tasks {
+            queued += usize::from(matches!(t.await.unwrap(), Queuing::Queued { .. }));
+        }
+        assert_eq!(queued, 2);
+        assert_eq!(db.pending_jobs().await.unwrap(), 5);
+        let few_photons = AdmissionLimits {
+            max_photons_per_scene: 100,
+            ..LOOSE
+        };
+        let over = db
+            .queue_job(&stored[0], JobKind::Refine, 95, None, few_photons, |_| {
+                "{}".into()
+            })
+            .await
+            .unwrap();
+        assert!(matches!(over, Queuing::TooManyPhotons { .. }), "{over:?}");
+        let gone = db
+            .queue_job("nope", JobKind::Refine, 1, None, LOOSE, |_| "{}".into())
+            .await
+            .unwrap();
+        assert_eq!(gone, Queuing::NoScene);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     #[tokio::test]
     async fn jobs_run_one_at_a_time_per_scene_in_order_and_requeue_after_a_crash() {
         let dir = std::env::temp_dir().join(format!("photonstore-db-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let db = Db::open(&dir).await.unwrap();
-        db.insert_scene(&scene("a"), 10, "{}").await.unwrap();
-        db.insert_scene(&scene("b"), 10, "{}").await.unwrap();
-        let (_, total) = db
-            .queue_job("a", JobKind::Refine, 5, None, |t| format!("{{\"t\":{t}}}"))
+        let a = db.insert_scene(&scene("a"), 10, "{}", LOOSE).await.unwrap();
+        let b = db.insert_scene(&scene("b"), 10, "{}", LOOSE).await.unwrap();
+        assert_eq!((a, b), (Admission::Admitted, Admission::Admitted));
+        let q = db
+            .queue_job("a", JobKind::Refine, 5, None, LOOSE, |t| {
+                format!("{{\"t\":{t}}}")
+            })
             .await
             .unwrap();
-        assert_eq!(total, 15);
+        assert!(matches!(q, Queuing::Queued { total: 15, .. }), "{q:?}");
         let j1 = db.claim_job().await.unwrap().unwrap();
         assert_eq!((j1.scene_id.as_str(), j1.kind), ("a", JobKind::Solve));
         // a's refinement waits for a's solve; b's solve may run beside it.

@@ -27,6 +27,15 @@ pub enum StorageError {
     /// The database failed.
     #[error("database: {0}")]
     Database(#[from] sqlx::Error),
+    /// Another process holds the data folder's lock.
+    #[error(
+        "{}: another photonstore server uses this data folder; stop it or choose another --data",
+        folder.display()
+    )]
+    Locked {
+        /// The data folder.
+        folder: std::path::PathBuf,
+    },
     /// The embedded migrations could not be applied.
     #[error("database migrations: {0}")]
     Migration(#[from] sqlx::migrate::MigrateError),

@@ -6,6 +6,7 @@ pub mod atomic;
 pub mod db;
 pub mod error;
 pub mod hits;
+pub mod lock;
 pub mod solution;
 
 pub use error::StorageError;

@@ -26,6 +26,22 @@ use super::error::io_error as io;
 pub const MANIFEST_VERSION: u32 = 1;
 const MANIFEST: &str = "solution.json";
 
+/// Bytes of every file under `dir`, recursively (0 for a folder that is gone); links are
+/// not followed.
+pub fn folder_bytes(dir: &Path) -> u64 {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return 0;
+    };
+    entries
+        .flatten()
+        .map(|e| match e.file_type() {
+            Ok(t) if t.is_dir() => folder_bytes(&e.path()),
+            Ok(t) if t.is_file() => e.metadata().map_or(0, |m| m.len()),
+            _ => 0,
+        })
+        .sum()
+}
+
 /// One side of one chart group in the manifest.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SideEntry {
@@ -153,6 +169,24 @@ impl SolutionStore {
     /// I/O errors creating it.
     pub fn open(dir: &Path) -> Result<SolutionStore, StorageError> {
         fs::create_dir_all(dir.join("meshes")).map_err(io(dir))?;
+        Ok(SolutionStore {
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// Opens the folder `dir` to read it, creating nothing (a reader racing a deletion
+    /// must not bring an empty folder back).
+    ///
+    /// # Errors
+    /// I/O errors, [`std::io::ErrorKind::NotFound`] among them, when it is not a folder.
+    pub fn open_existing(dir: &Path) -> Result<SolutionStore, StorageError> {
+        let meta = fs::metadata(dir).map_err(io(dir))?;
+        if !meta.is_dir() {
+            return Err(StorageError::Corrupt {
+                path: dir.display().to_string(),
+                message: "not a folder".into(),
+            });
+        }
         Ok(SolutionStore {
             dir: dir.to_path_buf(),
         })

@@ -78,6 +78,31 @@ impl Server {
         self.data.clone()
     }
 
+    /// Sends SIGTERM and waits (at most `limit`) for the process to exit; returns the exit
+    /// code and the seconds it took, keeping the data folder. `None` when it did not exit
+    /// (then it is killed).
+    pub fn terminate(mut self, limit: Duration) -> (Option<(Option<i32>, f64)>, PathBuf) {
+        self.keep_data = true;
+        let data = self.data.clone();
+        let Some(mut c) = self.child.take() else {
+            return (None, data);
+        };
+        let t = Instant::now();
+        // SAFETY: kill(2) on our own child's pid; no memory is shared.
+        unsafe {
+            libc::kill(c.id() as i32, libc::SIGTERM);
+        }
+        while t.elapsed() < limit {
+            if let Ok(Some(status)) = c.try_wait() {
+                return (Some((status.code(), t.elapsed().as_secs_f64())), data);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+        (None, data)
+    }
+
     /// The URL of `path`.
     pub fn url(&self, path: &str) -> String {
         format!("{}{path}", self.base)

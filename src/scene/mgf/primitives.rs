@@ -24,10 +24,7 @@ use super::reader::{At, Here, Reader};
 use crate::scene::surface::{DEGENERATE_EPS, newell};
 use crate::scene::{Polygon, Shape};
 
-/// Largest magnitude, in metres, of a world coordinate, radius or length. Far beyond any
-/// scene (the observable universe is ~1e27 m), and small enough that areas and normals of
-/// polygons computed from such coordinates cannot overflow `f64`.
-pub const MAX_COORDINATE: f64 = 1e100;
+pub use crate::scene::MAX_COORDINATE;
 
 type R = Result<(), MgfError>;
 

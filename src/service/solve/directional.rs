@@ -8,11 +8,13 @@ use std::sync::Mutex;
 use glam::DVec3;
 use rayon::prelude::*;
 
+use crate::cancel::CancelToken;
 use crate::pipeline::mesh::{MeshStats, simplify};
 use crate::pipeline::reconstruct::directional::{
-    Directional, encode_slices, reconstruct_directional,
+    Directional, encode_slices, reconstruct_directional_cancellable,
 };
 use crate::scene::Scene;
+use crate::service::trace_job::TraceJobError;
 use crate::storage::StorageError;
 use crate::storage::hits::HitStore;
 use crate::storage::solution::{DirectionalEntry, SolutionStore};
@@ -27,13 +29,14 @@ pub(super) type DirectionalResult = (usize, bool, Result<Directional, String>);
 /// Reconstructs D on every reconstructed side whose group has a material that keeps D.
 ///
 /// # Errors
-/// Storage errors reading hits.
+/// Storage errors reading hits; [`TraceJobError::Cancelled`] once `cancel` is.
 pub(super) fn reconstruct_directional_sides(
     scene: &Scene,
     params: &SolveParams,
     plan: &Plan,
     hits_store: &HitStore,
     recon: &[SideResult],
+    cancel: &CancelToken,
 ) -> Result<Vec<DirectionalResult>, SolveError> {
     let groups = &plan.groups;
     let d_jobs: Vec<(usize, bool, f64, f64, Vec<DVec3>)> = recon
@@ -64,7 +67,8 @@ pub(super) fn reconstruct_directional_sides(
                 Ok(hits) => (
                     *g,
                     *front,
-                    reconstruct_directional(
+                    // A cancelled side reads as declined; the check below reports it.
+                    reconstruct_directional_cancellable(
                         scene,
                         &groups[*g],
                         &hits,
@@ -73,7 +77,9 @@ pub(super) fn reconstruct_directional_sides(
                         *h,
                         *alpha,
                         &params.reconstruct,
-                    ),
+                        cancel,
+                    )
+                    .unwrap_or_else(|c| Err(c.to_string())),
                 ),
                 Err(e) => {
                     *read_err.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
@@ -85,6 +91,7 @@ pub(super) fn reconstruct_directional_sides(
     if let Some(e) = read_err.into_inner().unwrap_or_else(|p| p.into_inner()) {
         return Err(e.into());
     }
+    cancel.check().map_err(TraceJobError::from)?;
     Ok(directional)
 }
 
@@ -95,12 +102,13 @@ pub(super) type DirectionalBySide = HashMap<(usize, bool), DirectionalEntry>;
 /// entries by side, and the sides that got no D with the reason.
 ///
 /// # Errors
-/// Storage errors writing the files.
+/// Storage errors writing the files; [`TraceJobError::Cancelled`] once `cancel` is.
 pub(super) fn mesh_directional(
     store: &SolutionStore,
     params: &SolveParams,
     version: u64,
     directional: Vec<DirectionalResult>,
+    cancel: &CancelToken,
 ) -> Result<(DirectionalBySide, Vec<String>), SolveError> {
     let declined: Vec<String> = directional
         .iter()
@@ -113,6 +121,8 @@ pub(super) fn mesh_directional(
     let d_entries: Vec<Result<(usize, bool, DirectionalEntry), StorageError>> = directional
         .into_par_iter()
         .filter_map(|(g, front, d)| d.ok().map(|d| (g, front, d)))
+        // A side's slices are meshed whole; sides not started once cancelled are skipped.
+        .filter(|_| !cancel.is_cancelled())
         .map(|(g, front, d)| {
             let meshed: Vec<(u32, Vec<u8>, MeshStats)> = d
                 .slices
@@ -150,6 +160,7 @@ pub(super) fn mesh_directional(
             Ok((g, front, e))
         })
         .collect();
+    cancel.check().map_err(TraceJobError::from)?;
     let mut by_side = HashMap::new();
     for r in d_entries {
         let (g, front, e) = r?;

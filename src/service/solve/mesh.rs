@@ -5,13 +5,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use rayon::prelude::*;
 
-use crate::pipeline::mesh::simplify;
-use crate::storage::StorageError;
+use crate::pipeline::mesh::simplify_cancellable;
 use crate::storage::solution::{SideEntry, SolutionStore};
 
 use super::directional::DirectionalBySide;
 use super::reconstruct::SideResult;
 use super::{Phase, SolveError, SolveOptions, SolveParams};
+use crate::service::trace_job::TraceJobError;
 
 /// One side after meshing: (group, front, its manifest entry; `None` without hits).
 pub(super) type MeshedSide = (usize, bool, Option<SideEntry>);
@@ -19,7 +19,7 @@ pub(super) type MeshedSide = (usize, bool, Option<SideEntry>);
 /// Meshes every side of `recon` and writes its function file; each entry gets its side's D.
 ///
 /// # Errors
-/// Storage errors writing the files.
+/// Storage errors writing the files; [`TraceJobError::Cancelled`] once `opts.cancel` is.
 pub(super) fn mesh_sides(
     store: &SolutionStore,
     params: &SolveParams,
@@ -31,7 +31,7 @@ pub(super) fn mesh_sides(
     let n_mesh = recon.iter().filter(|r| r.2.is_some()).count() as u64;
     let meshes_done = AtomicU64::new(0);
     opts.report(Phase::Meshing, 0, n_mesh);
-    let meshed: Vec<Result<MeshedSide, StorageError>> = recon
+    let meshed: Vec<Result<MeshedSide, SolveError>> = recon
         .into_par_iter()
         .map(|(g, front, r)| {
             let Some(r) = r else {
@@ -42,7 +42,8 @@ pub(super) fn mesh_sides(
             let mut entry = r.entry;
             entry.directional = d_by_side.get(&(g, front)).cloned();
             if let Some(grid) = r.grid {
-                let (mesh, ms) = simplify(&grid, &params.mesh);
+                let (mesh, ms) = simplify_cancellable(&grid, &params.mesh, &opts.cancel)
+                    .map_err(|_| SolveError::from(TraceJobError::Cancelled))?;
                 let file = format!("g{g:06}-{}-v{version}.mesh", if front { "f" } else { "b" });
                 let bytes = mesh.to_bytes();
                 entry.bytes = bytes.len() as u64;
@@ -57,5 +58,5 @@ pub(super) fn mesh_sides(
             Ok((g, front, Some(entry)))
         })
         .collect();
-    Ok(meshed.into_iter().collect::<Result<Vec<_>, _>>()?)
+    meshed.into_iter().collect()
 }

@@ -21,11 +21,11 @@ mod publish;
 mod reconstruct;
 
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
+use crate::cancel::CancelToken;
 use crate::pipeline::params::{MeshParams, ReconstructParams, TraceParams};
 use crate::pipeline::trace::Budget;
 use crate::scene::{Material, Scene, json};
@@ -209,9 +209,9 @@ pub struct SolveOptions<'a> {
     pub until_total: Option<u64>,
     /// Called with the running phase and the work done and in all of that phase.
     pub progress: Option<ProgressFn<'a>>,
-    /// When set (by another thread), the solve stops at the next wave of photons or the
-    /// next side with [`TraceJobError::Cancelled`]; nothing new is published.
-    pub cancel: Option<&'a AtomicBool>,
+    /// Once cancelled (by another thread, or by its deadline), every phase stops within its
+    /// bounded check interval with [`TraceJobError::Cancelled`]; nothing new is published.
+    pub cancel: CancelToken,
 }
 
 impl SolveOptions<'_> {
@@ -222,7 +222,7 @@ impl SolveOptions<'_> {
     }
 
     fn cancelled(&self) -> bool {
-        self.cancel.is_some_and(|c| c.load(Ordering::Relaxed))
+        self.cancel.is_cancelled()
     }
 }
 
@@ -272,7 +272,7 @@ pub fn solve_with(
         &params.trace,
         budget,
         &mut |done, total| opts.report(Phase::Tracing, done, total),
-        opts.cancel,
+        &opts.cancel,
     )?;
     let trace_s = t0.elapsed().as_secs_f64();
     let plan = plan::Plan::new(scene, params, &hits, &report, previous.as_ref(), opts)?;
@@ -281,11 +281,19 @@ pub fn solve_with(
     let recon = reconstruct::reconstruct_sides(scene, params, &plan, &hits, opts)?;
     let reconstruct_s = t1.elapsed().as_secs_f64();
     let t1b = Instant::now();
-    let d = directional::reconstruct_directional_sides(scene, params, &plan, &hits, &recon)?;
+    let d = directional::reconstruct_directional_sides(
+        scene,
+        params,
+        &plan,
+        &hits,
+        &recon,
+        &opts.cancel,
+    )?;
     let directional_reconstruct_s = t1b.elapsed().as_secs_f64();
     // Phase 3: mesh D's slices, then E's grids, writing their function files.
     let t2b = Instant::now();
-    let (d_by_side, declined) = directional::mesh_directional(&store, params, plan.version, d)?;
+    let (d_by_side, declined) =
+        directional::mesh_directional(&store, params, plan.version, d, &opts.cancel)?;
     let directional_mesh_s = t2b.elapsed().as_secs_f64();
     let t2 = Instant::now();
     if opts.cancelled() {

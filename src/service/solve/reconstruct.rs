@@ -103,7 +103,7 @@ pub(super) fn reconstruct_sides(
                                 &groups[g],
                                 &samples,
                                 &params.reconstruct,
-                                &crate::cancel::CancelToken::never(),
+                                &opts.cancel,
                             )
                             .ok()?;
                             drop(samples);
