@@ -26,3 +26,14 @@ pub fn load_average_1m() -> Option<f64> {
         .ok()
         .and_then(|s| s.split_whitespace().next()?.parse().ok())
 }
+
+/// Lowers the calling thread's scheduling priority to nice 10 (Linux keeps a nice value per
+/// thread). Background jobs run on such threads so that renders, at normal priority, get
+/// the cores first; a no-op where it is not supported.
+pub fn lower_thread_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: setpriority(2) on the calling thread (who = 0) touches no memory of ours.
+    unsafe {
+        let _ = libc::setpriority(libc::PRIO_PROCESS, 0, 10);
+    }
+}

@@ -467,3 +467,29 @@ fn study_cancellation_latency_on_graz() {
         mesh * 1e3
     );
 }
+
+/// Parsing checks its token too: a cancelled read of a large upload stops with an error
+/// naming the line instead of running to its budget; the same file reads without one.
+#[test]
+fn a_cancelled_mgf_read_stops_with_an_error() {
+    let mut text = String::from(
+        "m w =\n c\n rd .5\n ed 1\nv a =\n p 0 0 0\nv b =\n p 1 0 0\nv c =\n p 0 1 0\n",
+    );
+    for _ in 0..20_000 {
+        text.push_str("f a b c\n");
+    }
+    let src = MemorySource::new().with("big.mgf", text.into_bytes());
+    let cancel = CancelToken::new();
+    cancel.cancel();
+    let opts = MgfOptions {
+        cancel,
+        ..MgfOptions::default()
+    };
+    let err = read_source("big.mgf", &src, &opts).unwrap_err().to_string();
+    assert!(
+        err.contains("reading stopped") && err.contains("big.mgf:"),
+        "{err}"
+    );
+    let loaded = read_source("big.mgf", &src, &MgfOptions::default()).unwrap();
+    assert_eq!(loaded.scene.surfaces.len(), 20_000);
+}

@@ -32,7 +32,7 @@ pub fn document() -> Value {
             "/bundled/{name}": { "get": { "summary": "A bundled scene file",
                 "parameters": [ { "name": "name", "in": "path", "required": true, "schema": { "type": "string" } } ],
                 "responses": { "200": { "description": "MGF or JSON scene" }, "404": err() } } },
-            "/healthz": { "get": { "summary": "Liveness (and the database answers)", "responses": { "200": json_ok("ok") } } },
+            "/healthz": { "get": { "summary": "Liveness (and the database answers): status, loaded_versions, loaded_bytes, jobs_running, renders_pending", "responses": { "200": json_ok("ok") } } },
             "/openapi.json": { "get": { "summary": "This document", "responses": { "200": json_ok("OpenAPI 3") } } },
             "/scenes": {
                 "get": { "summary": "All scenes with their status", "responses": { "200": json_ok("{scenes: [...]}") } },
@@ -76,7 +76,7 @@ pub fn document() -> Value {
                     q("view", "string", "beauty (default), irradiance, hits or mesh") ],
                 "responses": { "200": { "description": "image/png or image/x-exr, with an ETag; X-Photonstore-Cache is hit when a repeated request was answered from the server's image cache" },
                                "304": { "description": "not modified (If-None-Match)" },
-                               "400": err(), "404": err(), "409": err(), "500": err(), "503": err() } } },
+                               "400": err(), "404": err(), "409": err(), "500": err(), "503": err(), "414": err() } } },
             "/scenes/{id}/photons": { "post": {
                 "summary": "Queue a refinement: {count, light?}",
                 "parameters": [ id_param() ],

@@ -9,7 +9,7 @@
 
 use std::collections::HashMap;
 use std::path::Path;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
@@ -180,19 +180,28 @@ pub async fn worker(svc: Arc<Service>) {
 
 async fn run(svc: &Arc<Service>, job: JobRow) {
     let id = job.scene_id.clone();
-    let Ok(Some(row)) = svc.db.scene(&id).await else {
-        let _ = svc
-            .db
-            .finish_job(job.id, Some("the scene was deleted"))
-            .await;
-        return;
-    };
+    // Registered before the scene is looked up, and `delete` removes the row before it
+    // looks for a running job: either this sees no row, or the delete sees the job and
+    // cancels it. Never a job that runs on, unseen, for a deleted scene.
     let cancel = svc.jobs.shutdown.child();
     svc.jobs
         .running
         .lock()
         .unwrap_or_else(|p| p.into_inner())
         .insert(id.clone(), cancel.clone());
+    let Ok(Some(row)) = svc.db.scene(&id).await else {
+        svc.jobs
+            .running
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(&id);
+        let _ = svc
+            .db
+            .finish_job(job.id, Some("the scene was deleted"))
+            .await;
+        let _ = std::fs::remove_dir_all(scene_dir(&svc.data, &id));
+        return;
+    };
     let _ = svc.db.set_status(&id, SceneStatus::Tracing, None).await;
     let worker = svc.clone();
     let (sid, params) = (id.clone(), row.params.clone());
@@ -200,7 +209,11 @@ async fn run(svc: &Arc<Service>, job: JobRow) {
         let progress = |phase: Phase, done: u64, total: u64| {
             worker.jobs.set_progress(&sid, phase, done, total);
         };
-        run_job(&worker.data, &sid, &params, &job.payload, &progress, cancel)
+        let run = || run_job(&worker.data, &sid, &params, &job.payload, &progress, cancel);
+        match job_pool() {
+            Some(pool) => pool.install(run),
+            None => run(),
+        }
     })
     .await
     .unwrap_or_else(|e| Err(format!("the job panicked: {e}")));
@@ -251,6 +264,23 @@ async fn run(svc: &Arc<Service>, job: JobRow) {
     if !still_there {
         let _ = std::fs::remove_dir_all(scene_dir(&svc.data, &id));
     }
+}
+
+/// The thread pool jobs run on: one thread per core at a lower scheduling priority, so that
+/// renders (rayon's global pool, normal priority) take the cores first while a job runs, and
+/// a render's latency stays near a calm server's. `None` if the pool cannot be built (then
+/// jobs run on the global pool).
+fn job_pool() -> Option<&'static rayon::ThreadPool> {
+    static POOL: OnceLock<Option<rayon::ThreadPool>> = OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .thread_name(|i| format!("photonstore-job-{i}"))
+            .start_handler(|_| crate::process::lower_thread_priority())
+            .build()
+            .map_err(|e| tracing::warn!(error = %e, "no low-priority pool for jobs"))
+            .ok()
+    })
+    .as_ref()
 }
 
 /// Records a published version's row (its seconds summed with the earlier versions').

@@ -445,9 +445,14 @@ impl Service {
         let content_hash = upload.content_hash(&plan.params);
         let max_surfaces = self.limits.max_surfaces;
         let default_name = upload.stem();
-        let (scene, warnings) = tokio::task::spawn_blocking(move || upload.read(max_surfaces))
-            .await
-            .map_err(|e| ServiceError::Pipeline(format!("reading the upload: {e}")))??;
+        // Stopped when this request's future is dropped (the client went away) or by the
+        // shutdown.
+        let guard = CancelOnDrop(self.shutdown.child());
+        let cancel = guard.0.clone();
+        let (scene, warnings) =
+            tokio::task::spawn_blocking(move || upload.read(max_surfaces, &cancel))
+                .await
+                .map_err(|e| ServiceError::Pipeline(format!("reading the upload: {e}")))??;
         if scene.lights.is_empty() {
             return Err(ServiceError::invalid(
                 "the scene has no lights (no emitting material, point or spot light)",

@@ -204,11 +204,16 @@ impl Upload {
     }
 
     /// Reads the uploaded scene: MGF (includes resolve among the uploaded files only, at
-    /// most `max_surfaces` surfaces) or JSON. Returns the scene and its warnings.
+    /// most `max_surfaces` surfaces, stopping once `cancel` is cancelled) or JSON (one
+    /// pass over a body the size limit bounds). Returns the scene and its warnings.
     ///
     /// # Errors
     /// [`ServiceError::SceneInvalid`] naming the file and line (or JSON path).
-    pub fn read(&self, max_surfaces: usize) -> Result<(Scene, Vec<String>), ServiceError> {
+    pub fn read(
+        &self,
+        max_surfaces: usize,
+        cancel: &crate::cancel::CancelToken,
+    ) -> Result<(Scene, Vec<String>), ServiceError> {
         let loaded = if self.main.to_ascii_lowercase().ends_with(".json") {
             let bytes = self.files.get(&self.main).map(Vec::as_slice).unwrap_or(&[]);
             scene_json::read_bytes(&self.main, bytes).map_err(|e| {
@@ -243,6 +248,7 @@ impl Upload {
             let src = MemorySource(self.files.clone().into_iter().collect());
             let opts = MgfOptions {
                 max_surfaces,
+                cancel: cancel.clone(),
                 ..MgfOptions::default()
             };
             mgf::read_source(&self.main, &src, &opts).map_err(|e| ServiceError::SceneInvalid {

@@ -57,13 +57,21 @@ pub struct MgfOptions {
     pub max_surfaces: usize,
     /// Largest include depth.
     pub max_include_depth: usize,
+    /// Checked every [`CANCEL_CHECK_LINES`] executed lines: a cancelled read (a client
+    /// gone, a shutdown) stops with an error instead of running to its budget.
+    pub cancel: crate::cancel::CancelToken,
 }
+
+/// Executed entity lines and array instances between two looks at [`MgfOptions::cancel`]
+/// (well under a millisecond of reading).
+pub const CANCEL_CHECK_LINES: u64 = 4096;
 
 impl Default for MgfOptions {
     fn default() -> Self {
         MgfOptions {
             max_surfaces: 5_000_000,
             max_include_depth: 64,
+            cancel: crate::cancel::CancelToken::never(),
         }
     }
 }
