@@ -28,8 +28,12 @@ pub struct SurfaceHit {
     pub t: f64,
     /// Hit point, metres (on the triangulation).
     pub point: DVec3,
-    /// Unit normal of the exact surface on its front side.
+    /// Unit normal of the exact surface on its front side (the side test's normal).
     pub normal: DVec3,
+    /// Unit normal for shading on the front side: the polygon's vertex normals
+    /// interpolated (MGF-NOTES.md section 4: they replace the plane normal for shading),
+    /// else `normal`.
+    pub shading_normal: DVec3,
     /// Unit geometric normal of the triangle hit, on the front side (for ray offsets).
     pub triangle_normal: DVec3,
     /// `true` when the ray arrived from the front side (against `normal`).
@@ -57,6 +61,68 @@ pub struct TraceHit {
     pub triangle_normal: Vec3,
 }
 
+/// Per triangle of `per_surface` (the tessellation, surface by surface): the index of its
+/// vertex normals in the second list, or `u32::MAX` where its polygon has none (both empty
+/// when no polygon has normals). A polygon's triangles are made of its own vertices (the
+/// triangulation adds none), so each corner's normal is the one of the vertex at that
+/// position.
+///
+/// Orientation, the rule against leaks: a polygon whose given normals point, on the whole,
+/// behind its face (their sum against the face's normal) is taken as giving them for the
+/// back and has them all negated; a single normal that still points behind the face is
+/// kept, and where the interpolated normal falls behind the face the face's own normal
+/// shades ([`SceneAccel::shading_normal_at`]).
+fn vertex_normals(
+    scene: &Scene,
+    per_surface: &[Vec<[DVec3; 3]>],
+    frames: &[ChartFrame],
+) -> (Vec<u32>, Vec<[DVec3; 3]>) {
+    let any = scene
+        .surfaces
+        .iter()
+        .any(|s| matches!(&s.shape, super::Shape::Polygon(p) if p.normals.is_some()));
+    if !any {
+        return (Vec::new(), Vec::new());
+    }
+    let mut index = Vec::new();
+    let mut normals = Vec::new();
+    for (i, tris) in per_surface.iter().enumerate() {
+        let poly = match &scene.surfaces[i].shape {
+            super::Shape::Polygon(p) => p.normals.as_ref().map(|n| (p, n)),
+            _ => None,
+        };
+        let Some((p, given)) = poly else {
+            index.extend(std::iter::repeat_n(u32::MAX, tris.len()));
+            continue;
+        };
+        let z = frames[i].z;
+        let sign = if given.iter().sum::<DVec3>().dot(z) < 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        // Position -> vertex index, first occurrence (a seam repeats positions): a map, so
+        // that a large polygon costs O(n), not O(n^2).
+        let mut at = std::collections::HashMap::new();
+        for (k, v) in p.contours().flatten().enumerate() {
+            at.entry(v.to_array().map(f64::to_bits)).or_insert(k);
+        }
+        for t in tris {
+            let corner = |v: DVec3| -> DVec3 {
+                let n = at
+                    .get(&v.to_array().map(f64::to_bits))
+                    .and_then(|&k| given.get(k).copied());
+                // Guard: a corner without a normal (cannot happen for the triangulation's
+                // own vertices) takes the face's.
+                n.map_or(z, |n| sign * n)
+            };
+            index.push(normals.len() as u32);
+            normals.push(t.map(corner));
+        }
+    }
+    (index, normals)
+}
+
 /// The scene's ray-casting structure.
 pub struct SceneAccel {
     /// Triangles relative to `origin`, in f32.
@@ -74,6 +140,11 @@ pub struct SceneAccel {
     /// its barycentric mix of these: no hit point to project, no shape to dispatch on
     /// (the general path was 7% of a photon trace).
     planar_uv: Vec<Option<[DVec2; 3]>>,
+    /// Per triangle: its index in `shading_normals` when its polygon has vertex normals,
+    /// else `u32::MAX`; empty when no surface has them.
+    shading_index: Vec<u32>,
+    /// The unit vertex normals of the triangles that have them, oriented to the front.
+    shading_normals: Vec<[DVec3; 3]>,
 }
 
 impl SceneAccel {
@@ -124,6 +195,7 @@ impl SceneAccel {
                 })
             })
             .collect();
+        let (shading_index, shading_normals) = vertex_normals(scene, &per_surface, &frames);
         SceneAccel {
             bvh,
             origin,
@@ -131,7 +203,61 @@ impl SceneAccel {
             segments,
             frames,
             planar_uv,
+            shading_index,
+            shading_normals,
         }
+    }
+
+    /// Whether any triangle has vertex normals.
+    pub fn has_shading_normals(&self) -> bool {
+        !self.shading_normals.is_empty()
+    }
+
+    /// Whether surface `surface`'s triangles have vertex normals.
+    pub fn surface_has_shading_normals(&self, surface: usize) -> bool {
+        !self.shading_index.is_empty()
+            && self
+                .surface_triangles(surface)
+                .any(|t| self.shading_index[t] != u32::MAX)
+    }
+
+    /// The shading normal of triangle `triangle` at barycentric weights `(b1, b2)` of its
+    /// second and third vertices, when its polygon has vertex normals: their barycentric
+    /// mix, normalised, on the front side. `None` without vertex normals, or where the
+    /// mix degenerates (zero, or not in front of the face; then the face's own normal
+    /// shades).
+    #[inline]
+    pub fn shading_normal_at(&self, triangle: u32, b1: f64, b2: f64) -> Option<DVec3> {
+        let &k = self.shading_index.get(triangle as usize)?;
+        if k == u32::MAX {
+            return None;
+        }
+        let [n0, n1, n2] = self.shading_normals[k as usize];
+        let n = n0 * (1.0 - b1 - b2) + n1 * b1 + n2 * b2;
+        let z = self.bvh.traceable_normal(triangle as usize)?.as_dvec3();
+        // Guard: try_normalize refuses zero and non-finite mixes.
+        let n = n.try_normalize()?;
+        (n.dot(z) > 1e-6).then_some(n)
+    }
+
+    /// [`SceneAccel::shading_normal_at`] at chart point `uv` of a polygon's triangle (the
+    /// photon tracer's hits carry `uv`, not barycentric weights).
+    pub fn shading_normal_uv(&self, triangle: u32, uv: DVec2) -> Option<DVec3> {
+        let &k = self.shading_index.get(triangle as usize)?;
+        if k == u32::MAX {
+            return None;
+        }
+        let [a, b, c] = self.planar_uv[triangle as usize]?;
+        let (e1, e2, q) = (b - a, c - a, uv - a);
+        let det = e1.perp_dot(e2);
+        // Guard: a triangle with no chart area (dropped by the tessellation) has no weights.
+        let has_area = det.abs() > 0.0;
+        if !has_area {
+            return None;
+        }
+        let b1 = q.perp_dot(e2) / det;
+        let b2 = e1.perp_dot(q) / det;
+        self.shading_normal_at(triangle, b1, b2)
     }
 
     /// [`SceneAccel::build`] with [`DEFAULT_SEGMENTS`].
@@ -350,12 +476,14 @@ impl SceneAccel {
                 (uv, shape.normal_at_in(frame, uv))
             }
         };
+        let shading_normal = self.shading_normal_at(h.triangle, b1, b2).unwrap_or(normal);
         SurfaceHit {
             surface: h.tag,
             uv,
             t: h.t as f64,
             point,
             normal,
+            shading_normal,
             triangle_normal: h.ng.as_dvec3(),
             front: d.dot(normal) < 0.0,
             triangle: h.triangle,
