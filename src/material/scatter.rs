@@ -318,6 +318,18 @@ impl Bsdf {
         1.0 - self.choices.last().map_or(0.0, |c| c.cdf)
     }
 
+    /// `true` when [`Bsdf::sample_photon`] with this `u_event` takes a Lambertian lobe
+    /// (diffuse reflection or transmission): the same choice it makes, so a caller can pick
+    /// the frame before sampling. A Lambertian lobe's radiance does not depend on the
+    /// outgoing direction, which is what lets the photon tracer scatter it about the face's
+    /// own normal where shading normals differ from it.
+    pub fn diffuse_event(&self, u_event: f64) -> bool {
+        matches!(
+            self.choices.iter().find(|c| u_event < c.cdf).map(|c| c.id),
+            Some(LobeId::DiffuseReflection | LobeId::DiffuseTransmission)
+        )
+    }
+
     /// `true` when the material is a solid dielectric boundary (`sides 1`, `ior > 1.01`,
     /// `ts > 0`): photons refract into and out of it.
     pub fn is_solid_dielectric(&self) -> bool {
@@ -1000,5 +1012,36 @@ mod tests {
             Bsdf::new(&mats[2]).sample_photon(DVec3::splat(f64::NAN), true, 0.5, DVec2::splat(0.5)),
             ScatterEvent::Absorbed
         );
+    }
+
+    #[test]
+    fn diffuse_event_is_the_choice_sample_photon_makes() {
+        let c = DVec3::splat;
+        let b = Bsdf::new(&material(
+            [c(0.3), c(0.2), c(0.25), c(0.1)],
+            0.05,
+            0.05,
+            1.0,
+            true,
+        ));
+        let wo = dir(0.4, 0.3);
+        for k in 0..1000 {
+            let u = k as f64 / 1000.0;
+            let kind = match b.sample_photon(wo, true, u, DVec2::splat(0.37)) {
+                ScatterEvent::Scattered { kind, .. } => Some(kind),
+                _ => None,
+            };
+            let diffuse = matches!(
+                kind,
+                Some(Lobe::Diffuse | Lobe::Transmit(TransmitKind::Diffuse))
+            );
+            // An absorbed sample of a diffuse choice cannot happen (the cosine lobe always
+            // gives a direction), so the two agree wherever a lobe was chosen.
+            if kind.is_some() {
+                assert_eq!(b.diffuse_event(u), diffuse, "u {u}, {kind:?}");
+            } else {
+                assert!(!b.diffuse_event(u), "u {u}");
+            }
+        }
     }
 }

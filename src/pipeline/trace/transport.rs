@@ -67,6 +67,9 @@ pub struct TraceSurface {
     pub flat_frame: Option<[DVec3; 3]>,
     /// The chart rectangle its records are quantised against, prepared.
     pub chart: ChartQuantiser,
+    /// Whether its triangles carry vertex normals for shading
+    /// ([`SceneAccel::shading_normal_uv`]): hits on it take [`shaded_hit`].
+    pub shading_normals: bool,
 }
 
 /// What the tracer needs of the scene, prepared once.
@@ -134,6 +137,7 @@ impl<'a> TraceContext<'a> {
                         flat_frame: matches!(s.shape, Shape::Polygon(_))
                             .then(|| s.shape.tangent_frame_in(f, DVec2::ZERO)),
                         chart: ChartQuantiser::new(&s.shape.chart_bounds()),
+                        shading_normals: accel.surface_has_shading_normals(i),
                     }
                 })
                 .collect(),
@@ -253,6 +257,35 @@ fn trace_path(
                 .tangent_frame_in(ctx.accel.frame(surface), h.uv),
         };
         let wo = DVec3::new(-d.dot(t), -d.dot(b), -d.dot(n));
+        if ts.shading_normals
+            && let Some(ns) = ctx.accel.shading_normal_uv(h.triangle, h.uv)
+        {
+            match shaded_hit(
+                ctx,
+                &h,
+                [t, b, n],
+                ns,
+                wo,
+                d,
+                light,
+                &mut rho,
+                &mut rng,
+                out,
+                stats,
+            ) {
+                Some(next) => {
+                    bounces += 1;
+                    if bounces >= ctx.params.max_bounces {
+                        stats.capped += 1;
+                        return;
+                    }
+                    d = next;
+                    o = ctx.accel.offset_local(h.local_point, h.triangle_normal, d);
+                    continue;
+                }
+                None => return,
+            }
+        }
         // Record the incident photon where the surface has a diffuse or glossy part.
         if ts.stores_hits {
             // wo is unit within rounding; the encoding does not need it unit anyway.
@@ -298,4 +331,128 @@ fn trace_path(
             }
         }
     }
+}
+
+/// Largest factor the shading-normal correction applies at one hit (each of the arrival
+/// and departure factors of [`shaded_hit`]). Unclamped, the arrival factor
+/// `|a.ns| / |a.ng|` grows without bound toward the face's horizon and the estimate's
+/// variance diverges (logarithmically); the clamp drops energy only of photons arriving
+/// within `asin(sin(angle(ns, ng)) / 4)` or so of grazing the face.
+pub const SHADING_FACTOR_MAX: f64 = 4.0;
+
+/// A hit on a face with shading normals `ns` (Veach 1997, section 5.3, the adjoint BSDF).
+/// The radiance side ([`crate::reference`], the renderer) shades with
+/// `f(wi, wo) |wi.ns|` about `ns`; the photon tracer carries the adjoint: light leaving
+/// along `b` after arriving from `a` carries `f(a, b) |a.ns| |b.ng| / (|a.ng| pdf(b))`,
+/// so that what the photons deposit and carry on is what a radiance tracer with the same
+/// shading normals computes (energy is neither made nor lost relative to it).
+///
+/// * Deposit: attenuation times `|a.ns| / |a.ng|`, so that the density estimate is the
+///   irradiance about the shading normal, which the renderer multiplies by `rd / pi`.
+/// * Lambertian lobes (the choice [`Bsdf::diffuse_event`] reads off `u_event`, as
+///   [`Bsdf::sample_photon`] will make it) scatter about the face's own normal, weight times
+///   `|a.ns| / |a.ng|` and nothing on departure: their radiance `rd / pi E_s` is the same in
+///   every direction of the side, which a cosine lobe about `ng` carries exactly.
+/// * Other lobes scatter about `ns`, weight times `|a.ns| |b.ng| / (|a.ng| |b.ns|)`; a
+///   delta lobe (mirror, refraction) whose direction about `ns` would leave on the wrong
+///   side of the face is taken about the face's normal instead, uncorrected (the renderer
+///   and the path tracer do the same).
+/// * Sides, the rule against leaks: an arrival on different sides of the face and of the
+///   shading plane deposits nothing and ends the photon (its light does not reach the
+///   shading hemisphere); so does a non-Lambertian departure that disagrees.
+///
+/// Returns the next direction (world, not unit) with `rho` updated, or `None` when the
+/// photon ends (counted).
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn shaded_hit(
+    ctx: &TraceContext,
+    h: &crate::scene::accel::TraceHit,
+    [t, b, n]: [DVec3; 3],
+    ns: DVec3,
+    wo: DVec3,
+    d: DVec3,
+    light: u32,
+    rho: &mut DVec3,
+    rng: &mut Rng,
+    out: &mut Vec<SurfaceRecord>,
+    stats: &mut TraceStats,
+) -> Option<DVec3> {
+    let ts = &ctx.surfaces[h.surface as usize];
+    let a = -d;
+    let (cos_g, cos_s) = (a.dot(n), a.dot(ns));
+    // Guard: agreement of the signs also makes cos_g non-zero, so the ratio is defined
+    // (NaN agrees with nothing).
+    let agree = cos_g * cos_s > 0.0;
+    if !agree {
+        stats.absorbed += 1;
+        return None;
+    }
+    let arrive = (cos_s / cos_g).min(SHADING_FACTOR_MAX);
+    if ts.stores_hits {
+        let record = hit::encode_parts(h.uv, wo, light, *rho * arrive, &ts.chart);
+        out.push((h.surface, record));
+        stats.hits += 1;
+    } else {
+        stats.unstored += 1;
+    }
+    let bsdf = &ctx.bsdfs[ts.bsdf as usize];
+    let u_event = rng.next_f64();
+    let u_dir = rng.next_2d_f64();
+    let geometric = |event: ScatterEvent| match event {
+        ScatterEvent::Scattered {
+            wi_local, weight, ..
+        } => Some((t * wi_local.x + b * wi_local.y + n * wi_local.z, weight)),
+        _ => None,
+    };
+    let (next, factor, weight) = if bsdf.diffuse_event(u_event) {
+        let event = bsdf.sample_photon(wo, h.front, u_event, u_dir);
+        let Some((next, weight)) = geometric(event) else {
+            stats.absorbed += 1;
+            return None;
+        };
+        (next, arrive, weight)
+    } else {
+        let f = crate::geom::frame::Frame::from_normal(ns);
+        match bsdf.sample_photon(f.to_local(a), h.front, u_event, u_dir) {
+            ScatterEvent::Scattered {
+                wi_local,
+                weight,
+                kind,
+            } => {
+                let next = f.to_world(wi_local);
+                let (bg, bs) = (next.dot(n), next.dot(ns));
+                if bg * bs > 0.0 {
+                    // Guard: bs != 0 by the agreement just tested.
+                    let depart = (bg / bs).min(SHADING_FACTOR_MAX);
+                    (next, arrive * depart, weight)
+                } else if kind.is_delta() {
+                    let event = bsdf.sample_photon(wo, h.front, u_event, u_dir);
+                    let Some((next, weight)) = geometric(event) else {
+                        stats.absorbed += 1;
+                        return None;
+                    };
+                    (next, 1.0, weight)
+                } else {
+                    stats.absorbed += 1;
+                    return None;
+                }
+            }
+            ScatterEvent::PassThrough => {
+                stats.pass_through += 1;
+                return Some(d);
+            }
+            ScatterEvent::Absorbed => {
+                stats.absorbed += 1;
+                return None;
+            }
+        }
+    };
+    *rho *= weight * factor;
+    // Guard: as the plain path, a dead or non-finite photon carries nothing further.
+    if rho.max_element() <= 0.0 || !rho.is_finite() {
+        stats.absorbed += 1;
+        return None;
+    }
+    Some(next)
 }
