@@ -574,8 +574,17 @@ impl<'a> PathTracer<'a> {
                 };
                 l += beta * m.emission * w;
             }
-            let frame = Frame::from_normal(h.normal);
-            let wo_l = frame.to_local(-d);
+            // Shading in the frame of the shading normal (vertex normals interpolated);
+            // the side tests below and in `direct` keep the triangle's.
+            let frame = Frame::from_normal(h.shading_normal);
+            let mut wo_l = frame.to_local(-d);
+            // A view from the far side of the shading plane (the face says front, the
+            // shading normal back, or the reverse) is mirrored through that plane: Lambertian
+            // lobes do not read it beyond its side, and the photon tracer's adjoint
+            // scatters them the same way (`pipeline::trace::transport::shaded_hit`).
+            if h.shading_normal != h.normal && (wo_l.z > 0.0) != h.front {
+                wo_l.z = -wo_l.z;
+            }
             if self.smooth[mi] {
                 l += beta * self.direct(&h, &frame, wo_l, rng);
             }
@@ -588,13 +597,28 @@ impl<'a> PathTracer<'a> {
             let u_event = rng.next_f64() * surv;
             let u_dir = rng.next_2d_f64();
             let ScatterEvent::Scattered {
-                wi_local,
+                mut wi_local,
                 weight,
                 kind,
             } = bsdf.sample_photon(wo_l, h.front, u_event, u_dir)
             else {
                 return (l, vertices, false);
             };
+            let mut frame = frame;
+            // A delta lobe's direction about the shading normal that leaves on the wrong
+            // side of the face is taken about the face's own normal (as the renderer and
+            // the photon tracer do); other lobes' such samples end below.
+            if kind.is_delta()
+                && h.shading_normal != h.normal
+                && frame.to_world(wi_local).dot(h.triangle_normal).signum() != wi_local.z.signum()
+            {
+                let plain = Frame::from_normal(h.normal);
+                if let ScatterEvent::Scattered { wi_local: w, .. } =
+                    bsdf.sample_photon(plain.to_local(-d), h.front, u_event, u_dir)
+                {
+                    (frame, wi_local) = (plain, w);
+                }
+            }
             beta *= weight * surv;
             specular = kind.is_delta();
             pdf_prev = if specular {

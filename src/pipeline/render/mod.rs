@@ -994,16 +994,28 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
         if depth >= self.params.max_depth {
             return l;
         }
-        let n = if h.front { h.normal } else { -h.normal };
+        // The face's normal and the shading normal on the side the ray arrived.
+        let side = if h.front { 1.0 } else { -1.0 };
+        let (ng, n) = (side * h.normal, side * h.shading_normal);
         let wo = -d;
+        // Mirror directions about the shading normal; one that would leave on the wrong
+        // side of the face is taken about the face's normal instead (no leak; the path
+        // tracer and the photon tracer do the same).
+        let reflect = |wo: DVec3| {
+            let r = (2.0 * wo.dot(n) * n - wo).normalize();
+            if n == ng || r.dot(ng) > 0.0 {
+                r
+            } else {
+                (2.0 * wo.dot(ng) * ng - wo).normalize()
+            }
+        };
         // Specular reflection: an ideal mirror; the glossy lobe from the stored directional
         // irradiance (formula 5), or traced into the stored solution where there is none.
         if m.rs.max_element() > 0.0 {
             // The lobe, anisotropic where the JSON asks (axes along the chart's tangents).
             let ward = crate::material::Ward::of_material(m);
             if ward.is_none() {
-                let r = (2.0 * wo.dot(n) * n - wo).normalize();
-                l += m.rs * self.radiance_leaving(h, r, depth + 1, rng);
+                l += m.rs * self.radiance_leaving(h, reflect(wo), depth + 1, rng);
             } else if let (Some(dref), Some(ward)) =
                 (self.field.directional(h.surface, h.front), ward)
             {
@@ -1033,13 +1045,24 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             if bsdf.is_solid_dielectric() {
                 // Fresnel split: both branches traced (deterministic), eta by side.
                 let eta = if h.front { m.ior } else { 1.0 / m.ior };
+                // The refraction's normal: the shading normal unless the view or the
+                // refracted ray disagrees with the face about the side (then the face's).
+                let refracted = |n: DVec3| {
+                    let frame = crate::geom::frame::Frame::from_normal(n);
+                    refract(frame.to_local(wo), eta).map(|t| frame.to_world(t).normalize())
+                };
+                let n = if n == ng
+                    || (wo.dot(n) > 0.0 && refracted(n).is_none_or(|t| t.dot(ng) < 0.0))
+                {
+                    n
+                } else {
+                    ng
+                };
                 let cos_i = wo.dot(n).clamp(0.0, 1.0);
                 let f = fresnel_dielectric(cos_i, eta);
                 let r = (2.0 * wo.dot(n) * n - wo).normalize();
                 l += m.ts * f * self.radiance_leaving(h, r, depth + 1, rng);
-                let frame = crate::geom::frame::Frame::from_normal(n);
-                if let Some(t_local) = refract(frame.to_local(wo), eta) {
-                    let t = frame.to_world(t_local).normalize();
+                if let Some(t) = refracted(n) {
                     l += m.ts * (1.0 - f) * self.radiance_leaving(h, t, depth + 1, rng);
                 }
             } else {
