@@ -336,9 +336,19 @@ fn trace_path(
 /// Largest factor the shading-normal correction applies at one hit (each of the arrival
 /// and departure factors of [`shaded_hit`]). Unclamped, the arrival factor
 /// `|a.ns| / |a.ng|` grows without bound toward the face's horizon and the estimate's
-/// variance diverges (logarithmically); the clamp drops energy only of photons arriving
-/// within `asin(sin(angle(ns, ng)) / 4)` or so of grazing the face.
-pub const SHADING_FACTOR_MAX: f64 = 4.0;
+/// variance diverges, though only logarithmically in the clamp. In a uniform field, a
+/// clamp `M` drops about `sin^2(theta) / (2 (1 + cos theta) M)` of the irradiance about a
+/// normal tilted by `theta` from the face: under 1% up to 60 degrees at `M = 32` (RPK files
+/// carry normals tilted by 40-60 degrees at box corners, where a clamp of 4 lost 3-6%).
+pub const SHADING_FACTOR_MAX: f64 = 32.0;
+
+/// The largest attenuation a hit record holds ([`hit::encode_rho`]: a shared exponent of
+/// at most 2^3); [`shaded_hit`] splits larger deposits into parts.
+const RECORD_RHO_MAX: f64 = 8.0;
+
+/// Most parts one deposit is split into: a deposit of up to `SHADING_FACTOR_MAX` times an
+/// attenuation of 1 fits exactly.
+const RECORD_PARTS_MAX: f64 = SHADING_FACTOR_MAX / RECORD_RHO_MAX;
 
 /// A hit on a face with shading normals `ns` (Veach 1997, section 5.3, the adjoint BSDF).
 /// The radiance side ([`crate::reference`], the renderer) shades with
@@ -390,9 +400,17 @@ fn shaded_hit(
     }
     let arrive = (cos_s / cos_g).min(SHADING_FACTOR_MAX);
     if ts.stores_hits {
-        let record = hit::encode_parts(h.uv, wo, light, *rho * arrive, &ts.chart);
-        out.push((h.surface, record));
-        stats.hits += 1;
+        // A record holds attenuations up to RECORD_RHO_MAX: a larger deposit is written as
+        // equal parts at the same point (at most RECORD_PARTS_MAX; beyond, it saturates).
+        let deposit = *rho * arrive;
+        let parts = (deposit.max_element() / RECORD_RHO_MAX)
+            .ceil()
+            .clamp(1.0, RECORD_PARTS_MAX);
+        let record = hit::encode_parts(h.uv, wo, light, deposit / parts, &ts.chart);
+        for _ in 0..parts as u32 {
+            out.push((h.surface, record));
+        }
+        stats.hits += parts as u64;
     } else {
         stats.unstored += 1;
     }
@@ -455,4 +473,17 @@ fn shaded_hit(
         return None;
     }
     Some(next)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// [`RECORD_RHO_MAX`] is what the record encoding holds, and no more.
+    #[test]
+    fn record_rho_max_is_the_encodings_largest() {
+        let round = |x: f64| hit::decode_rho(hit::encode_rho(DVec3::splat(x))).x;
+        assert_eq!(round(RECORD_RHO_MAX), RECORD_RHO_MAX);
+        assert_eq!(round(2.0 * RECORD_RHO_MAX), RECORD_RHO_MAX);
+    }
 }
