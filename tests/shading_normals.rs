@@ -11,7 +11,9 @@ mod common;
 use glam::{DVec2, DVec3};
 use photonstore::pipeline::params::TraceParams;
 use photonstore::pipeline::render::{Image, PinholeCamera, RenderContext, RenderParams};
-use photonstore::pipeline::trace::transport::{TraceContext, TraceStats, trace_photon};
+use photonstore::pipeline::trace::transport::{
+    SHADING_FACTOR_MAX, TraceContext, TraceStats, trace_photon,
+};
 use photonstore::pipeline::trace::{Budget, hit};
 use photonstore::reference::{ReferenceParams, render_reference};
 use photonstore::scene::accel::SceneAccel;
@@ -404,6 +406,102 @@ fn faceted_sphere_in_a_furnace_neither_creates_nor_loses_energy() {
         photons.1
     );
     assert!(traced.0 < 0.07, "path tracer: rel RMSE {}", traced.0);
+}
+
+/// The arrival factor against its integral: a one-sided square plate in a furnace (an
+/// emitting sphere close around it) with every normal tilted by 60 degrees takes, in
+/// deposited flux, (1 + cos 60) / 2 = 0.75 of what the plain plate takes from the same
+/// photons (the irradiance about the tilted normal over the face's hemisphere), less the
+/// clamp's loss: the expectation of min(cos_s / cos_g, 32) over cosine-distributed
+/// arrivals, by quadrature, is 0.744.
+#[test]
+fn tilted_normals_in_a_furnace_deposit_the_sky_factor() {
+    let glow = Material {
+        name: "glow".into(),
+        emission: DVec3::ONE,
+        ..Material::default()
+    };
+    let one_sided = Material {
+        two_sided: false,
+        ..grey("plate", 0.5)
+    };
+    let tilt = 60f64.to_radians();
+    let furnace = |normals: bool| {
+        let n = DVec3::new(tilt.sin(), 0.0, tilt.cos());
+        let plate = Shape::Polygon(Polygon {
+            vertices: vec![
+                DVec3::new(-0.5, -0.5, 0.0),
+                DVec3::new(0.5, -0.5, 0.0),
+                DVec3::new(0.5, 0.5, 0.0),
+                DVec3::new(-0.5, 0.5, 0.0),
+            ],
+            holes: Vec::new(),
+            normals: normals.then(|| vec![n; 4]),
+        });
+        let enclosure = Shape::Sphere {
+            center: DVec3::ZERO,
+            radius: 0.75,
+            inward: true,
+        };
+        let all = vec![
+            Surface {
+                name: "plate".into(),
+                material: 0,
+                shape: plate,
+            },
+            Surface {
+                name: "enclosure".into(),
+                material: 1,
+                shape: enclosure,
+            },
+        ];
+        Scene::new(
+            vec![one_sided.clone(), glow.clone()],
+            all,
+            Vec::new(),
+            Vec::new(),
+        )
+        .unwrap()
+    };
+    let deposits = |scene: &Scene| {
+        let accel = SceneAccel::new(scene);
+        let ctx = TraceContext::new(scene, &accel, TraceParams::default());
+        let (mut out, mut stats) = (Vec::new(), TraceStats::default());
+        for k in 0..1_000_000 {
+            trace_photon(&ctx, 0, k, &mut out, &mut stats);
+        }
+        // Every deposit is a first hit: the plate is flat and the enclosure black.
+        out.iter()
+            .map(|(_, r)| hit::decode_rho([r[10], r[11], r[12], r[13], r[14], r[15]]).x)
+            .sum::<f64>()
+    };
+    let ratio = deposits(&furnace(true)) / deposits(&furnace(false));
+    // E[min(cos_s / cos_g, M) if cos_s > 0] for cosine-distributed arrivals (midpoint rule
+    // over the cosine warp's square).
+    let k = 1000;
+    let mut expected = 0.0;
+    for i in 0..k {
+        for j in 0..k {
+            let (u1, u2) = ((i as f64 + 0.5) / k as f64, (j as f64 + 0.5) / k as f64);
+            let (r, phi) = (u1.sqrt(), 2.0 * PI * u2);
+            let (x, z) = (r * phi.cos(), (1.0 - u1).sqrt());
+            let cos_s = x * tilt.sin() + z * tilt.cos();
+            if cos_s > 0.0 {
+                expected += (cos_s / z).min(SHADING_FACTOR_MAX);
+            }
+        }
+    }
+    expected /= (k * k) as f64;
+    let sky = (1.0 + tilt.cos()) / 2.0;
+    eprintln!(
+        "plate with normals tilted 60 degrees: deposited flux ratio {ratio:.4}; expected \
+         {expected:.4} (sky factor {sky}, less the clamp)"
+    );
+    assert!(expected < sky && expected > 0.98 * sky, "{expected}");
+    assert!(
+        (ratio / expected - 1.0).abs() < 0.015,
+        "{ratio} against {expected}"
+    );
 }
 
 /// Normals that point through the face (all of them behind: a file giving them for the
