@@ -262,6 +262,28 @@ fn stored(scene: &Scene, camera: &Camera, photons: u64, tag: &str) -> Image {
         .render(&PinholeCamera::new(camera).unwrap())
 }
 
+/// The furnaces' enclosure: radiance 1, reflecting nothing.
+fn glow() -> Material {
+    Material {
+        name: "glow".into(),
+        emission: DVec3::ONE,
+        ..Material::default()
+    }
+}
+
+/// The red flux the first `photons` photons of light 0 deposit, over all records.
+fn deposited(scene: &Scene, photons: u64) -> f64 {
+    let accel = SceneAccel::new(scene);
+    let ctx = TraceContext::new(scene, &accel, TraceParams::default());
+    let (mut out, mut stats) = (Vec::new(), TraceStats::default());
+    for k in 0..photons {
+        trace_photon(&ctx, 0, k, &mut out, &mut stats);
+    }
+    out.iter()
+        .map(|(_, r)| hit::decode_rho([r[10], r[11], r[12], r[13], r[14], r[15]]).x)
+        .sum()
+}
+
 /// The radiance side: the path tracer on 320 facets with their true normals gives the
 /// smooth sphere's closed form, as the sphere primitive does, and far closer than the same
 /// facets shaded flat.
@@ -340,11 +362,6 @@ fn stored_solution_shades_true_vertex_normals_as_the_smooth_sphere() {
 /// factor alone), say so; the stored solution's image agrees within its noise.
 #[test]
 fn faceted_sphere_in_a_furnace_neither_creates_nor_loses_energy() {
-    let glow = Material {
-        name: "glow".into(),
-        emission: DVec3::ONE,
-        ..Material::default()
-    };
     let furnace = |normals: bool| {
         let mut all = surfaces(faceted_sphere(2, normals), 0, "s");
         all.push(Surface {
@@ -357,7 +374,7 @@ fn faceted_sphere_in_a_furnace_neither_creates_nor_loses_energy() {
             },
         });
         Scene::new(
-            vec![grey("white", ALBEDO), glow.clone()],
+            vec![grey("white", ALBEDO), glow()],
             all,
             Vec::new(),
             Vec::new(),
@@ -375,20 +392,9 @@ fn faceted_sphere_in_a_furnace_neither_creates_nor_loses_energy() {
         &pixels,
         truth,
     );
-    // The first deposits of the same photons: with the normals against without.
-    let deposits = |scene: &Scene| {
-        let accel = SceneAccel::new(scene);
-        let ctx = TraceContext::new(scene, &accel, TraceParams::default());
-        let (mut out, mut stats) = (Vec::new(), TraceStats::default());
-        for k in 0..200_000 {
-            trace_photon(&ctx, 0, k, &mut out, &mut stats);
-        }
-        out.iter()
-            // Every deposit is a first hit: the sphere is convex and the enclosure black.
-            .map(|(_, r)| hit::decode_rho([r[10], r[11], r[12], r[13], r[14], r[15]]).x)
-            .sum::<f64>()
-    };
-    let flux = deposits(&scene) / deposits(&furnace(false));
+    // The deposits of the same photons, with the normals against without (every deposit is
+    // a first hit: the sphere is convex and the enclosure black).
+    let flux = deposited(&scene, 200_000) / deposited(&furnace(false), 200_000);
     eprintln!(
         "furnace, against 0.7 (rel RMSE, mean ratio): path tracer {traced:.4?}, stored \
          solution {photons:.4?}; deposited flux with normals / without {flux:.5}"
@@ -416,11 +422,6 @@ fn faceted_sphere_in_a_furnace_neither_creates_nor_loses_energy() {
 /// arrivals, by quadrature, is 0.744.
 #[test]
 fn tilted_normals_in_a_furnace_deposit_the_sky_factor() {
-    let glow = Material {
-        name: "glow".into(),
-        emission: DVec3::ONE,
-        ..Material::default()
-    };
     let one_sided = Material {
         two_sided: false,
         ..grey("plate", 0.5)
@@ -455,27 +456,10 @@ fn tilted_normals_in_a_furnace_deposit_the_sky_factor() {
                 shape: enclosure,
             },
         ];
-        Scene::new(
-            vec![one_sided.clone(), glow.clone()],
-            all,
-            Vec::new(),
-            Vec::new(),
-        )
-        .unwrap()
+        Scene::new(vec![one_sided.clone(), glow()], all, Vec::new(), Vec::new()).unwrap()
     };
-    let deposits = |scene: &Scene| {
-        let accel = SceneAccel::new(scene);
-        let ctx = TraceContext::new(scene, &accel, TraceParams::default());
-        let (mut out, mut stats) = (Vec::new(), TraceStats::default());
-        for k in 0..1_000_000 {
-            trace_photon(&ctx, 0, k, &mut out, &mut stats);
-        }
-        // Every deposit is a first hit: the plate is flat and the enclosure black.
-        out.iter()
-            .map(|(_, r)| hit::decode_rho([r[10], r[11], r[12], r[13], r[14], r[15]]).x)
-            .sum::<f64>()
-    };
-    let ratio = deposits(&furnace(true)) / deposits(&furnace(false));
+    // Every deposit is a first hit: the plate is flat and the enclosure black.
+    let ratio = deposited(&furnace(true), 1_000_000) / deposited(&furnace(false), 1_000_000);
     // E[min(cos_s / cos_g, M) if cos_s > 0] for cosine-distributed arrivals (midpoint rule
     // over the cosine warp's square).
     let k = 1000;
