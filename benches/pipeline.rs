@@ -101,6 +101,7 @@ fn kernel_splat(c: &mut Criterion) {
                 uv: bounds.min + (bounds.max - bounds.min) * rng.next_2d_f64(),
                 dir: DVec3::new(0.0, 0.6, 0.8),
                 light: 0,
+                direct: false,
                 rho: DVec3::ONE,
             })
             .filter(|h| shape.contains(h.uv))

@@ -530,6 +530,7 @@ fn a_glossy_surface_with_one_hit_reconstructs_and_renders_finite() {
             uv,
             dir: dirn,
             light: 0,
+            direct: false,
             rho: DVec3::ONE,
         };
         let h = 0.5;
@@ -639,6 +640,7 @@ fn directional_irradiance_does_not_depend_on_the_thread_count() {
                     uv,
                     dir: DVec3::new(s * a.cos(), s * a.sin(), z),
                     light: 0,
+                    direct: false,
                     rho: DVec3::splat(0.5 + rng.next_f64()),
                 }
             })

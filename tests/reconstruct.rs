@@ -208,6 +208,7 @@ fn uniform_hits(n: usize, seed: u64) -> Vec<Hit> {
             uv: rng.next_2d_f64(),
             dir: DVec3::Z,
             light: 0,
+            direct: false,
             rho: DVec3::ONE,
         })
         .collect()
@@ -988,6 +989,7 @@ fn few_or_odd_hits_never_give_nan() {
                 uv,
                 dir: DVec3::new(0.0, 0.6, 0.8),
                 light: 0,
+                direct: false,
                 rho: DVec3::ONE,
             });
         }
@@ -1047,6 +1049,7 @@ fn few_or_odd_hits_never_give_nan() {
                 uv: f.local(w).truncate(),
                 dir: DVec3::Z,
                 light: 0,
+                direct: false,
                 rho: DVec3::ONE,
             }
         })
@@ -1099,6 +1102,7 @@ fn curved_charts_are_flat_under_uniform_light_across_seams_poles_and_ends() {
                     uv: shape.uv_of_in(&f, p),
                     dir: DVec3::Z,
                     light: 0,
+                    direct: false,
                     rho: DVec3::ONE,
                 }
             })
@@ -1163,6 +1167,7 @@ fn uniform_hits_on(shape: &Shape, n: usize, seed: u64) -> (Vec<Hit>, [DVec3; 1])
                 uv,
                 dir: DVec3::Z,
                 light: 0,
+                direct: false,
                 rho: DVec3::ONE,
             });
         }

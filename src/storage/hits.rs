@@ -12,9 +12,10 @@
 //! u64, checksum of the committed records u64, four f64 of caller metadata, e.g. the chart
 //! bounds the records were quantised against), then the records.
 //!
-//! Versions: 3 (written by new stores) checksums with [`record_words_checksum`]; 2 with the
-//! byte-wise [`fnv1a`]. A version-2 store is read, appended to and committed as version 2
-//! (its checksums stay comparable); nothing else differs between the two.
+//! Versions: 4 (written by new stores) is 3 whose records carry the tracer's direct-light
+//! flag ([`DIRECT_FLAG_VERSION`]); 3 checksums with [`record_words_checksum`]; 2 with the
+//! byte-wise [`fnv1a`]. An older store is read, appended to and committed as its own version
+//! (its checksums stay comparable, and its older records have no flag).
 
 use std::collections::HashMap;
 use std::fs::{self, File, OpenOptions};
@@ -30,7 +31,10 @@ use super::error::io_error as io_err;
 /// Magic bytes at the start of every hit file.
 pub const MAGIC: &[u8; 8] = b"PSHITS01";
 /// Version of the hit file and manifest format written by new stores.
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
+/// The first version whose every record says whether it is direct light: an older store
+/// serves the pure density estimate only.
+pub const DIRECT_FLAG_VERSION: u32 = 4;
 /// The oldest version still opened (see the module documentation).
 pub const OLDEST_VERSION: u32 = 2;
 /// Header size, bytes.

@@ -9,7 +9,7 @@
 //! | 0..2 | u | u16 over the chart's u range | extent / 65535 |
 //! | 2..4 | v | u16 over the chart's v range | extent / 65535 |
 //! | 4..8 | direction | u32: bit 31 the side (1 = back), bits 0..16 and 16..31 the hemi-octahedral coordinates a, b of the incoming direction (16 and 15 bits) | better than 0.005 degrees |
-//! | 8..10 | light | u16 index | exact |
+//! | 8..10 | light | u16: bits 0..15 the light index, bit 15 set when the photon came straight from the light ([`Hit::direct`]) | exact |
 //! | 10..16 | rho | RGB with a shared exponent: 6-bit exponent, 3 x 14-bit mantissas | 6e-5 of the largest channel, any magnitude from 2^-60 to 8 |
 //!
 //! The direction's hemisphere is folded onto the square by the hemi-octahedral map
@@ -26,8 +26,11 @@ use crate::scene::surface::ChartBounds;
 /// Bytes per stored hit.
 pub const HIT_BYTES: usize = 16;
 
-/// Largest light index a record can hold.
-pub const MAX_LIGHTS: usize = u16::MAX as usize + 1;
+/// Lights a record can name (bit 15 of the light word is the direct flag).
+pub const MAX_LIGHTS: usize = 1 << 15;
+
+/// The direct flag of the light word.
+const LIGHT_DIRECT: u64 = 1 << 15;
 
 /// Exponent bias of the attenuation encoding: stored exponent e_s = e + BIAS, e in
 /// [-BIAS, 63 - BIAS].
@@ -46,6 +49,11 @@ pub struct Hit {
     pub dir: DVec3,
     /// Index of the light that emitted the photon.
     pub light: u32,
+    /// `true` when the photon came straight from its light: no scattering event (diffuse,
+    /// glossy, mirror or glass) before this hit; passing through the back of a one-sided
+    /// surface is none. Exact direct light ([`crate::pipeline::params::DirectLight::Exact`])
+    /// computes these hits' irradiance with shadow rays and leaves them out of the density.
+    pub direct: bool,
     /// RGB attenuation: the product of the scattering weights met on the way (>= 0).
     pub rho: DVec3,
 }
@@ -235,7 +243,7 @@ pub fn decode_rho(b: [u8; 6]) -> DVec3 {
 
 /// Encodes a hit for a surface with chart `bounds`.
 ///
-/// Preconditions: `hit.light < MAX_LIGHTS`; `hit.dir` non-zero (its length does not
+/// Preconditions: `hit.light < MAX_LIGHTS` (larger indices clamp to the last); `hit.dir` non-zero (its length does not
 /// matter: the direction is stored by its L1-normalised point). Coordinates outside the
 /// chart are clamped onto it.
 pub fn encode(hit: &Hit, bounds: &ChartBounds) -> [u8; HIT_BYTES] {
@@ -243,6 +251,7 @@ pub fn encode(hit: &Hit, bounds: &ChartBounds) -> [u8; HIT_BYTES] {
         hit.uv,
         hit.dir,
         hit.light,
+        hit.direct,
         hit.rho,
         &ChartQuantiser::new(bounds),
     )
@@ -255,11 +264,12 @@ pub fn encode_parts(
     uv: DVec2,
     dir: DVec3,
     light: u32,
+    direct: bool,
     rho: DVec3,
     chart: &ChartQuantiser,
 ) -> [u8; HIT_BYTES] {
     let (u, v) = chart.quantise(uv);
-    let light = light.min(u16::MAX as u32) as u64;
+    let light = light.min(MAX_LIGHTS as u32 - 1) as u64 | if direct { LIGHT_DIRECT } else { 0 };
     let low = u64::from(u) | u64::from(v) << 16 | u64::from(encode_dir(dir)) << 32;
     let high = light | rho_bits(rho) << 16;
     (u128::from(low) | u128::from(high) << 64).to_le_bytes()
@@ -274,7 +284,8 @@ pub fn decode(b: &[u8; HIT_BYTES], bounds: &ChartBounds) -> Hit {
     Hit {
         uv: DVec2::new(u, v),
         dir,
-        light: r16(8) as u32,
+        light: u32::from(r16(8)) & (MAX_LIGHTS as u32 - 1),
+        direct: u64::from(r16(8)) & LIGHT_DIRECT != 0,
         rho: decode_rho([b[10], b[11], b[12], b[13], b[14], b[15]]),
     }
 }
@@ -423,6 +434,7 @@ mod tests {
                 uv: DVec2::new(-1.0 + 5.0 * next(), 2.0 + 0.5 * next()),
                 dir,
                 light: i % 700,
+                direct: i % 3 == 0,
                 rho: DVec3::new(next(), next(), next()) * 10f64.powf(-6.0 * next()),
             };
             let back = decode(&encode(&hit, &b), &b);
@@ -432,6 +444,7 @@ mod tests {
             assert!(angle < 0.005, "{angle} degrees");
             assert_eq!(back.front(), hit.front());
             assert_eq!(back.light, hit.light);
+            assert_eq!(back.direct, hit.direct);
             let m = hit.rho.max_element();
             assert!((back.rho - hit.rho).abs().max_element() <= 1e-4 * m);
         }
@@ -475,6 +488,7 @@ mod tests {
                 uv: DVec2::ZERO,
                 dir,
                 light: 0,
+                direct: false,
                 rho: DVec3::ONE,
             };
             let back = decode(&encode(&hit, &b), &b);

@@ -223,6 +223,8 @@ fn trace_path(
     let mut rho = DVec3::ONE;
     let mut bounces = 0u32;
     let mut passes = 0u32;
+    // No scattering event yet: the hits of this stretch are direct light.
+    let mut direct = true;
     // The triangle the ray leaves (none for the emitted ray: an emitter's sample is not
     // tied to one triangle of the scene).
     let mut leaving = u32::MAX;
@@ -256,7 +258,7 @@ fn trace_path(
         // Record the incident photon where the surface has a diffuse or glossy part.
         if ts.stores_hits {
             // wo is unit within rounding; the encoding does not need it unit anyway.
-            let record = hit::encode_parts(h.uv, wo, light, rho, &ts.chart);
+            let record = hit::encode_parts(h.uv, wo, light, direct, rho, &ts.chart);
             out.push((h.surface, record));
             stats.hits += 1;
         } else {
@@ -281,6 +283,7 @@ fn trace_path(
             ScatterEvent::Scattered {
                 wi_local, weight, ..
             } => {
+                direct = false;
                 rho *= weight;
                 // Guard: a weight can only shrink rho to zero (never NaN, bounded); a dead
                 // photon carries nothing further.
