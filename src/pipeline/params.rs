@@ -309,6 +309,16 @@ pub struct ReconstructParams {
     /// width h' get no D either (the kernel would flatten the lobe; h' shrinks as photons
     /// are added, so more photons let D carry sharper lobes). See [`GLOSSY_MEASUREMENTS`].
     pub glossy_trace_ratio: f64,
+    /// How the light that arrives straight from the lights enters E: estimated from its hits
+    /// with the rest (`density`, the paper's, the default), or computed with shadow rays at
+    /// the grid points (`exact`; not yet the default: at the shared edge of two emitting
+    /// faces its point samples of the 1/r^2 integrand spike, see docs/validation/cornell.md).
+    /// Parameters stored without it are the paper's.
+    #[serde(default = "DirectLight::stored_default")]
+    pub direct: DirectLight,
+    /// With `direct = exact`: shadow rays per light and grid point toward an area light
+    /// (a rotated Hammersley set over its area; point and spot lights take one).
+    pub direct_samples: u32,
 }
 
 /// How the glossy defaults were chosen (`cargo test --test glossy -- --ignored --nocapture
@@ -373,6 +383,39 @@ pub const GLOSSY_MEASUREMENTS: &str = "tests/glossy.rs measure_glossy_defaults";
 /// kernel there.
 pub const ADAPTIVE_MEASUREMENTS: &str = "tests/reconstruct.rs measure_adaptive";
 
+/// How direct light (photons straight from a light, [`crate::pipeline::trace::hit::Hit::direct`])
+/// enters the irradiance E.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DirectLight {
+    /// The paper's: every hit into the kernel estimate (biased at shadow edges and contact
+    /// lines, noisy where few hits fall).
+    Density,
+    /// Direct irradiance evaluated with shadow rays at every grid point
+    /// ([`crate::pipeline::reconstruct::direct`]); the density estimate carries only the
+    /// hits after a scattering event. Needs a hit store that flags direct hits.
+    Exact,
+}
+
+impl DirectLight {
+    /// The method of parameters stored before the field existed.
+    fn stored_default() -> DirectLight {
+        DirectLight::Density
+    }
+
+    /// Parses the name (`density`, `exact`).
+    ///
+    /// # Errors
+    /// Any other name.
+    pub fn parse(name: &str) -> Result<DirectLight, String> {
+        match name {
+            "density" => Ok(DirectLight::Density),
+            "exact" => Ok(DirectLight::Exact),
+            o => Err(format!("direct light '{o}': expected density or exact")),
+        }
+    }
+}
+
 /// `adaptive_scales` of parameters stored without it (formula 6's single width).
 fn single_scale() -> u32 {
     1
@@ -408,6 +451,8 @@ impl Default for ReconstructParams {
             max_directional_points: 1 << 22,
             glossy_trace_alpha: 0.02,
             glossy_trace_ratio: 1.5,
+            direct: DirectLight::Density,
+            direct_samples: 32,
         }
     }
 }
@@ -464,6 +509,12 @@ impl ReconstructParams {
         positive("c4", self.c4)?;
         positive("d_spatial_ratio", self.d_spatial_ratio)?;
         positive("d_spatial_c1", self.d_spatial_c1)?;
+        if !(1..=4096).contains(&self.direct_samples) {
+            return Err(format!(
+                "direct_samples = {} must be 1 to 4096",
+                self.direct_samples
+            ));
+        }
         if !(self.glossy_trace_ratio.is_finite() && self.glossy_trace_ratio >= 0.0) {
             return Err("glossy_trace_ratio must be finite and >= 0".into());
         }

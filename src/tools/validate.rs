@@ -33,6 +33,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::geom::rng::Rng;
 use crate::geom::sampling::square_to_uniform_sphere;
+use crate::pipeline::params::DirectLight;
 use crate::pipeline::render::{Image, PinholeCamera, RenderContext, RenderParams};
 use crate::pipeline::trace::Budget;
 use crate::reference::{ReferenceParams, render_reference};
@@ -404,10 +405,11 @@ pub struct Report {
 /// # Errors
 /// An unknown method.
 pub fn method_params(method: &str, base: &SolveParams) -> anyhow::Result<SolveParams> {
-    match method {
-        "density" => Ok(base.clone()),
-        _ => anyhow::bail!("--direct {method}: expected density"),
-    }
+    let direct =
+        DirectLight::parse(method).map_err(|e| anyhow::anyhow!("--direct {method}: {e}"))?;
+    let mut p = base.clone();
+    p.reconstruct.direct = direct;
+    Ok(p)
 }
 
 /// `photonstore validate`.
@@ -446,8 +448,9 @@ pub struct Args {
     #[arg(long)]
     pub references_only: bool,
     /// Methods to score, comma-separated: `density` (the paper's: every hit into the
-    /// kernel estimate).
-    #[arg(long, default_value = "density")]
+    /// kernel estimate), `exact` (direct light with shadow rays at the grid points, the
+    /// density estimate for the rest).
+    #[arg(long, default_value = "density,exact")]
     pub direct: String,
     /// Only these cameras (comma-separated names).
     #[arg(long)]

@@ -526,7 +526,14 @@ pub fn reconstruct_group(
     power_per_photon: &[DVec3],
     params: &ReconstructParams,
 ) -> Reconstruction {
-    let samples = group_samples(scene, group, hits_per_member, front, power_per_photon);
+    let samples = group_samples(
+        scene,
+        group,
+        hits_per_member,
+        front,
+        false,
+        power_per_photon,
+    );
     estimate_group(scene, group, &samples, params, &CancelToken::never())
 }
 
@@ -541,12 +548,14 @@ pub(crate) struct GroupSamples {
     foreign: usize,
 }
 
-/// The first half of [`reconstruct_group`]: the side's samples.
+/// The first half of [`reconstruct_group`]: the side's samples (direct hits without power
+/// with `indirect_only`, see [`super::irradiance::side_samples`]).
 pub(crate) fn group_samples(
     scene: &Scene,
     group: &ChartGroup,
     hits_per_member: &[(u32, Vec<Hit>)],
     front: bool,
+    indirect_only: bool,
     power_per_photon: &[DVec3],
 ) -> GroupSamples {
     let foreign: usize = hits_per_member
@@ -561,7 +570,14 @@ pub(crate) fn group_samples(
         // them; a copy of the hits was a second 245 MB at Graz's largest surface).
         let s = group.surfaces[0];
         for (_, hits) in hits_per_member.iter().filter(|(m, _)| *m == s) {
-            dropped += side_samples(hits, front, power_per_photon, |uv| uv, &mut samples);
+            dropped += side_samples(
+                hits,
+                front,
+                indirect_only,
+                power_per_photon,
+                |uv| uv,
+                &mut samples,
+            );
         }
     } else {
         let maps = group.member_maps(scene);
@@ -570,6 +586,7 @@ pub(crate) fn group_samples(
                 dropped += side_samples(
                     hits,
                     front,
+                    indirect_only,
                     power_per_photon,
                     |uv| m.to_group(uv),
                     &mut samples,

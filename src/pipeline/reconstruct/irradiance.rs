@@ -138,10 +138,13 @@ pub(crate) fn hits_per_half(samples: &[Sample]) -> [usize; 2] {
 
 /// Turns the hits of one side into samples: `phi = power_per_photon[light] * rho`
 /// (PAPER-NOTES.md formula 1). Returns the samples and the number of hits of that side
-/// dropped (unknown light, non-finite position or power).
+/// dropped (unknown light, non-finite position or power). With `indirect_only`, direct hits
+/// ([`Hit::direct`]) become samples of no power: exact direct light carries their energy,
+/// and they still count in formula 6's n, so the grid keeps the resolution its shadows need.
 pub(crate) fn side_samples(
     hits: &[Hit],
     front: bool,
+    indirect_only: bool,
     power_per_photon: &[DVec3],
     map: impl Fn(DVec2) -> DVec2,
     out: &mut Vec<Sample>,
@@ -158,7 +161,11 @@ pub(crate) fn side_samples(
             dropped += 1;
             continue;
         };
-        let phi = *p * h.rho;
+        let phi = if indirect_only && h.direct {
+            DVec3::ZERO
+        } else {
+            *p * h.rho
+        };
         let uv = map(h.uv);
         if !(uv.is_finite() && phi.is_finite() && phi.min_element() >= 0.0) {
             dropped += 1;
@@ -187,7 +194,7 @@ pub fn reconstruct_irradiance(
     params: &ReconstructParams,
 ) -> Reconstruction {
     let mut samples = Vec::new();
-    let dropped = side_samples(hits, front, power_per_photon, |uv| uv, &mut samples);
+    let dropped = side_samples(hits, front, false, power_per_photon, |uv| uv, &mut samples);
     let domain = Domain::of_shape(shape);
     let mut r = reconstruct_domain(&domain, &samples, params, &CancelToken::never());
     if dropped > 0 {

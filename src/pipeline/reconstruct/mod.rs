@@ -9,6 +9,7 @@
 //! | `border.rs` | border correction (the paper's, renormalisation, local linear) and extrapolation off the surface |
 //! | `adaptive.rs` | adaptive kernel width: wider kernels where formula 6's h is too noisy, refused across features |
 //! | `irradiance.rs` | the splatting estimator and [`reconstruct_irradiance`] |
+//! | `direct.rs` | exact direct light: the irradiance from the lights with shadow rays at grid points |
 //! | `directional.rs` | the hemisphere grid and the directional irradiance D = L_i / E of glossy sides (formulas 3, 4, 7) |
 //! | `groups.rs` | grouping adjacent coplanar polygons into one chart ([`chart_groups`], [`reconstruct_group`]) |
 //!
@@ -18,6 +19,7 @@
 mod adaptive;
 pub mod bandwidth;
 pub mod border;
+pub mod direct;
 pub mod directional;
 mod domain;
 pub mod groups;

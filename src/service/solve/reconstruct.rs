@@ -4,8 +4,13 @@
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use glam::DVec3;
+use glam::{DVec2, DVec3};
 use rayon::prelude::*;
+
+use crate::pipeline::params::DirectLight;
+use crate::pipeline::reconstruct::direct::{DirectLighting, point_and_normal};
+use crate::scene::accel::SceneAccel;
+use crate::storage::hits::DIRECT_FLAG_VERSION;
 
 use crate::pipeline::grid::Grid;
 use crate::pipeline::reconstruct::groups::{
@@ -20,7 +25,7 @@ use crate::storage::hits::HitStore;
 use crate::storage::solution::SideEntry;
 
 use super::plan::Plan;
-use super::{Phase, SolveError, SolveOptions, SolveParams};
+use super::{Phase, SolveError, SolveOptions, SolveParams, wants_directional};
 
 /// A reconstructed side before meshing.
 pub(super) struct Reconstructed {
@@ -31,6 +36,9 @@ pub(super) struct Reconstructed {
     /// The power per photon the side was reconstructed with (D reuses it).
     pub ppp: Vec<DVec3>,
 }
+
+/// One side's lights, its samples and the mean power density of its direct hits.
+type PreparedSide = (SideLights, (GroupSamples, DVec3));
 
 /// One side of the plan: (group, front, its reconstruction; `None` without hits).
 pub(super) type SideResult = (usize, bool, Option<Reconstructed>);
@@ -46,6 +54,17 @@ pub(super) fn reconstruct_sides(
     hits_store: &HitStore,
     opts: &SolveOptions<'_>,
 ) -> Result<Vec<SideResult>, SolveError> {
+    let exact = params.reconstruct.direct == DirectLight::Exact;
+    if exact && hits_store.manifest().version < DIRECT_FLAG_VERSION {
+        return Err(SolveError::Invalid(format!(
+            "the hit store is of version {}, whose records do not say which are direct light: \
+             solve it with direct = density, or trace it again",
+            hits_store.manifest().version
+        )));
+    }
+    // The shadow rays of exact direct light, on the tracer's triangulation.
+    let accel = exact.then(|| SceneAccel::build(scene, params.trace.segments));
+    let lighting = accel.as_ref().map(|a| DirectLighting::new(scene, a));
     let read_err = Mutex::new(None);
     let done = AtomicU64::new(0);
     let n_jobs = plan.jobs.len() as u64;
@@ -65,6 +84,12 @@ pub(super) fn reconstruct_sides(
         .par_iter()
         .flat_map_iter(|(g, sides)| {
             let g = *g;
+            // A glossy side that keeps D keeps the density estimate of E too: D is relative
+            // to the E of the same hits and kernels (formula 3), and the pair renders L_i.
+            let exact = exact
+                && !groups[g].surfaces.iter().any(|&s| {
+                    wants_directional(scene.material_of(s as usize), &params.reconstruct)
+                });
             let hits = if opts.cancelled() {
                 None
             } else {
@@ -78,13 +103,16 @@ pub(super) fn reconstruct_sides(
             };
             // Every side's samples first, then the hits are freed: a large surface's
             // decoded hits no longer sit beside its estimate.
-            let prepared: Vec<(bool, Option<(SideLights, GroupSamples)>)> = sides
+            let prepared: Vec<(bool, Option<PreparedSide>)> = sides
                 .iter()
                 .map(|&front| {
                     let p = hits.as_ref().and_then(|hits| {
-                        let lights = side_lights(hits, front, &plan.power, &plan.emitted)?;
-                        let samples = group_samples(scene, &groups[g], hits, front, &lights.ppp);
-                        Some((lights, samples))
+                        let lights = side_lights(hits, front, exact, &plan.power, &plan.emitted)?;
+                        let samples =
+                            group_samples(scene, &groups[g], hits, front, exact, &lights.ppp);
+                        let direct_mean = direct_hits_mean(hits, front, &lights.ppp)
+                            / groups[g].area.max(f64::MIN_POSITIVE);
+                        Some((lights, (samples, direct_mean)))
                     });
                     (front, p)
                 })
@@ -93,12 +121,11 @@ pub(super) fn reconstruct_sides(
             prepared
                 .into_iter()
                 .map(|(front, p)| {
-                    let r = p
-                        .filter(|_| !opts.cancelled())
-                        .and_then(|(lights, samples)| {
+                    let r = p.filter(|_| !opts.cancelled()).and_then(
+                        |(lights, (samples, direct_mean))| {
                             // A cancelled estimate is None, as a skipped side; the check after
                             // the loop reports the cancellation.
-                            let rec = reconstruct_group_samples(
+                            let mut rec = reconstruct_group_samples(
                                 scene,
                                 &groups[g],
                                 &samples,
@@ -107,8 +134,22 @@ pub(super) fn reconstruct_sides(
                             )
                             .ok()?;
                             drop(samples);
+                            if let Some(l) = lighting.as_ref().filter(|_| exact) {
+                                add_direct(
+                                    scene,
+                                    &groups[g],
+                                    g,
+                                    front,
+                                    l,
+                                    plan,
+                                    params,
+                                    direct_mean,
+                                    &mut rec,
+                                );
+                            }
                             Some(reconstructed_side(rec, lights, &plan.emitted, params))
-                        });
+                        },
+                    );
                     let k = done.fetch_add(1, Ordering::Relaxed) + 1;
                     opts.report(Phase::Reconstructing, k, n_jobs);
                     (g, front, r)
@@ -165,9 +206,12 @@ struct SideLights {
 }
 
 /// [`SideLights`] of side `front` of a group's hits; `None` when the side has no hit.
+/// With exact direct light (`exact`) no side is single-light: its stored E holds the direct
+/// part at the lights' powers, which a count-only rescaling would get wrong.
 fn side_lights(
     hits: &[(u32, Vec<Hit>)],
     front: bool,
+    exact: bool,
     power: &[DVec3],
     emitted: &[u64],
 ) -> Option<SideLights> {
@@ -177,7 +221,7 @@ fn side_lights(
         .filter(|h| h.front() == front)
         .map(|h| h.light);
     let first = lights.next()?;
-    let single = lights.all(|l| l == first);
+    let single = !exact && lights.all(|l| l == first);
     let ppp: Vec<DVec3> = (0..power.len())
         .map(|i| {
             if single {
@@ -193,6 +237,119 @@ fn side_lights(
         })
         .collect();
     Some(SideLights { first, single, ppp })
+}
+
+/// Power of the direct hits of side `front` (W per channel, `ppp` per photon).
+fn direct_hits_mean(hits: &[(u32, Vec<Hit>)], front: bool, ppp: &[DVec3]) -> DVec3 {
+    hits.iter()
+        .flat_map(|(_, h)| h.iter())
+        .filter(|h| h.front() == front && h.direct)
+        .filter_map(|h| ppp.get(h.light as usize).map(|p| *p * h.rho))
+        .filter(|phi| phi.is_finite())
+        .sum()
+}
+
+/// Seed-independent stream of the direct-light rotations (no photon stream reaches it).
+const DIRECT_STREAM: u64 = 0xD1EC_7000_0000_0000;
+
+/// Adds exact direct irradiance to side `front` of group `g`: at every grid point inside
+/// the surface with [`DirectLighting::irradiance`] (each light at its power and scale
+/// factor), copied from the nearest inside point to the points off it (which only steer
+/// interpolation at the border). Without a grid, the mean of the side's direct hits
+/// stands in, as the density estimate's mean does.
+#[allow(clippy::too_many_arguments)]
+fn add_direct(
+    scene: &Scene,
+    group: &ChartGroup,
+    g: usize,
+    front: bool,
+    lighting: &DirectLighting<'_>,
+    plan: &Plan,
+    params: &SolveParams,
+    direct_mean: DVec3,
+    rec: &mut Reconstruction,
+) {
+    let Some(grid) = rec.grid.as_mut() else {
+        rec.mean_irradiance += direct_mean;
+        return;
+    };
+    let (nu, nv) = (grid.nu, grid.nv);
+    let stream = DIRECT_STREAM + 2 * g as u64 + u64::from(!front);
+    let seed = params.trace.seed;
+    let samples = params.reconstruct.direct_samples;
+    let inside = &grid.inside;
+    let bounds = grid.bounds;
+    let spacing = grid.spacing();
+    let values: Vec<DVec3> = (0..nu * nv)
+        .into_par_iter()
+        .map(|k| {
+            if !inside[k] {
+                return DVec3::ZERO;
+            }
+            let (i, j) = (k % nu, k / nu);
+            let uv = bounds.min + DVec2::new(i as f64, j as f64) * spacing;
+            let (p, n) = point_and_normal(scene, group, uv, front);
+            let at = lighting.on_surface(&group.surfaces, p, n);
+            (0..lighting.len())
+                .map(|l| {
+                    lighting.irradiance(l, &at, samples, (seed, stream, k as u64))
+                        * plan.light_scale.get(l).copied().unwrap_or(1.0)
+                })
+                .sum()
+        })
+        .collect();
+    let values = fill_outside(&values, inside, nu, nv);
+    let (mut sum, mut count) = (DVec3::ZERO, 0usize);
+    for (k, v) in values.iter().enumerate() {
+        if inside[k] {
+            sum += *v;
+            count += 1;
+        }
+        let x = &mut grid.values[k];
+        for c in 0..3 {
+            // Guard: a non-finite direct value never reaches a stored grid.
+            let e = if v[c].is_finite() { v[c] } else { 0.0 };
+            x[c] = (f64::from(x[c]) + e) as f32;
+        }
+    }
+    // The grid's mean over its inside points; the hits' mean where none is inside.
+    rec.mean_irradiance += if count > 0 {
+        sum / count as f64
+    } else {
+        direct_mean
+    };
+}
+
+/// `values` with every point off the surface set to its nearest inside point's (grid
+/// steps, breadth first from all inside points in index order: deterministic).
+fn fill_outside(values: &[DVec3], inside: &[bool], nu: usize, nv: usize) -> Vec<DVec3> {
+    let mut out = values.to_vec();
+    let mut seen: Vec<bool> = inside.to_vec();
+    let mut queue: std::collections::VecDeque<usize> =
+        (0..nu * nv).filter(|&k| inside[k]).collect();
+    while let Some(k) = queue.pop_front() {
+        let (i, j) = (k % nu, k / nu);
+        let mut next = |m: usize| {
+            if !seen[m] {
+                seen[m] = true;
+                out[m] = out[k];
+                queue.push_back(m);
+            }
+        };
+        if i > 0 {
+            next(k - 1);
+        }
+        if i + 1 < nu {
+            next(k + 1);
+        }
+        if j > 0 {
+            next(k - nu);
+        }
+        if j + 1 < nv {
+            next(k + nu);
+        }
+    }
+    out
 }
 
 /// The stored entry of one side from its reconstruction.
