@@ -25,6 +25,14 @@ fn parse_emission(s: &str) -> Result<EmissionSampling, String> {
     }
 }
 
+fn parse_glossy(s: &str) -> Result<photonstore::pipeline::render::GlossyShading, String> {
+    match s {
+        "table" => Ok(photonstore::pipeline::render::GlossyShading::Table),
+        "formula5" => Ok(photonstore::pipeline::render::GlossyShading::Formula5),
+        _ => Err(format!("{s}: expected table or formula5")),
+    }
+}
+
 fn parse_exr_compression(s: &str) -> Result<ExrCompression, String> {
     ExrCompression::from_name(s).ok_or_else(|| format!("'{s}': expected none, rle, zip or piz"))
 }
@@ -425,6 +433,10 @@ enum Command {
         /// Compression of EXR output: none (fastest), rle, zip or piz (smallest).
         #[arg(long, default_value = "zip", value_parser = parse_exr_compression)]
         exr_compression: ExrCompression,
+        /// Glossy shading where a side has a glossy table: table (a lookup) or formula5
+        /// (the sum over D, the table's oracle; loads D).
+        #[arg(long, default_value = "table", value_parser = parse_glossy)]
+        glossy: photonstore::pipeline::render::GlossyShading,
         /// Output image: .exr (linear radiance) or .png (sRGB).
         #[arg(long)]
         out: PathBuf,
@@ -438,6 +450,9 @@ enum Command {
         image: PathBuf,
         /// The reference.
         reference: PathBuf,
+        /// Compare the means of N x N pixel blocks (1: pixels).
+        #[arg(long, default_value_t = 1)]
+        block: usize,
     },
     /// Measure every phase against its ceiling in one run: ray-cast ceiling, tracing,
     /// reconstruction, meshing, rendering, storage and memory; with --scale the scaling
@@ -711,6 +726,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             emission,
             exposure,
             exr_compression,
+            glossy,
             out,
             stats,
         } => {
@@ -725,7 +741,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
                 _ => anyhow::bail!("give either a SCENE or --solution DIR"),
             };
-            let sol = solve::Solution::open(&dir)?;
+            let formula5 = glossy == photonstore::pipeline::render::GlossyShading::Formula5;
+            let sol = solve::Solution::open_with(&dir, formula5)?;
             let camera = photonstore::scene::Camera {
                 eye,
                 look,
@@ -739,6 +756,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let params = RenderParams {
                 spp,
                 seed,
+                glossy,
                 ..RenderParams::default()
             };
             let t = Instant::now();
@@ -768,13 +786,21 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             st.peak_rss_bytes = photonstore::service::bench::peak_rss_bytes();
             print_stats(&st, stats.as_deref())?;
         }
-        Command::Compare { image, reference } => {
+        Command::Compare {
+            image,
+            reference,
+            block,
+        } => {
             let read = |p: &PathBuf| -> anyhow::Result<photonstore::pipeline::render::Image> {
                 let b = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
                 photonstore::pipeline::render::Image::from_exr(&b)
                     .with_context(|| format!("decoding {}", p.display()))
             };
             let (a, r) = (read(&image)?, read(&reference)?);
+            let (a, r) = (
+                photonstore::pipeline::render::image::block_means(&a, block),
+                photonstore::pipeline::render::image::block_means(&r, block),
+            );
             let rel = photonstore::pipeline::render::image::relative_rmse(&a, &r)
                 .context("the images differ in size, or the reference is black")?;
             println!(

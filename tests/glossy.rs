@@ -680,3 +680,166 @@ fn directional_irradiance_does_not_depend_on_the_thread_count() {
         }
     }
 }
+
+/// The glossy table against formula 5, its oracle: the same solution rendered both ways,
+/// compared on 4x4 blocks (the second pass may resample other pixels), and per point and
+/// direction on the side's lattice.
+#[test]
+fn the_glossy_table_renders_formula_5_within_one_percent() {
+    let alpha = 0.2;
+    let scene = emitters_scene(alpha);
+    let (dir, stats) = solve_scene(&scene, "table", 400_000, &SolveParams::default());
+    assert!(stats.directional_grids > 0, "{:?}", stats.sides);
+    let sol = Solution::open_with(&dir, true).unwrap();
+    let table_side = sol.manifest.groups.iter().flat_map(|g| [&g.front, &g.back]);
+    assert_eq!(
+        table_side
+            .flatten()
+            .filter_map(|s| s.directional.as_ref())
+            .filter(|d| d.table.is_some())
+            .count(),
+        1,
+        "one glossy side, one table"
+    );
+    let accel = SceneAccel::new(&sol.scene);
+    let cam = PinholeCamera::new(&Camera {
+        eye: EYE,
+        look: DVec3::new(0.0, 0.0, 0.0),
+        up: DVec3::Y,
+        fov_deg: 60.0,
+        width: 96,
+        height: 64,
+    })
+    .unwrap();
+    let render = |glossy| {
+        let params = RenderParams {
+            spp: 1,
+            glossy,
+            ..RenderParams::default()
+        };
+        RenderContext::new(&sol.scene, &accel, &sol, params).render(&cam)
+    };
+    use photonstore::pipeline::render::GlossyShading;
+    use photonstore::pipeline::render::image::{block_means, relative_rmse};
+    let table = block_means(&render(GlossyShading::Table), 4);
+    let oracle = block_means(&render(GlossyShading::Formula5), 4);
+    let rel = relative_rmse(&table, &oracle).unwrap();
+    eprintln!("table against formula 5, 4x4 blocks: relative RMSE {rel:.5}");
+    assert!(rel < 0.01, "{rel}");
+    assert!(rel > 0.0, "the two paths are different computations");
+    // A solution opened for rendering reads the table alone, and renders the same.
+    let plain = Solution::open(&dir).unwrap();
+    let plain_img = RenderContext::new(
+        &plain.scene,
+        &accel,
+        &plain,
+        RenderParams {
+            spp: 1,
+            ..RenderParams::default()
+        },
+    )
+    .render(&cam);
+    assert_eq!(block_means(&plain_img, 4).pixels, table.pixels);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Representations of the outgoing glossy radiance against formula 5 on the glossy sides
+/// of stored solutions (`PHOTONSTORE_TABLE_STUDY=DIR1,DIR2`, else the figure-3 scene
+/// solved here): relative RMSE over random lattice points and directions, bytes, build
+/// time. `cargo test --release --test glossy -- --ignored --nocapture measure_glossy_table`.
+#[test]
+#[ignore]
+fn measure_glossy_table() {
+    use photonstore::pipeline::glossy_table::{DirectionGrid, DirectionLayout};
+    use photonstore::pipeline::render::IrradianceField;
+    let dirs: Vec<PathBuf> = match std::env::var("PHOTONSTORE_TABLE_STUDY") {
+        Ok(v) => v.split(',').map(PathBuf::from).collect(),
+        Err(_) => {
+            let (d, _) = solve_scene(
+                &emitters_scene(0.2),
+                "study",
+                400_000,
+                &SolveParams::default(),
+            );
+            vec![d]
+        }
+    };
+    for dir in dirs {
+        let sol = Solution::open_with(&dir, true).unwrap();
+        for s in 0..sol.scene.surfaces.len() as u32 {
+            for front in [true, false] {
+                let Some(dref) = sol.directional(s, front) else {
+                    continue;
+                };
+                // Each group once: its first member.
+                if sol.scene.surfaces[..s as usize]
+                    .iter()
+                    .enumerate()
+                    .any(|(k, _)| {
+                        sol.directional(k as u32, front)
+                            .is_some_and(|d| std::ptr::eq(d.side, dref.side))
+                    })
+                {
+                    continue;
+                }
+                let m = sol.scene.material_of(s as usize);
+                let ward = Ward::of_material(m).unwrap();
+                let alpha = ward.alpha_x().min(ward.alpha_y());
+                let whole = DirectionalRef {
+                    side: dref.side,
+                    map: MemberMap {
+                        surface: s,
+                        origin: DVec2::ZERO,
+                        x: DVec2::X,
+                        y: DVec2::Y,
+                    },
+                };
+                for layout in [DirectionLayout::EqualArea, DirectionLayout::LatLong] {
+                    for k in [1.0, 0.5, 0.25] {
+                        let grid = DirectionGrid::with_spacing(layout, k * alpha);
+                        let t0 = std::time::Instant::now();
+                        let Some(t) = dref.side.glossy_table(&ward, 100, grid) else {
+                            continue;
+                        };
+                        let build = t0.elapsed().as_secs_f64();
+                        let b = t.lattice().bounds;
+                        let mut rng = Rng::new(11, 0, 0);
+                        let (mut se, mut sum, n) = (0.0, 0.0, 4000);
+                        for _ in 0..n {
+                            let uv = b.min + (b.max - b.min) * rng.next_2d_f64();
+                            // Directions uniform over the hemisphere.
+                            let u = rng.next_2d_f64();
+                            let z = u.x;
+                            let r = (1.0 - z * z).max(0.0).sqrt();
+                            let p = 2.0 * PI * u.y;
+                            let wo = DVec3::new(r * p.cos(), r * p.sin(), z);
+                            let want = from_directional(
+                                &whole,
+                                uv,
+                                wo,
+                                DVec3::ONE,
+                                &ward,
+                                DVec3::ONE,
+                                100,
+                            )
+                            .x;
+                            let got = t.lookup(uv, wo).x;
+                            se += (got - want) * (got - want);
+                            sum += want;
+                        }
+                        eprintln!(
+                            "{} surface {s} front {front} alpha {alpha}: {layout:?} spacing {k} alpha, {} x {} directions x {} points: rel RMSE {:.5}, {:.1} MB, build {:.2} s",
+                            dir.display(),
+                            grid.na,
+                            grid.nb,
+                            t.lattice().points(),
+                            (se / n as f64).sqrt() / (sum / n as f64),
+                            t.memory_bytes() as f64 / 1e6,
+                            build
+                        );
+                    }
+                }
+            }
+        }
+    }
+}

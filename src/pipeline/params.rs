@@ -309,6 +309,14 @@ pub struct ReconstructParams {
     /// width h' get no D either (the kernel would flatten the lobe; h' shrinks as photons
     /// are added, so more photons let D carry sharper lobes). See [`GLOSSY_MEASUREMENTS`].
     pub glossy_trace_ratio: f64,
+    /// Build the glossy table (formula 5 precomputed over outgoing directions,
+    /// [`crate::pipeline::glossy_table`]) of every side with D, so that rendering looks the
+    /// glossy part up. Default true.
+    pub glossy_table: bool,
+    /// Spacing of the glossy table's outgoing directions as a fraction of the side's Ward
+    /// roughness alpha (the lobe's width in the mirror direction is about 2 alpha). Default
+    /// 0.5, measured in `tests/glossy.rs` (`measure_glossy_table`).
+    pub glossy_table_spacing: f64,
 }
 
 /// How the glossy defaults were chosen (`cargo test --test glossy -- --ignored --nocapture
@@ -408,6 +416,8 @@ impl Default for ReconstructParams {
             max_directional_points: 1 << 22,
             glossy_trace_alpha: 0.02,
             glossy_trace_ratio: 1.5,
+            glossy_table: true,
+            glossy_table_spacing: 0.5,
         }
     }
 }
@@ -470,6 +480,7 @@ impl ReconstructParams {
         if !(self.glossy_trace_alpha.is_finite() && self.glossy_trace_alpha >= 0.0) {
             return Err("glossy_trace_alpha must be finite and >= 0".into());
         }
+        positive("glossy_table_spacing", self.glossy_table_spacing)?;
         if self.max_directional_points < 4 {
             return Err("max_directional_points must be at least 4".into());
         }

@@ -19,10 +19,12 @@ use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::material::Ward;
+use crate::pipeline::glossy_table::{DirectionGrid, DirectionLayout, GlossyTable};
 use crate::pipeline::mesh::{IrradianceMesh, simplify};
 use crate::pipeline::params::{MeshParams, ReconstructParams, TraceParams};
 use crate::pipeline::reconstruct::directional::{
-    Directional, decode_slices, encode_slices, reconstruct_directional,
+    Directional, HemisphereGrid, decode_slices, encode_slices, reconstruct_directional,
 };
 use crate::pipeline::reconstruct::groups::MemberMap;
 use crate::pipeline::reconstruct::groups::chart_groups_with;
@@ -30,15 +32,15 @@ use crate::pipeline::reconstruct::groups::{
     GroupSamples, group_samples, reconstruct_group_samples,
 };
 use crate::pipeline::reconstruct::{ChartGroup, Reconstruction};
-use crate::pipeline::render::glossy::{DirectionalRef, DirectionalSide};
-use crate::pipeline::render::{IrradianceField, LookupHint, SideIrradiance};
+use crate::pipeline::render::glossy::{DirectionalRef, DirectionalSide, GlossyRef};
+use crate::pipeline::render::{IrradianceField, LookupHint, RenderParams, SideIrradiance};
 use crate::pipeline::trace::Budget;
 use crate::pipeline::trace::hit::{self, HIT_BYTES, Hit};
 use crate::scene::Material;
 use crate::scene::{Scene, json};
 use crate::storage::hits::StoreError;
 use crate::storage::solution::{
-    DirectionalEntry, GroupEntry, SideEntry, SolutionManifest, SolutionStore,
+    DirectionalEntry, GlossyTableEntry, GroupEntry, SideEntry, SolutionManifest, SolutionStore,
 };
 
 use super::bench::peak_rss_bytes;
@@ -84,9 +86,14 @@ pub struct PhaseSeconds {
     /// Reconstruction of directional irradiance D (wall seconds, after E's).
     #[serde(default)]
     pub directional_reconstruct: f64,
-    /// Meshing of D's slices and writing their files (wall seconds).
+    /// Meshing of D's slices and writing their files (wall seconds, the glossy tables
+    /// included).
     #[serde(default)]
     pub directional_mesh: f64,
+    /// Building and writing the glossy tables: seconds summed over the sides (which run in
+    /// parallel), part of `directional_mesh`.
+    #[serde(default)]
+    pub glossy_table: f64,
 }
 
 /// Stored bytes of one side of one chart group: E and D.
@@ -484,23 +491,22 @@ pub fn solve_with(
                 .map(|e| format!("group {g} {}: {e}", if *front { "front" } else { "back" }))
         })
         .collect();
+    let table_s = std::sync::Mutex::new(0.0f64);
     let d_entries: Vec<Result<(usize, bool, DirectionalEntry), StoreError>> = directional
         .into_par_iter()
         .filter_map(|(g, front, d)| d.ok().map(|d| (g, front, d)))
         .map(|(g, front, d)| {
-            let meshed: Vec<(u32, Vec<u8>, crate::pipeline::mesh::MeshStats)> = d
+            let meshed: Vec<(u32, IrradianceMesh, crate::pipeline::mesh::MeshStats)> = d
                 .slices
                 .par_iter()
                 .map(|(c, grid)| {
                     let (mesh, ms) = simplify(grid, &params.mesh);
-                    (*c, mesh.to_bytes(), ms)
+                    (*c, mesh, ms)
                 })
                 .collect();
+            let side = if front { "f" } else { "b" };
             let mut e = DirectionalEntry {
-                file: format!(
-                    "g{g:06}-{}-d-v{version}.mesh",
-                    if front { "f" } else { "b" }
-                ),
+                file: format!("g{g:06}-{side}-d-v{version}.mesh"),
                 n_theta: d.hemisphere.n_theta as u32,
                 n_phi: d.hemisphere.n_phi as u32,
                 h_dir: d.h_dir,
@@ -511,16 +517,60 @@ pub fn solve_with(
                 vertices: 0,
                 triangles: 0,
                 bytes: 0,
+                table: None,
             };
+            drop(d);
             for (_, _, ms) in &meshed {
                 e.grid_points += ms.grid_points as u64;
                 e.vertices += ms.vertices as u64;
                 e.triangles += ms.triangles as u64;
             }
-            let files: Vec<(u32, Vec<u8>)> = meshed.into_iter().map(|(c, b, _)| (c, b)).collect();
-            let bytes = encode_slices(&d.hemisphere, &files);
+            let files: Vec<(u32, Vec<u8>)> =
+                meshed.iter().map(|(c, m, _)| (*c, m.to_bytes())).collect();
+            let hemi = HemisphereGrid {
+                n_theta: e.n_theta as usize,
+                n_phi: e.n_phi as usize,
+            };
+            let bytes = encode_slices(&hemi, &files);
+            drop(files);
             e.bytes = bytes.len() as u64;
             store.write_mesh(&e.file, &bytes)?;
+            drop(bytes);
+            // The glossy table, from the slices as the renderer reads them.
+            let ward = groups[g]
+                .surfaces
+                .iter()
+                .map(|&s| scene.material_of(s as usize))
+                .find(|m| wants_directional(m, &params.reconstruct))
+                .and_then(Ward::of_material);
+            if let (true, Some(ward)) = (params.reconstruct.glossy_table, ward) {
+                let t = Instant::now();
+                let mut slices: Vec<Option<IrradianceMesh>> = Vec::new();
+                slices.resize_with(hemi.cells(), || None);
+                for (c, m, _) in meshed {
+                    slices[c as usize] = Some(m);
+                }
+                let dside = DirectionalSide::new(hemi, slices);
+                let alpha = ward.alpha_x().min(ward.alpha_y());
+                let dirs = DirectionGrid::with_spacing(
+                    DirectionLayout::EqualArea,
+                    params.reconstruct.glossy_table_spacing * alpha,
+                );
+                let min_lobe = RenderParams::default().min_lobe_samples;
+                if let Some(table) = dside.glossy_table(&ward, min_lobe, dirs) {
+                    drop(dside);
+                    let bytes = table.to_bytes();
+                    let entry = GlossyTableEntry {
+                        file: format!("g{g:06}-{side}-t-v{version}.mesh"),
+                        directions: [dirs.na as u32, dirs.nb as u32],
+                        points: table.lattice().points() as u64,
+                        bytes: bytes.len() as u64,
+                    };
+                    store.write_mesh(&entry.file, &bytes)?;
+                    e.table = Some(entry);
+                }
+                *table_s.lock().unwrap_or_else(|p| p.into_inner()) += t.elapsed().as_secs_f64();
+            }
             Ok((g, front, e))
         })
         .collect();
@@ -603,6 +653,7 @@ pub fn solve_with(
             render: 0.0,
             directional_reconstruct: directional_reconstruct_s,
             directional_mesh: directional_mesh_s,
+            glossy_table: table_s.into_inner().unwrap_or_else(|p| p.into_inner()),
         },
         groups: groups.len() as u64,
         sides_recomputed: recomputed,
@@ -1009,6 +1060,7 @@ pub struct Solution {
 struct LoadedSide {
     mesh: Option<IrradianceMesh>,
     directional: Option<DirectionalSide>,
+    table: Option<GlossyTable>,
     mean: DVec3,
     /// Multiplies stored values into irradiance: Phi_i / m_i for a single-light side, 1
     /// otherwise.
@@ -1016,11 +1068,22 @@ struct LoadedSide {
 }
 
 impl Solution {
-    /// Loads the current version of the solution in `dir`.
+    /// Loads the current version of the solution in `dir` for rendering: E, the glossy
+    /// tables, and D only on glossy sides without a table (versions stored before tables).
     ///
     /// # Errors
     /// [`SolveError::Invalid`] before the first version; storage errors for damaged files.
     pub fn open(dir: &Path) -> Result<Solution, SolveError> {
+        Solution::open_with(dir, false)
+    }
+
+    /// [`Solution::open`], also loading every side's D when `directional` is set, for
+    /// formula-5 shading ([`crate::pipeline::render::GlossyShading::Formula5`], the tables'
+    /// oracle).
+    ///
+    /// # Errors
+    /// As [`Solution::open`].
+    pub fn open_with(dir: &Path, directional: bool) -> Result<Solution, SolveError> {
         let store = SolutionStore::open(dir)?;
         let scene_json = store
             .read_scene()?
@@ -1066,8 +1129,15 @@ impl Solution {
                     Some(i) => power[i as usize] / manifest.emitted[i as usize].max(1) as f64,
                     None => DVec3::ONE,
                 };
+                let table = match side.directional.as_ref().and_then(|d| d.table.as_ref()) {
+                    Some(t) => Some(
+                        GlossyTable::from_bytes(&store.read_mesh(&t.file)?)
+                            .map_err(|e| SolveError::Invalid(format!("{}: {e}", t.file)))?,
+                    ),
+                    None => None,
+                };
                 let directional = match &side.directional {
-                    Some(d) => {
+                    Some(d) if directional || table.is_none() => {
                         let bytes = store.read_mesh(&d.file)?;
                         let (hemi, slices) = decode_slices(&bytes)
                             .map_err(|e| SolveError::Invalid(format!("{}: {e}", d.file)))?;
@@ -1081,11 +1151,12 @@ impl Solution {
                         }
                         Some(DirectionalSide::new(hemi, meshes))
                     }
-                    None => None,
+                    _ => None,
                 };
                 pair[k] = Some(LoadedSide {
                     mesh,
                     directional,
+                    table,
                     mean: DVec3::from_array(side.mean),
                     scale,
                 });
@@ -1156,6 +1227,15 @@ impl IrradianceField for Solution {
                 key: (*g as u64) << 1 | u64::from(!front),
             },
             None => SideIrradiance::Constant((side.mean * side.scale).max(DVec3::ZERO)),
+        })
+    }
+
+    fn glossy_table(&self, surface: u32, front: bool) -> Option<GlossyRef<'_>> {
+        let (g, map) = self.surface_map[surface as usize].as_ref()?;
+        let side = self.sides[*g][if front { 0 } else { 1 }].as_ref()?;
+        Some(GlossyRef {
+            table: side.table.as_ref()?,
+            map: *map,
         })
     }
 

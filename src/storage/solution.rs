@@ -100,6 +100,24 @@ pub struct DirectionalEntry {
     pub triangles: u64,
     /// Bytes of the slice file.
     pub bytes: u64,
+    /// The side's glossy table, built from these slices (absent in older manifests, and
+    /// where no table was built): the renderer looks the glossy part up there.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub table: Option<GlossyTableEntry>,
+}
+
+/// The glossy table of one side ([`crate::pipeline::glossy_table`]): formula 5 precomputed
+/// over D's lattice and a grid of outgoing directions, one file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GlossyTableEntry {
+    /// The table file under `meshes/`.
+    pub file: String,
+    /// Outgoing directions (the grid's two sizes).
+    pub directions: [u32; 2],
+    /// Spatial lattice points.
+    pub points: u64,
+    /// Bytes of the file.
+    pub bytes: u64,
 }
 
 /// One chart group: its member surfaces and, per side, the stored grid (if any).
@@ -263,6 +281,10 @@ impl SolutionStore {
                 [
                     s.file.as_deref(),
                     s.directional.as_ref().map(|d| d.file.as_str()),
+                    s.directional
+                        .as_ref()
+                        .and_then(|d| d.table.as_ref())
+                        .map(|t| t.file.as_str()),
                 ]
             })
             .flatten()

@@ -45,6 +45,9 @@ const HEADER: usize = 68;
 /// The code of x = 1.0 (the largest valid code).
 const ONE: u16 = 31 << 11;
 
+/// [`ONE`], for other files that use the code.
+pub(crate) const UNIT_ONE: u16 = ONE;
+
 /// Encodes `x` in [0, 1] (clamped; NaN as 0) as the 16-bit unsigned float of the module doc,
 /// rounding to nearest.
 pub(crate) fn encode_unit(x: f32) -> u16 {

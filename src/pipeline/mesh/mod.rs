@@ -16,6 +16,9 @@
 
 mod function_file;
 mod greedy;
+
+/// The function files' 16-bit value code, shared with the glossy table's file.
+pub(crate) use function_file::{UNIT_ONE, decode_unit, encode_unit};
 mod lookup;
 mod scan;
 

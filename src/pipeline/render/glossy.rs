@@ -37,6 +37,7 @@ use super::{IrradianceField, RenderContext, multi_jitter};
 use crate::geom::frame::Frame;
 use crate::geom::rng::Rng;
 use crate::material::Ward;
+use crate::pipeline::glossy_table::{DirectionGrid, GlossyTable, SpatialLattice};
 use crate::pipeline::mesh::IrradianceMesh;
 use crate::pipeline::reconstruct::directional::{
     HemisphereGrid, dir, ring_solid_angle, to_group_dir,
@@ -90,11 +91,7 @@ pub const MAX_DENSE_BYTES: usize = 256 << 20;
 /// bilinearly where the mesh interpolates linearly per triangle (both within the meshing
 /// threshold of the grid).
 struct DenseSlices {
-    min: DVec2,
-    /// Lattice units per chart unit, per axis.
-    to_lattice: DVec2,
-    nu: usize,
-    nv: usize,
+    lattice: SpatialLattice,
     cells: usize,
     values: Vec<[f32; 3]>,
 }
@@ -118,16 +115,11 @@ impl DenseSlices {
             return None;
         }
         let (nu, nv, cells) = (nu as usize, nv as usize, slices.len());
-        let ext = bounds.max - bounds.min;
-        // Guard: a lattice of at least 2 x 2 over a rectangle of positive extent, so the
-        // spacing below is finite and positive.
-        if nu < 2 || nv < 2 || !(ext.x > 0.0 && ext.y > 0.0) {
-            return None;
-        }
+        // Guard: a lattice of at least 2 x 2 over a rectangle of positive extent.
+        let lattice = SpatialLattice::new(bounds, nu, nv)?;
         if nu.saturating_mul(nv).saturating_mul(cells) > MAX_DENSE_BYTES / 12 {
             return None;
         }
-        let step = ext / DVec2::new((nu - 1) as f64, (nv - 1) as f64);
         // Per cell its column over the lattice (one mesh at a time: its index stays in
         // cache), then written into the point-major table. A block of cells at a time
         // (in parallel within the block): all columns at once held the table twice, 72 MB
@@ -135,8 +127,7 @@ impl DenseSlices {
         let column = |m: &IrradianceMesh| -> Vec<[f32; 3]> {
             (0..nu * nv)
                 .map(|p| {
-                    let uv = bounds.min + step * DVec2::new((p % nu) as f64, (p / nu) as f64);
-                    let v = m.lookup(uv);
+                    let v = m.lookup(lattice.point(p));
                     // Never negative or NaN in the table (as `DirectionalSide::d`).
                     let v = if v.is_finite() {
                         v.max(DVec3::ZERO)
@@ -161,10 +152,7 @@ impl DenseSlices {
             }
         }
         Some(DenseSlices {
-            min: bounds.min,
-            to_lattice: DVec2::ONE / step,
-            nu,
-            nv,
+            lattice,
             cells,
             values,
         })
@@ -173,25 +161,8 @@ impl DenseSlices {
     /// The four lattice corners around chart point `uv` (offsets of their cell runs) and
     /// their bilinear weights; `uv` is clamped onto the rectangle (NaN to its corner).
     fn corners(&self, uv: DVec2) -> ([usize; 4], [f64; 4]) {
-        let x = ((uv.x - self.min.x) * self.to_lattice.x)
-            .max(0.0)
-            .min((self.nu - 1) as f64);
-        let y = ((uv.y - self.min.y) * self.to_lattice.y)
-            .max(0.0)
-            .min((self.nv - 1) as f64);
-        let (i, j) = ((x as usize).min(self.nu - 2), (y as usize).min(self.nv - 2));
-        let (fx, fy) = (x - i as f64, y - j as f64);
-        let p = j * self.nu + i;
-        let c = self.cells;
-        (
-            [p * c, (p + 1) * c, (p + self.nu) * c, (p + self.nu + 1) * c],
-            [
-                (1.0 - fx) * (1.0 - fy),
-                fx * (1.0 - fy),
-                (1.0 - fx) * fy,
-                fx * fy,
-            ],
-        )
+        let (p, w) = self.lattice.corners(uv);
+        (p.map(|p| p * self.cells), w)
     }
 
     /// D of `cell` at the corners `k` with weights `w` of [`DenseSlices::corners`].
@@ -287,6 +258,52 @@ impl DirectionalSide {
     }
 }
 
+impl DirectionalSide {
+    /// The glossy table of this side for `ward` over the directions `dirs`: formula 5's
+    /// weights ([`lobe_weights`]) applied to D at every point of its dense table. `None`
+    /// without a dense table (slices on different lattices, or none).
+    pub fn glossy_table(
+        &self,
+        ward: &Ward,
+        min_lobe_samples: u32,
+        dirs: DirectionGrid,
+    ) -> Option<GlossyTable> {
+        let dense = self.dense.as_ref()?;
+        Some(GlossyTable::build(
+            dense.lattice,
+            dense.cells,
+            &dense.values,
+            dirs,
+            |wo, out| lobe_weights(self, wo, ward, min_lobe_samples, out),
+        ))
+    }
+}
+
+/// A side's glossy table as one member surface sees it.
+pub struct GlossyRef<'a> {
+    /// The table.
+    pub table: &'a GlossyTable,
+    /// The member's chart (and tangent axes) in the group's.
+    pub map: MemberMap,
+}
+
+/// The glossy outgoing radiance (W/sr/m^2 per channel, `rho_s` included) at member chart
+/// point `uv` toward `wo_local` (the member's tangent frame, z >= 0 on the shaded side)
+/// from the side's glossy table and the stored irradiance `e` there: formula 5 as a lookup,
+/// `rho_s E G(u, v, w_o)`. Never NaN or negative.
+pub fn from_table(tref: &GlossyRef<'_>, uv: DVec2, wo_local: DVec3, e: DVec3, rs: DVec3) -> DVec3 {
+    let wo = to_group_dir(&tref.map, wo_local).normalize_or_zero();
+    if !(wo.z > 0.0) || !e.is_finite() || e.max_element() <= 0.0 {
+        return DVec3::ZERO;
+    }
+    let out = rs * e * tref.table.lookup(tref.map.to_group(uv), wo);
+    if out.is_finite() {
+        out.max(DVec3::ZERO)
+    } else {
+        DVec3::ZERO
+    }
+}
+
 /// A side's directional irradiance as one member surface sees it.
 pub struct DirectionalRef<'a> {
     /// The side.
@@ -297,7 +314,8 @@ pub struct DirectionalRef<'a> {
 
 /// The glossy outgoing radiance (W/sr/m^2 per channel, `rho_s` included) at
 /// member chart point `uv` toward `wo_local` (the member's tangent frame, z >= 0 on the
-/// shaded side), from D and the stored irradiance `e` there (module comment).
+/// shaded side), from D and the stored irradiance `e` there (module comment): formula 5,
+/// `rho_s E sum_c w_c D_c(u, v)` with the weights of [`lobe_weights`].
 /// Never NaN or negative.
 pub fn from_directional(
     dref: &DirectionalRef<'_>,
@@ -309,11 +327,47 @@ pub fn from_directional(
     min_lobe_samples: u32,
 ) -> DVec3 {
     let side = dref.side;
-    let hemi = side.hemisphere;
-    let g_uv = dref.map.to_group(uv);
     let wo = to_group_dir(&dref.map, wo_local).normalize_or_zero();
     if !(wo.z > 0.0) || !e.is_finite() || e.max_element() <= 0.0 {
         return DVec3::ZERO;
+    }
+    let mut weights = Vec::new();
+    lobe_weights(side, wo, ward, min_lobe_samples, &mut weights);
+    let at = side.locate(dref.map.to_group(uv));
+    let mut sum = DVec3::ZERO;
+    for &(c, w) in &weights {
+        sum += side.d_at(&at, c as usize) * w;
+    }
+    let out = rs * e * sum;
+    if out.is_finite() {
+        out.max(DVec3::ZERO)
+    } else {
+        DVec3::ZERO
+    }
+}
+
+/// Fills `out` with the weights of formula 5 for outgoing direction `wo` (the side's group
+/// frame, unit, z > 0; module comment): (cell, weight) pairs, cells ascending, weights
+/// positive, with `L_o / (rho_s E) = sum_c w_c D_c(u, v)` (sr^-1).
+///
+/// Where the grid holds `min_lobe_samples` cells in the lobe, the weights are `f omega`
+/// over the lobe's core, rescaled to the non-empty cells' total weight; else they come from
+/// `s x s` sub-cells per cell, each bilinear in (theta, phi) between the four surrounding
+/// grid directions, so that each sub-cell's weight `f omega` is shared among those four
+/// cells. They depend on the side's hemisphere grid, its empty slices, the lobe and the
+/// outgoing direction, never on the point: the renderer applies them to D at one point,
+/// the glossy table ([`crate::pipeline::glossy_table`]) to every lattice point at once.
+pub fn lobe_weights(
+    side: &DirectionalSide,
+    wo: DVec3,
+    ward: &Ward,
+    min_lobe_samples: u32,
+    out: &mut Vec<(u32, f64)>,
+) {
+    out.clear();
+    let hemi = side.hemisphere;
+    if !(wo.z > 0.0) {
+        return;
     }
     let alpha = ward.alpha_x().max(ward.alpha_y());
     let cells = hemi.cells();
@@ -321,22 +375,19 @@ pub fn from_directional(
     let lobe = (PI * 4.0 * alpha * alpha).min(2.0 * PI);
     let in_lobe = lobe / (2.0 * PI / cells as f64);
     let need = min_lobe_samples.max(1) as f64;
-    let mut sum = DVec3::ZERO;
     let (dt, dp) = (hemi.d_theta(), hemi.d_phi());
     let window = LobeWindow::new(&hemi, wo, alpha);
-    let at = side.locate(g_uv);
     if in_lobe >= need {
         // Formula 5 over the grid cells within the lobe's reach (f below e^-9 of its peak
         // beyond). Every cell of the hemisphere was summed before: a fine grid (the Graz
-        // office's desk: 14,400 cells at alpha 0.08) then cost 14,400 mesh lookups per
+        // office's floor: 14,400 cells at alpha 0.08) then cost 14,400 mesh lookups per
         // shading point, 91% of the render.
         //
-        // The weights f omega are cheap and the D lookups are not (a mesh lookup per cell),
-        // so the weights come first and D is looked up only where the weight is at least
-        // LOBE_WEIGHT_CUTOFF of the largest: the lobe's core. The skipped tail's weight is
-        // then given the core's weighted mean D (the sum is rescaled by the non-empty
-        // cells' total weight over the core's); empty cells (D = 0) count as known zeros.
-        let mut weights: Vec<(usize, f64)> = Vec::new();
+        // The weights f omega are cheap and the D lookups are not, so D is read only where
+        // the weight is at least LOBE_WEIGHT_CUTOFF of the largest: the lobe's core. The
+        // skipped tail's weight is then given the core's weighted mean D (the core's
+        // weights are rescaled by the non-empty cells' total weight over the core's); empty
+        // cells (D = 0) count as known zeros.
         let mut w_max = 0.0f64;
         for i in window.i0..=window.i1 {
             let (j_lo, j_hi) = window.sectors(i as f64 * dt);
@@ -350,80 +401,74 @@ pub fn from_directional(
                 let w = ward.eval(side.dirs[c], wo) * side.omegas[c];
                 if w > 0.0 {
                     w_max = w_max.max(w);
-                    weights.push((c, w));
+                    out.push((c as u32, w));
                 }
             }
         }
-        let (mut w_all, mut w_core) = (0.0f64, 0.0f64);
-        for &(c, w) in &weights {
-            w_all += w;
-            if w >= LOBE_WEIGHT_CUTOFF * w_max {
-                w_core += w;
-                sum += side.d_at(&at, c) * w;
-            }
-        }
+        let w_all: f64 = out.iter().map(|&(_, w)| w).sum();
+        out.retain(|&(_, w)| w >= LOBE_WEIGHT_CUTOFF * w_max);
+        let w_core: f64 = out.iter().map(|&(_, w)| w).sum();
         // Guard: w_core >= w_max > 0 whenever a weight was kept, and w_all >= w_core.
         if w_core > 0.0 {
-            sum *= w_all / w_core;
-        }
-    } else {
-        // Densified (module comment).
-        let s = ((need / in_lobe.max(1e-9)).sqrt().ceil() as usize).clamp(1, MAX_SUBDIVISION);
-        let (i0, i1) = (window.i0, window.i1);
-        let mut cache: Vec<Option<DVec3>> = vec![None; cells];
-        let mut d_at = |c: usize| -> DVec3 {
-            if let Some(v) = cache[c] {
-                return v;
+            let k = w_all / w_core;
+            for (_, w) in out.iter_mut() {
+                *w *= k;
             }
-            let v = side.d_at(&at, c);
-            cache[c] = Some(v);
-            v
-        };
-        for i in i0..=i1 {
-            let t0 = i as f64 * dt;
-            let (j_lo, j_hi) = window.sectors(t0);
-            for jj in j_lo..=j_hi {
-                let j = jj.rem_euclid(hemi.n_phi as i64) as usize;
-                for a in 0..s {
-                    let ta = t0 + a as f64 * dt / s as f64;
-                    let tb = ta + dt / s as f64;
-                    let t = 0.5 * (ta + tb);
-                    let om = ring_solid_angle(ta, tb, dp / s as f64);
-                    for bb in 0..s {
-                        let p = (j as f64 + (bb as f64 + 0.5) / s as f64) * dp;
-                        let w = dir(t, p);
-                        let f = ward.eval(w, wo);
-                        if f <= 0.0 {
-                            continue;
-                        }
-                        // Bilinear in (theta, phi) between the surrounding centres.
-                        let ft = (t / dt - 0.5).clamp(0.0, (hemi.n_theta - 1) as f64);
-                        let ia = (ft.floor() as usize).min(hemi.n_theta - 1);
-                        let ib = (ia + 1).min(hemi.n_theta - 1);
-                        let u = ft - ia as f64;
-                        let fp = p / dp - 0.5;
-                        let ja = fp.floor() as i64;
-                        let v = fp - ja as f64;
-                        let ja_ = ja.rem_euclid(hemi.n_phi as i64) as usize;
-                        let jb_ = (ja + 1).rem_euclid(hemi.n_phi as i64) as usize;
-                        let l = (d_at(hemi.index(ia, ja_)) * (1.0 - v)
-                            + d_at(hemi.index(ia, jb_)) * v)
-                            * (1.0 - u)
-                            + (d_at(hemi.index(ib, ja_)) * (1.0 - v)
-                                + d_at(hemi.index(ib, jb_)) * v)
-                                * u;
-                        sum += l * (f * om);
+        }
+        out.sort_unstable_by_key(|&(c, _)| c);
+        return;
+    }
+    // Densified (module comment).
+    let s = ((need / in_lobe.max(1e-9)).sqrt().ceil() as usize).clamp(1, MAX_SUBDIVISION);
+    // Per cell its running weight, and the cells that have one.
+    let mut dense = vec![0.0f64; cells];
+    let mut touched: Vec<u32> = Vec::new();
+    let mut add = |c: usize, w: f64| {
+        if !side.present[c] || w <= 0.0 {
+            return;
+        }
+        if dense[c] == 0.0 {
+            touched.push(c as u32);
+        }
+        dense[c] += w;
+    };
+    for i in window.i0..=window.i1 {
+        let t0 = i as f64 * dt;
+        let (j_lo, j_hi) = window.sectors(t0);
+        for jj in j_lo..=j_hi {
+            let j = jj.rem_euclid(hemi.n_phi as i64) as usize;
+            for a in 0..s {
+                let ta = t0 + a as f64 * dt / s as f64;
+                let tb = ta + dt / s as f64;
+                let t = 0.5 * (ta + tb);
+                let om = ring_solid_angle(ta, tb, dp / s as f64);
+                for bb in 0..s {
+                    let p = (j as f64 + (bb as f64 + 0.5) / s as f64) * dp;
+                    let f = ward.eval(dir(t, p), wo);
+                    if f <= 0.0 {
+                        continue;
                     }
+                    // Bilinear in (theta, phi) between the surrounding centres.
+                    let ft = (t / dt - 0.5).clamp(0.0, (hemi.n_theta - 1) as f64);
+                    let ia = (ft.floor() as usize).min(hemi.n_theta - 1);
+                    let ib = (ia + 1).min(hemi.n_theta - 1);
+                    let u = ft - ia as f64;
+                    let fp = p / dp - 0.5;
+                    let ja = fp.floor() as i64;
+                    let v = fp - ja as f64;
+                    let ja_ = ja.rem_euclid(hemi.n_phi as i64) as usize;
+                    let jb_ = (ja + 1).rem_euclid(hemi.n_phi as i64) as usize;
+                    let w = f * om;
+                    add(hemi.index(ia, ja_), w * (1.0 - v) * (1.0 - u));
+                    add(hemi.index(ia, jb_), w * v * (1.0 - u));
+                    add(hemi.index(ib, ja_), w * (1.0 - v) * u);
+                    add(hemi.index(ib, jb_), w * v * u);
                 }
             }
         }
     }
-    let out = rs * e * sum;
-    if out.is_finite() {
-        out.max(DVec3::ZERO)
-    } else {
-        DVec3::ZERO
-    }
+    touched.sort_unstable();
+    out.extend(touched.iter().map(|&c| (c, dense[c as usize])));
 }
 
 /// The hemisphere cells within reach of a Ward lobe around the mirror direction of `wo`:

@@ -443,6 +443,34 @@ pub fn srgb8(x: f64) -> u8 {
     (s * 255.0 + 0.5) as u8
 }
 
+/// The image of `n x n` block means (a partial block at the right or bottom edge is the
+/// mean of its pixels): comparisons on blocks ignore per-pixel sampling differences, such
+/// as a second pass that resampled different pixels. `n` 0 is read as 1.
+pub fn block_means(img: &Image, n: usize) -> Image {
+    let n = n.max(1);
+    let (w, h) = (img.width as usize, img.height as usize);
+    let (bw, bh) = (w.div_ceil(n), h.div_ceil(n));
+    let mut out = Image::new(bw as u32, bh as u32);
+    for by in 0..bh {
+        for bx in 0..bw {
+            let mut s = [0.0f64; 3];
+            let mut k = 0usize;
+            for y in by * n..((by + 1) * n).min(h) {
+                for x in bx * n..((bx + 1) * n).min(w) {
+                    let p = img.pixels[y * w + x];
+                    for c in 0..3 {
+                        s[c] += p[c] as f64;
+                    }
+                    k += 1;
+                }
+            }
+            // Guard: every block holds at least one pixel.
+            out.pixels[by * bw + bx] = s.map(|x| (x / k.max(1) as f64) as f32);
+        }
+    }
+    out
+}
+
 /// Relative RMSE of `a` against reference `r`: sqrt(mean((a - r)^2)) / mean(r) over all
 /// channels (the metric of `../shared/refs/README.md`). `None` when sizes differ or the
 /// reference is black.

@@ -59,6 +59,13 @@ pub trait IrradianceField: Sync {
         None
     }
 
+    /// The glossy table (formula 5 precomputed, [`crate::pipeline::glossy_table`]) of side
+    /// `front` of `surface`, if the solution holds one; `None` (the default) makes the
+    /// renderer use D, or trace the lobe.
+    fn glossy_table(&self, _surface: u32, _front: bool) -> Option<glossy::GlossyRef<'_>> {
+        None
+    }
+
     /// The irradiance of side `front` of `surface` as a function of coordinates that are
     /// affine in the surface's chart ([`SideIrradiance`]), if the field can say; `None`
     /// (the default) leaves every lookup to [`IrradianceField::irradiance_near`]. The
@@ -214,6 +221,10 @@ pub struct RenderParams {
     /// Fewest hemisphere samples inside a glossy lobe when shading from D: the grid is
     /// densified by interpolation below it (PAPER-NOTES.md item 8). Default 100.
     pub min_lobe_samples: u32,
+    /// How a glossy side with a table and D is shaded: `table` (default, a lookup) or
+    /// `formula5` (the sum over D, the table's oracle). Either falls back on the other
+    /// where the side has only one, and a side with neither traces its lobe.
+    pub glossy: GlossyShading,
     /// Find the first surface of camera rays with screen-space bins ([`eye_bins`]) rather
     /// than the BVH, where the first pass takes at least two samples per triangle (below
     /// that, building them costs more than they save). Default true; the same surfaces up
@@ -237,9 +248,22 @@ impl Default for RenderParams {
             adaptive_edge_floor: 0.2,
             glossy_trace_samples: 8,
             min_lobe_samples: 100,
+            glossy: GlossyShading::Table,
             eye_bins: true,
         }
     }
+}
+
+/// How a glossy side with stored directional information is shaded
+/// ([`RenderParams::glossy`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GlossyShading {
+    /// From the glossy table: a lookup and an interpolation.
+    #[default]
+    Table,
+    /// From D by formula 5 (the table's oracle).
+    Formula5,
 }
 
 /// What the renderer needs of the scene, prepared once.
@@ -972,8 +996,12 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
             if ward.is_none() {
                 let r = (2.0 * wo.dot(n) * n - wo).normalize();
                 l += m.rs * self.radiance_leaving(h, r, depth + 1, rng);
-            } else if let (Some(dref), Some(ward)) =
-                (self.field.directional(h.surface, h.front), ward)
+            } else if let Some(ward) = ward
+                && let (table, dref) = (
+                    self.field.glossy_table(h.surface, h.front),
+                    self.field.directional(h.surface, h.front),
+                )
+                && (table.is_some() || dref.is_some())
             {
                 let [t, b, nf] = self.scene.surfaces[s]
                     .shape
@@ -982,15 +1010,21 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
                 let e = self
                     .field
                     .irradiance_near(h.surface, h.front, h.uv, h.point, hint);
-                l += glossy::from_directional(
-                    &dref,
-                    h.uv,
-                    wo_l,
-                    e,
-                    &ward,
-                    m.rs,
-                    self.params.min_lobe_samples,
-                );
+                l += match (table, dref, self.params.glossy) {
+                    (Some(t), _, GlossyShading::Table) | (Some(t), None, _) => {
+                        glossy::from_table(&t, h.uv, wo_l, e, m.rs)
+                    }
+                    (_, Some(dref), _) => glossy::from_directional(
+                        &dref,
+                        h.uv,
+                        wo_l,
+                        e,
+                        &ward,
+                        m.rs,
+                        self.params.min_lobe_samples,
+                    ),
+                    (None, None, _) => DVec3::ZERO,
+                };
             } else {
                 l += glossy::traced(self, h, m, wo, depth, lobe, rng);
             }
