@@ -11,6 +11,7 @@ use super::{
     CameraArgs, TempDir, parse_emission, parse_exr_compression, print_stats, read_exr, write_image,
 };
 use crate::pipeline::params::{EmissionSampling, TraceParams};
+use crate::pipeline::render::GlossyShading;
 use crate::pipeline::trace::Budget;
 use crate::scene::Scene;
 use crate::service::render::{ExrCompression, LoadedVersion, RenderRequest, View};
@@ -183,6 +184,15 @@ pub fn refine(a: RefineArgs) -> anyhow::Result<()> {
     print_stats(&st, a.stats.as_deref())
 }
 
+/// Parses `--glossy`.
+fn parse_glossy(s: &str) -> Result<GlossyShading, String> {
+    match s {
+        "table" => Ok(GlossyShading::Table),
+        "formula5" => Ok(GlossyShading::Formula5),
+        _ => Err(format!("{s}: expected table or formula5")),
+    }
+}
+
 /// `photonstore render`.
 #[derive(Debug, clap::Args)]
 pub struct RenderArgs {
@@ -212,6 +222,10 @@ pub struct RenderArgs {
     /// Compression of EXR output: none (fastest), rle, zip or piz (smallest).
     #[arg(long, default_value = "zip", value_parser = parse_exr_compression)]
     pub exr_compression: ExrCompression,
+    /// Glossy shading where a side has a glossy table: table (a lookup) or formula5 (the
+    /// sum over D, the table's oracle; loads D).
+    #[arg(long, default_value = "table", value_parser = parse_glossy)]
+    pub glossy: GlossyShading,
     /// Output image: .exr (linear radiance) or .png (sRGB).
     #[arg(long)]
     pub out: PathBuf,
@@ -238,7 +252,7 @@ pub fn render(a: RenderArgs) -> anyhow::Result<()> {
         }
         _ => anyhow::bail!("give either a SCENE or --solution DIR"),
     };
-    let loaded = LoadedVersion::open(&dir)?;
+    let loaded = LoadedVersion::open_with(&dir, a.glossy)?;
     let req = RenderRequest {
         camera: a.view.camera(512),
         spp: a.spp,
@@ -265,6 +279,9 @@ pub struct CompareArgs {
     pub image: PathBuf,
     /// The reference.
     pub reference: PathBuf,
+    /// Compare the means of N x N pixel blocks (1: pixels).
+    #[arg(long, default_value_t = 1)]
+    pub block: usize,
 }
 
 /// Prints the relative RMSE of an EXR image against a reference EXR, and both means.
@@ -273,6 +290,8 @@ pub struct CompareArgs {
 /// I/O or decoding errors; images of different sizes or a black reference.
 pub fn compare(a: CompareArgs) -> anyhow::Result<()> {
     let (img, r) = (read_exr(&a.image)?, read_exr(&a.reference)?);
+    let block_means = crate::pipeline::render::image::block_means;
+    let (img, r) = (block_means(&img, a.block), block_means(&r, a.block));
     let rel = crate::pipeline::render::image::relative_rmse(&img, &r)
         .context("the images differ in size, or the reference is black")?;
     println!(

@@ -13,7 +13,9 @@ use rayon::prelude::*;
 
 pub use crate::pipeline::render::Image;
 pub use crate::pipeline::render::image::ExrCompression;
-use crate::pipeline::render::{IrradianceField, PinholeCamera, RenderContext, RenderParams};
+use crate::pipeline::render::{
+    GlossyShading, IrradianceField, PinholeCamera, RenderContext, RenderParams,
+};
 use crate::scene::accel::SceneAccel;
 use crate::scene::{Camera, LightKind, Scene};
 use crate::service::solution::Solution;
@@ -29,6 +31,8 @@ pub struct LoadedVersion {
     pub scene: Scene,
     /// Ray casting structure of `scene`.
     pub accel: SceneAccel,
+    /// How glossy sides are shaded (the stored table by default; formula 5 is its oracle).
+    pub glossy: GlossyShading,
 }
 
 /// The scene as rendered after relighting: emitters show `scale_i` times their radiance
@@ -71,7 +75,16 @@ impl LoadedVersion {
     /// # Errors
     /// [`SolveError`] before the first version or for damaged files.
     pub fn open(dir: &Path) -> Result<LoadedVersion, SolveError> {
-        let solution = Solution::open(dir)?;
+        LoadedVersion::open_with(dir, GlossyShading::Table)
+    }
+
+    /// [`LoadedVersion::open`] with a choice of glossy shading; formula 5 also loads every
+    /// glossy side's D.
+    ///
+    /// # Errors
+    /// As [`LoadedVersion::open`].
+    pub fn open_with(dir: &Path, glossy: GlossyShading) -> Result<LoadedVersion, SolveError> {
+        let solution = Solution::open_with(dir, glossy == GlossyShading::Formula5)?;
         let scene = relit_scene(&solution.scene, &solution.manifest.light_scale);
         let accel = SceneAccel::new(&scene);
         Ok(LoadedVersion {
@@ -79,6 +92,7 @@ impl LoadedVersion {
             solution,
             scene,
             accel,
+            glossy,
         })
     }
 
@@ -203,6 +217,7 @@ fn render_view(
     let params = RenderParams {
         spp,
         seed,
+        glossy: l.glossy,
         ..RenderParams::default()
     };
     match view {

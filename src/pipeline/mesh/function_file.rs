@@ -45,6 +45,9 @@ const HEADER: usize = 68;
 /// The code of x = 1.0 (the largest valid code).
 const ONE: u16 = 31 << 11;
 
+/// [`ONE`], for other files that use the code.
+pub(crate) const UNIT_ONE: u16 = ONE;
+
 /// Encodes `x` in [0, 1] (clamped; NaN as 0) as the 16-bit unsigned float of the module doc,
 /// rounding to nearest.
 pub(crate) fn encode_unit(x: f32) -> u16 {
@@ -76,32 +79,9 @@ pub(crate) fn decode_unit(c: u16) -> f32 {
     }
 }
 
-/// CRC-32 (IEEE 802.3, reflected polynomial 0xEDB88320) table.
-const CRC_TABLE: [u32; 256] = {
-    let mut t = [0u32; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut c = i as u32;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 != 0 {
-                0xEDB8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
-            k += 1;
-        }
-        t[i] = c;
-        i += 1;
-    }
-    t
-};
-
-/// CRC-32 (IEEE) of `bytes`.
+/// CRC-32 (IEEE) of `bytes`, the checksum every function file ends with.
 pub(crate) fn crc32(bytes: &[u8]) -> u32 {
-    !bytes.iter().fold(!0u32, |c, &b| {
-        CRC_TABLE[((c ^ b as u32) & 0xff) as usize] ^ (c >> 8)
-    })
+    crc32fast::hash(bytes)
 }
 
 /// A little-endian reader over a slice whose length was checked beforehand.

@@ -8,14 +8,18 @@ use std::sync::Mutex;
 use glam::DVec3;
 use rayon::prelude::*;
 
-use crate::pipeline::mesh::{MeshStats, simplify};
+use crate::material::Ward;
+use crate::pipeline::glossy_table::{DirectionGrid, DirectionLayout};
+use crate::pipeline::mesh::{IrradianceMesh, MeshStats, simplify};
 use crate::pipeline::reconstruct::directional::{
-    Directional, encode_slices, reconstruct_directional,
+    Directional, HemisphereGrid, encode_slices, reconstruct_directional,
 };
+use crate::pipeline::render::RenderParams;
+use crate::pipeline::render::glossy::DirectionalSide;
 use crate::scene::Scene;
 use crate::storage::StorageError;
 use crate::storage::hits::HitStore;
-use crate::storage::solution::{DirectionalEntry, SolutionStore};
+use crate::storage::solution::{DirectionalEntry, GlossyTableEntry, SolutionStore};
 
 use super::plan::Plan;
 use super::reconstruct::{SideResult, read_group_hits};
@@ -91,17 +95,21 @@ pub(super) fn reconstruct_directional_sides(
 /// The stored D of each side, by (group, front).
 pub(super) type DirectionalBySide = HashMap<(usize, bool), DirectionalEntry>;
 
-/// Meshes every slice of every side's D and writes one slice file per side. Returns the
-/// entries by side, and the sides that got no D with the reason.
+/// Meshes every slice of every side's D and writes one slice file per side, then builds
+/// and writes each side's glossy table from the slices as the renderer reads them. Returns
+/// the entries by side, the sides that got no D with the reason, and the tables' seconds
+/// summed over the sides.
 ///
 /// # Errors
 /// Storage errors writing the files.
 pub(super) fn mesh_directional(
+    scene: &Scene,
+    plan: &Plan,
     store: &SolutionStore,
     params: &SolveParams,
-    version: u64,
     directional: Vec<DirectionalResult>,
-) -> Result<(DirectionalBySide, Vec<String>), SolveError> {
+) -> Result<(DirectionalBySide, Vec<String>, f64), SolveError> {
+    let (groups, version) = (&plan.groups, plan.version);
     let declined: Vec<String> = directional
         .iter()
         .filter_map(|(g, front, d)| {
@@ -110,23 +118,22 @@ pub(super) fn mesh_directional(
                 .map(|e| format!("group {g} {}: {e}", if *front { "front" } else { "back" }))
         })
         .collect();
+    let table_s = Mutex::new(0.0f64);
     let d_entries: Vec<Result<(usize, bool, DirectionalEntry), StorageError>> = directional
         .into_par_iter()
         .filter_map(|(g, front, d)| d.ok().map(|d| (g, front, d)))
         .map(|(g, front, d)| {
-            let meshed: Vec<(u32, Vec<u8>, MeshStats)> = d
+            let meshed: Vec<(u32, IrradianceMesh, MeshStats)> = d
                 .slices
                 .par_iter()
                 .map(|(c, grid)| {
                     let (mesh, ms) = simplify(grid, &params.mesh);
-                    (*c, mesh.to_bytes(), ms)
+                    (*c, mesh, ms)
                 })
                 .collect();
+            let side = if front { "f" } else { "b" };
             let mut e = DirectionalEntry {
-                file: format!(
-                    "g{g:06}-{}-d-v{version}.mesh",
-                    if front { "f" } else { "b" }
-                ),
+                file: format!("g{g:06}-{side}-d-v{version}.mesh"),
                 n_theta: d.hemisphere.n_theta as u32,
                 n_phi: d.hemisphere.n_phi as u32,
                 h_dir: d.h_dir,
@@ -137,16 +144,60 @@ pub(super) fn mesh_directional(
                 vertices: 0,
                 triangles: 0,
                 bytes: 0,
+                table: None,
             };
+            drop(d);
             for (_, _, ms) in &meshed {
                 e.grid_points += ms.grid_points as u64;
                 e.vertices += ms.vertices as u64;
                 e.triangles += ms.triangles as u64;
             }
-            let files: Vec<(u32, Vec<u8>)> = meshed.into_iter().map(|(c, b, _)| (c, b)).collect();
-            let bytes = encode_slices(&d.hemisphere, &files);
+            let files: Vec<(u32, Vec<u8>)> =
+                meshed.iter().map(|(c, m, _)| (*c, m.to_bytes())).collect();
+            let hemi = HemisphereGrid {
+                n_theta: e.n_theta as usize,
+                n_phi: e.n_phi as usize,
+            };
+            let bytes = encode_slices(&hemi, &files);
+            drop(files);
             e.bytes = bytes.len() as u64;
             store.write_mesh(&e.file, &bytes)?;
+            drop(bytes);
+            // The glossy table, from the slices as the renderer reads them.
+            let ward = groups[g]
+                .surfaces
+                .iter()
+                .map(|&s| scene.material_of(s as usize))
+                .find(|m| wants_directional(m, &params.reconstruct))
+                .and_then(Ward::of_material);
+            if let (true, Some(ward)) = (params.reconstruct.glossy_table, ward) {
+                let t = std::time::Instant::now();
+                let mut slices: Vec<Option<IrradianceMesh>> = Vec::new();
+                slices.resize_with(hemi.cells(), || None);
+                for (c, m, _) in meshed {
+                    slices[c as usize] = Some(m);
+                }
+                let dside = DirectionalSide::new(hemi, slices);
+                let alpha = ward.alpha_x().min(ward.alpha_y());
+                let dirs = DirectionGrid::with_spacing(
+                    DirectionLayout::EqualArea,
+                    params.reconstruct.glossy_table_spacing * alpha,
+                );
+                let min_lobe = RenderParams::default().min_lobe_samples;
+                if let Some(table) = dside.glossy_table(&ward, min_lobe, dirs) {
+                    drop(dside);
+                    let bytes = table.to_bytes();
+                    let entry = GlossyTableEntry {
+                        file: format!("g{g:06}-{side}-t-v{version}.mesh"),
+                        directions: [dirs.na as u32, dirs.nb as u32],
+                        points: table.lattice().points() as u64,
+                        bytes: bytes.len() as u64,
+                    };
+                    store.write_mesh(&entry.file, &bytes)?;
+                    e.table = Some(entry);
+                }
+                *table_s.lock().unwrap_or_else(|p| p.into_inner()) += t.elapsed().as_secs_f64();
+            }
             Ok((g, front, e))
         })
         .collect();
@@ -155,5 +206,6 @@ pub(super) fn mesh_directional(
         let (g, front, e) = r?;
         by_side.insert((g, front), e);
     }
-    Ok((by_side, declined))
+    let table_s = table_s.into_inner().unwrap_or_else(|p| p.into_inner());
+    Ok((by_side, declined, table_s))
 }

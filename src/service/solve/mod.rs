@@ -75,9 +75,14 @@ pub struct PhaseSeconds {
     /// Reconstruction of directional irradiance D (wall seconds, after E's).
     #[serde(default)]
     pub directional_reconstruct: f64,
-    /// Meshing of D's slices and writing their files (wall seconds).
+    /// Meshing of D's slices and writing their files (wall seconds, the glossy tables
+    /// included).
     #[serde(default)]
     pub directional_mesh: f64,
+    /// Building and writing the glossy tables: seconds summed over the sides (which run in
+    /// parallel), part of `directional_mesh`.
+    #[serde(default)]
+    pub glossy_table: f64,
 }
 
 /// Stored bytes of one side of one chart group: E and D.
@@ -285,7 +290,8 @@ pub fn solve_with(
     let directional_reconstruct_s = t1b.elapsed().as_secs_f64();
     // Phase 3: mesh D's slices, then E's grids, writing their function files.
     let t2b = Instant::now();
-    let (d_by_side, declined) = directional::mesh_directional(&store, params, plan.version, d)?;
+    let (d_by_side, declined, glossy_table_s) =
+        directional::mesh_directional(scene, &plan, &store, params, d)?;
     let directional_mesh_s = t2b.elapsed().as_secs_f64();
     let t2 = Instant::now();
     if opts.cancelled() {
@@ -301,6 +307,7 @@ pub fn solve_with(
         render: 0.0,
         directional_reconstruct: directional_reconstruct_s,
         directional_mesh: directional_mesh_s,
+        glossy_table: glossy_table_s,
     };
     let run = publish::Run {
         scene,
