@@ -728,6 +728,43 @@ fn the_glossy_table_renders_formula_5_within_one_percent() {
     eprintln!("table against formula 5, 4x4 blocks: relative RMSE {rel:.5}");
     assert!(rel < 0.01, "{rel}");
     assert!(rel > 0.0, "the two paths are different computations");
+    // Per point and direction: random lattice points and outgoing directions up to 80
+    // degrees from the normal (beyond, the equal-area grid's rim extension dominates;
+    // docs/performance.md), the lookup against formula 5 at the same point.
+    {
+        use photonstore::pipeline::render::IrradianceField;
+        let dref = sol.directional(0, true).unwrap();
+        let table = sol.glossy_table(0, true).unwrap().table;
+        let ward = Ward::isotropic(alpha).unwrap();
+        let whole = DirectionalRef {
+            side: dref.side,
+            map: MemberMap {
+                surface: 0,
+                origin: DVec2::ZERO,
+                x: DVec2::X,
+                y: DVec2::Y,
+            },
+        };
+        let b = table.lattice().bounds;
+        let mut rng = Rng::new(3, 0, 0);
+        let (mut se, mut sum, n) = (0.0, 0.0, 3000);
+        for _ in 0..n {
+            let uv = b.min + (b.max - b.min) * rng.next_2d_f64();
+            let u = rng.next_2d_f64();
+            let z = (80f64.to_radians().cos() + u.x * (1.0 - 80f64.to_radians().cos())).min(1.0);
+            let r = (1.0 - z * z).max(0.0).sqrt();
+            let wo = DVec3::new(r * (2.0 * PI * u.y).cos(), r * (2.0 * PI * u.y).sin(), z);
+            let want = from_directional(&whole, uv, wo, DVec3::ONE, &ward, DVec3::ONE, 100).x;
+            let got = table.lookup(uv, wo).x;
+            se += (got - want) * (got - want);
+            sum += want;
+        }
+        let rel = (se / n as f64).sqrt() / (sum / n as f64);
+        eprintln!(
+            "table against formula 5, points and directions under 80 degrees: relative RMSE {rel:.5}"
+        );
+        assert!(rel < 0.01, "{rel}");
+    }
     // A solution opened for rendering reads the table alone, and renders the same.
     let plain = Solution::open(&dir).unwrap();
     let plain_img = RenderContext::new(
@@ -805,7 +842,7 @@ fn measure_glossy_table() {
                         let build = t0.elapsed().as_secs_f64();
                         let b = t.lattice().bounds;
                         let mut rng = Rng::new(11, 0, 0);
-                        let (mut se, mut sum, n) = (0.0, 0.0, 4000);
+                        let (mut se, mut se_lin, mut sum, n) = (0.0, 0.0, 0.0, 4000);
                         for _ in 0..n {
                             let uv = b.min + (b.max - b.min) * rng.next_2d_f64();
                             // Directions uniform over the hemisphere.
@@ -825,16 +862,19 @@ fn measure_glossy_table() {
                             )
                             .x;
                             let got = t.lookup(uv, wo).x;
+                            let lin = t.lookup_bilinear(uv, wo).x;
                             se += (got - want) * (got - want);
+                            se_lin += (lin - want) * (lin - want);
                             sum += want;
                         }
                         eprintln!(
-                            "{} surface {s} front {front} alpha {alpha}: {layout:?} spacing {k} alpha, {} x {} directions x {} points: rel RMSE {:.5}, {:.1} MB, build {:.2} s",
+                            "{} surface {s} front {front} alpha {alpha}: {layout:?} spacing {k} alpha, {} x {} directions x {} points: rel RMSE bicubic {:.5}, bilinear {:.5}, {:.1} MB, build {:.2} s",
                             dir.display(),
                             grid.na,
                             grid.nb,
                             t.lattice().points(),
                             (se / n as f64).sqrt() / (sum / n as f64),
+                            (se_lin / n as f64).sqrt() / (sum / n as f64),
                             t.memory_bytes() as f64 / 1e6,
                             build
                         );

@@ -18,8 +18,8 @@
 //! Formula 5 is linear in D, and the renderer reads D bilinearly between its lattice points
 //! ([`crate::pipeline::render::glossy::DirectionalSide`]'s dense table). So the table's
 //! spatial bilinear interpolation *is* formula 5 at any point, for the table's directions;
-//! its only approximation is the bilinear interpolation between outgoing directions, and
-//! its values' 16-bit code (relative 2.4e-4 of each channel's largest value).
+//! its only approximations are the interpolation between outgoing directions (bicubic,
+//! Catmull-Rom: [`DirectionGrid::taps`]) and its values' 16-bit code (relative 2.4e-4).
 //!
 //! # Directions
 //!
@@ -200,11 +200,12 @@ impl DirectionGrid {
         }
     }
 
-    /// The four grid points around unit direction `w` (z >= 0; a negative z is read as its
-    /// mirror) and their bilinear weights.
+    /// Continuous grid coordinates of unit direction `w` (z >= 0; a negative z is read as
+    /// its mirror): column `x`, row `y` (grid point `(a, b)` sits at `(b, a)`), and whether
+    /// columns wrap (lat-long's azimuth).
     #[inline]
-    pub fn corners(&self, w: DVec3) -> ([usize; 4], [f64; 4]) {
-        let (x, y, wrap) = match self.layout {
+    fn coords(&self, w: DVec3) -> (f64, f64, bool) {
+        match self.layout {
             DirectionLayout::EqualArea => {
                 // Guard: 1 + |z| >= 1, so the division is safe.
                 let p = DVec2::new(w.x, w.y) / (1.0 + w.z.abs()).sqrt();
@@ -224,7 +225,14 @@ impl DirectionGrid {
                     true,
                 )
             }
-        };
+        }
+    }
+
+    /// The four grid points around unit direction `w` (z >= 0; a negative z is read as its
+    /// mirror) and their bilinear weights.
+    #[inline]
+    pub fn corners(&self, w: DVec3) -> ([usize; 4], [f64; 4]) {
+        let (x, y, wrap) = self.coords(w);
         // Rows (y) always clamp; columns wrap for lat-long's azimuth.
         let y = y.max(0.0).min((self.na - 1) as f64);
         let a = (y as usize).min(self.na - 2);
@@ -251,6 +259,70 @@ impl DirectionGrid {
             ],
         )
     }
+
+    /// The 4 x 4 grid points around unit direction `w` (as [`DirectionGrid::corners`]) and
+    /// their bicubic Catmull-Rom weights (summing to 1; some negative), row by row.
+    ///
+    /// Why cubic: the table's values are smooth lobes in the outgoing direction (D seen
+    /// through Ward's lobe, about `2 alpha` wide), and bilinear interpolation at the default
+    /// spacing of `alpha / 2` left 2.9% relative RMSE against formula 5 on the figure-3
+    /// scene's 4x4 blocks, at the lobes' peaks and in their convex tails; Catmull-Rom is
+    /// third order (a tenth of the error of a Gaussian lobe at that spacing) and costs 16
+    /// reads instead of 4, not 4 times the memory of a grid twice as fine. Beyond the grid's
+    /// edge rows and columns clamp (lat-long columns wrap).
+    #[inline]
+    pub fn taps(&self, w: DVec3) -> ([usize; 16], [f64; 16]) {
+        let (x, y, wrap) = self.coords(w);
+        // Guard: NaN becomes point 0; clamped onto the grid like the bilinear corners.
+        let clamp_axis = |v: f64, n: usize| -> (i64, f64) {
+            let v = if v.is_finite() { v } else { 0.0 };
+            let v = v.max(0.0).min((n - 1) as f64);
+            let i = (v as usize).min(n - 2);
+            (i as i64, v - i as f64)
+        };
+        let (a, fy) = clamp_axis(y, self.na);
+        let (b, fx) = if wrap {
+            let x = if x.is_finite() { x } else { 0.0 };
+            let xf = x.floor();
+            (xf as i64, x - xf)
+        } else {
+            clamp_axis(x, self.nb)
+        };
+        let rows = std::array::from_fn::<usize, 4, _>(|r| {
+            (a - 1 + r as i64).clamp(0, self.na as i64 - 1) as usize
+        });
+        let cols = std::array::from_fn::<usize, 4, _>(|c| {
+            let j = b - 1 + c as i64;
+            if wrap {
+                j.rem_euclid(self.nb as i64) as usize
+            } else {
+                j.clamp(0, self.nb as i64 - 1) as usize
+            }
+        });
+        let (wy, wx) = (catmull_rom(fy), catmull_rom(fx));
+        let mut k = [0usize; 16];
+        let mut wt = [0.0f64; 16];
+        for r in 0..4 {
+            for c in 0..4 {
+                k[4 * r + c] = rows[r] * self.nb + cols[c];
+                wt[4 * r + c] = wy[r] * wx[c];
+            }
+        }
+        (k, wt)
+    }
+}
+
+/// Catmull-Rom weights of the four points at -1, 0, 1, 2 for a position `t` in [0, 1]
+/// between points 0 and 1 (they sum to 1 and interpolate: `t = 0` gives point 0).
+#[inline]
+fn catmull_rom(t: f64) -> [f64; 4] {
+    let (t2, t3) = (t * t, t * t * t);
+    [
+        0.5 * (-t3 + 2.0 * t2 - t),
+        0.5 * (3.0 * t3 - 5.0 * t2 + 2.0),
+        0.5 * (-3.0 * t3 + 4.0 * t2 + t),
+        0.5 * (t3 - t2),
+    ]
 }
 
 /// The hemisphere direction of disk point `p` under Lambert's azimuthal equal-area map
@@ -372,17 +444,32 @@ impl GlossyTable {
     }
 
     /// `G` (sr^-1 per channel) at group chart point `uv` toward unit direction `wo` (group
-    /// frame): bilinear over the lattice, bilinear over the directions. Never negative or
-    /// NaN for finite inputs.
+    /// frame): bilinear over the lattice (exact: formula 5 reads D bilinearly), bicubic
+    /// over the directions ([`DirectionGrid::taps`]). Never negative or NaN for finite
+    /// inputs (the cubic's undershoot is clamped at 0).
     #[inline]
     pub fn lookup(&self, uv: DVec2, wo: DVec3) -> DVec3 {
-        let (pk, pw) = self.lattice.corners(uv);
+        let (dk, dw) = self.dirs.taps(wo);
+        self.lookup_at(uv, &dk, &dw)
+    }
+
+    /// [`GlossyTable::lookup`] with bilinear interpolation between directions
+    /// ([`DirectionGrid::corners`]): what the table gave before the cubic, kept for the
+    /// representation study (`tests/glossy.rs`, `measure_glossy_table`).
+    pub fn lookup_bilinear(&self, uv: DVec2, wo: DVec3) -> DVec3 {
         let (dk, dw) = self.dirs.corners(wo);
+        self.lookup_at(uv, &dk, &dw)
+    }
+
+    /// The table at chart point `uv` for the direction taps `dk` with weights `dw`.
+    #[inline]
+    fn lookup_at(&self, uv: DVec2, dk: &[usize], dw: &[f64]) -> DVec3 {
+        let (pk, pw) = self.lattice.corners(uv);
         let nd = self.dirs.count();
         let mut s = [0.0f64; 3];
         for (&p, &wp) in pk.iter().zip(&pw) {
             let row = &self.codes[p * nd..(p + 1) * nd];
-            for (&k, &wk) in dk.iter().zip(&dw) {
+            for (&k, &wk) in dk.iter().zip(dw) {
                 let w = wp * wk;
                 let c = row[k];
                 for ch in 0..3 {
@@ -390,11 +477,17 @@ impl GlossyTable {
                 }
             }
         }
-        DVec3::new(
+        let v = DVec3::new(
             s[0] * self.max[0] as f64,
             s[1] * self.max[1] as f64,
             s[2] * self.max[2] as f64,
-        )
+        );
+        // Guard: a cubic undershoot below 0 (or a NaN weight) reads as 0.
+        if v.is_finite() {
+            v.max(DVec3::ZERO)
+        } else {
+            DVec3::ZERO
+        }
     }
 
     /// The value stored at lattice point `p` and direction `k`, decoded.
@@ -487,10 +580,47 @@ mod tests {
                     "{layout:?} {w}: {got} vs {}",
                     f(w)
                 );
+                // The cubic taps interpolate too, with weights summing to 1.
+                let (k, wt) = g.taps(w);
+                assert!((wt.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+                let got: f64 = k.iter().zip(&wt).map(|(&k, &t)| vals[k] * t).sum();
+                assert!(
+                    (got - f(w)).abs() < 2e-3,
+                    "{layout:?} {w}: cubic {got} vs {}",
+                    f(w)
+                );
             }
             // Directions below the horizon read as their mirror; NaN stays finite.
             let (k, wt) = g.corners(DVec3::new(f64::NAN, 0.0, 1.0));
             assert!(k.iter().all(|&k| k < g.count()) && wt.iter().all(|w| w.is_finite()));
+            let (k, wt) = g.taps(DVec3::new(f64::NAN, 0.0, 1.0));
+            assert!(k.iter().all(|&k| k < g.count()) && wt.iter().all(|w| w.is_finite()));
+        }
+    }
+
+    #[test]
+    fn the_cubic_taps_follow_a_narrow_lobe_better_than_bilinear_corners() {
+        // A Ward-like lobe exp(-d^2 / (4 alpha^2)) around a direction, alpha 0.2, on the
+        // default spacing alpha / 2: the cubic's RMSE under a quarter of the bilinear's.
+        let alpha = 0.2;
+        let c = DVec3::new(0.5, -0.3, 0.8).normalize();
+        let f =
+            |w: DVec3| (-(w.dot(c).clamp(-1.0, 1.0).acos().powi(2)) / (4.0 * alpha * alpha)).exp();
+        for layout in [DirectionLayout::EqualArea, DirectionLayout::LatLong] {
+            let g = DirectionGrid::with_spacing(layout, 0.5 * alpha);
+            let vals: Vec<f64> = (0..g.count()).map(|k| f(g.direction(k))).collect();
+            let mut rng = crate::geom::rng::Rng::new(9, 0, 0);
+            let (mut lin, mut cub) = (0.0, 0.0);
+            for _ in 0..2000 {
+                let w = crate::geom::sampling::square_to_uniform_hemisphere(rng.next_2d_f64());
+                let (k, t) = g.corners(w);
+                let a: f64 = k.iter().zip(&t).map(|(&k, &t)| vals[k] * t).sum();
+                let (k, t) = g.taps(w);
+                let b: f64 = k.iter().zip(&t).map(|(&k, &t)| vals[k] * t).sum();
+                lin += (a - f(w)).powi(2);
+                cub += (b - f(w)).powi(2);
+            }
+            assert!(cub < lin / 16.0, "{layout:?}: cubic {cub} bilinear {lin}");
         }
     }
 
@@ -529,9 +659,17 @@ mod tests {
                     (got - want).abs().max_element() <= 3e-4 * want.max_element(),
                     "{p} {k}: {got} vs {want}"
                 );
-                // At a lattice point and a grid direction the lookup is the stored value.
-                let l = t.lookup(lat.point(p), dirs.direction(k));
-                assert!((l - got).abs().max_element() <= 1e-6 * got.max_element());
+                // At a lattice point and a grid direction the lookup is the stored value,
+                // for the centres inside the disk (one outside has the rim's direction and
+                // is read only as a neighbour of the centres around that rim point).
+                let n = dirs.na as f64;
+                let centre = DVec2::new((k % dirs.nb) as f64 + 0.5, (k / dirs.nb) as f64 + 0.5)
+                    * (2.0 / n)
+                    - DVec2::ONE;
+                if centre.length() < 1.0 {
+                    let l = t.lookup(lat.point(p), dirs.direction(k));
+                    assert!((l - got).abs().max_element() <= 1e-6 * got.max_element());
+                }
             }
         }
         // Bilinear in space: between two points along u, the mean.
