@@ -22,7 +22,12 @@
 //! Sides without D (roughness under [`crate::pipeline::params::ReconstructParams::glossy_trace_alpha`],
 //! too few hits, or D switched off) are shaded by tracing `glossy_trace_samples`
 //! stratified Ward-lobe samples into the stored solution at the first hit (one deeper), each
-//! weighted by its closed-form sample weight (bounded by 2 rho_s).
+//! weighted by its closed-form sample weight (bounded by 2 rho_s). Beyond the first hit a
+//! lobe sample goes on with probability `q = min(1, max(rho_s w))`, w its sample weight, and
+//! weighs `w / q` (Russian roulette: the same expectation). Why: in a real office much of the
+//! surface is glossy (the Graz office: 46% of its area, mostly rho_s 0.05), and without it a
+//! lobe ray went on from glossy side to glossy side, one more ray each time up to the depth
+//! cap, for a term of order rho_s^2 of the radiance there.
 
 #![expect(
     clippy::neg_cmp_op_on_partial_ord,
@@ -575,7 +580,18 @@ pub(super) fn traced<F: IrradianceField>(
         let Some(wi_l) = ward.sample_direction(wo_l, u) else {
             continue;
         };
-        let weight = Ward::sample_weight(wi_l, wo_l);
+        let mut weight = Ward::sample_weight(wi_l, wo_l);
+        // Russian roulette beyond the first hit (module comment): the sample goes on with
+        // probability q = min(1, max(rs w)) and weighs w / q. Guard: q > 0 when it goes on.
+        if depth > 0 {
+            let q = (m.rs * weight).max_element();
+            if q < 1.0 {
+                if !(q > 0.0) || rng.next_f64() >= q {
+                    continue;
+                }
+                weight /= q;
+            }
+        }
         let wi = frame.to_world(wi_l).normalize();
         sum += weight * ctx.radiance_leaving(h, wi, depth + 1, rng);
     }
