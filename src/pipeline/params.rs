@@ -319,6 +319,14 @@ pub struct ReconstructParams {
     /// With `direct = exact`: shadow rays per light and grid point toward an area light
     /// (a rotated Hammersley set over its area; point and spot lights take one).
     pub direct_samples: u32,
+    /// Build the glossy table (formula 5 precomputed over outgoing directions,
+    /// [`crate::pipeline::glossy_table`]) of every side with D, so that rendering looks the
+    /// glossy part up. Default true.
+    pub glossy_table: bool,
+    /// Spacing of the glossy table's outgoing directions as a fraction of the side's Ward
+    /// roughness alpha (the lobe's width in the mirror direction is about 2 alpha). Default
+    /// 0.5, measured in `tests/glossy.rs` (`measure_glossy_table`).
+    pub glossy_table_spacing: f64,
 }
 
 /// How the glossy defaults were chosen (`cargo test --test glossy -- --ignored --nocapture
@@ -453,6 +461,8 @@ impl Default for ReconstructParams {
             glossy_trace_ratio: 1.5,
             direct: DirectLight::Density,
             direct_samples: 32,
+            glossy_table: true,
+            glossy_table_spacing: 0.5,
         }
     }
 }
@@ -521,6 +531,7 @@ impl ReconstructParams {
         if !(self.glossy_trace_alpha.is_finite() && self.glossy_trace_alpha >= 0.0) {
             return Err("glossy_trace_alpha must be finite and >= 0".into());
         }
+        positive("glossy_table_spacing", self.glossy_table_spacing)?;
         if self.max_directional_points < 4 {
             return Err("max_directional_points must be at least 4".into());
         }

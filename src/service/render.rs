@@ -14,7 +14,9 @@ use rayon::prelude::*;
 use crate::cancel::{CancelToken, Cancelled};
 pub use crate::pipeline::render::Image;
 pub use crate::pipeline::render::image::ExrCompression;
-use crate::pipeline::render::{IrradianceField, PinholeCamera, RenderContext, RenderParams};
+use crate::pipeline::render::{
+    GlossyShading, IrradianceField, PinholeCamera, RenderContext, RenderParams,
+};
 use crate::scene::accel::SceneAccel;
 use crate::scene::{Camera, LightKind, Scene};
 use crate::service::solution::Solution;
@@ -32,6 +34,8 @@ pub struct LoadedVersion {
     pub accel: SceneAccel,
     /// Estimated bytes in memory (what the cache of loaded versions counts).
     pub bytes: u64,
+    /// How glossy sides are shaded (the stored table by default; formula 5 is its oracle).
+    pub glossy: GlossyShading,
 }
 
 /// The scene as rendered after relighting: emitters show `scale_i` times their radiance
@@ -74,7 +78,16 @@ impl LoadedVersion {
     /// # Errors
     /// [`SolveError`] before the first version or for damaged files.
     pub fn open(dir: &Path) -> Result<LoadedVersion, SolveError> {
-        let solution = Solution::open(dir)?;
+        LoadedVersion::open_with(dir, GlossyShading::Table)
+    }
+
+    /// [`LoadedVersion::open`] with a choice of glossy shading; formula 5 also loads every
+    /// glossy side's D.
+    ///
+    /// # Errors
+    /// As [`LoadedVersion::open`].
+    pub fn open_with(dir: &Path, glossy: GlossyShading) -> Result<LoadedVersion, SolveError> {
+        let solution = Solution::open_with(dir, glossy == GlossyShading::Formula5)?;
         let scene = relit_scene(&solution.scene, &solution.manifest.light_scale);
         let accel = SceneAccel::new(&scene);
         let bytes = loaded_bytes(&solution, &accel);
@@ -84,6 +97,7 @@ impl LoadedVersion {
             scene,
             accel,
             bytes,
+            glossy,
         })
     }
 
@@ -300,6 +314,7 @@ fn render_view(
     let params = RenderParams {
         spp: req.spp,
         seed: req.seed,
+        glossy: l.glossy,
         ..RenderParams::default()
     };
     let img = match req.view {

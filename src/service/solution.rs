@@ -7,10 +7,11 @@ use std::path::Path;
 
 use glam::{DVec2, DVec3};
 
+use crate::pipeline::glossy_table::GlossyTable;
 use crate::pipeline::mesh::IrradianceMesh;
 use crate::pipeline::reconstruct::directional::decode_slices;
 use crate::pipeline::reconstruct::groups::{MemberMap, chart_groups_with};
-use crate::pipeline::render::glossy::{DirectionalRef, DirectionalSide};
+use crate::pipeline::render::glossy::{DirectionalRef, DirectionalSide, GlossyRef};
 use crate::pipeline::render::{IrradianceField, LookupHint, SideIrradiance};
 use crate::scene::{Scene, json};
 use crate::storage::solution::{SolutionManifest, SolutionStore};
@@ -32,6 +33,7 @@ pub struct Solution {
 struct LoadedSide {
     mesh: Option<IrradianceMesh>,
     directional: Option<DirectionalSide>,
+    table: Option<GlossyTable>,
     mean: DVec3,
     /// Multiplies stored values into irradiance: Phi_i / m_i for a single-light side, 1
     /// otherwise.
@@ -39,12 +41,23 @@ struct LoadedSide {
 }
 
 impl Solution {
-    /// Loads the current version of the solution in `dir`.
+    /// Loads the current version of the solution in `dir` for rendering: E, the glossy
+    /// tables, and D only on glossy sides without a table (versions stored before tables).
     ///
     /// # Errors
     /// [`SolveError::NoVersion`] before the first version; [`SolveError::Invalid`] or storage
     /// errors for damaged files.
     pub fn open(dir: &Path) -> Result<Solution, SolveError> {
+        Solution::open_with(dir, false)
+    }
+
+    /// [`Solution::open`], also loading every side's D when `directional` is set, for
+    /// formula-5 shading ([`crate::pipeline::render::GlossyShading::Formula5`], the tables'
+    /// oracle).
+    ///
+    /// # Errors
+    /// As [`Solution::open`].
+    pub fn open_with(dir: &Path, directional: bool) -> Result<Solution, SolveError> {
         let store = SolutionStore::open_existing(dir)?;
         let scene_json = store
             .read_scene()?
@@ -90,8 +103,15 @@ impl Solution {
                     Some(i) => power[i as usize] / manifest.emitted[i as usize].max(1) as f64,
                     None => DVec3::ONE,
                 };
+                let table = match side.directional.as_ref().and_then(|d| d.table.as_ref()) {
+                    Some(t) => Some(
+                        GlossyTable::from_bytes(&store.read_mesh(&t.file)?)
+                            .map_err(|e| SolveError::Invalid(format!("{}: {e}", t.file)))?,
+                    ),
+                    None => None,
+                };
                 let directional = match &side.directional {
-                    Some(d) => {
+                    Some(d) if directional || table.is_none() => {
                         let bytes = store.read_mesh(&d.file)?;
                         let (hemi, slices) = decode_slices(&bytes)
                             .map_err(|e| SolveError::Invalid(format!("{}: {e}", d.file)))?;
@@ -105,11 +125,12 @@ impl Solution {
                         }
                         Some(DirectionalSide::new(hemi, meshes))
                     }
-                    None => None,
+                    _ => None,
                 };
                 pair[k] = Some(LoadedSide {
                     mesh,
                     directional,
+                    table,
                     mean: DVec3::from_array(side.mean),
                     scale,
                 });
@@ -180,6 +201,15 @@ impl IrradianceField for Solution {
                 key: (*g as u64) << 1 | u64::from(!front),
             },
             None => SideIrradiance::Constant((side.mean * side.scale).max(DVec3::ZERO)),
+        })
+    }
+
+    fn glossy_table(&self, surface: u32, front: bool) -> Option<GlossyRef<'_>> {
+        let (g, map) = self.surface_map[surface as usize].as_ref()?;
+        let side = self.sides[*g][if front { 0 } else { 1 }].as_ref()?;
+        Some(GlossyRef {
+            table: side.table.as_ref()?,
+            map: *map,
         })
     }
 

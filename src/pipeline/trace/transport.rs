@@ -270,6 +270,7 @@ fn trace_path(
                 wo,
                 d,
                 light,
+                &mut direct,
                 &mut rho,
                 &mut rng,
                 out,
@@ -386,6 +387,7 @@ fn shaded_hit(
     wo: DVec3,
     d: DVec3,
     light: u32,
+    direct: &mut bool,
     rho: &mut DVec3,
     rng: &mut Rng,
     out: &mut Vec<SurfaceRecord>,
@@ -409,7 +411,7 @@ fn shaded_hit(
         let parts = (deposit.max_element() / RECORD_RHO_MAX)
             .ceil()
             .clamp(1.0, RECORD_PARTS_MAX);
-        let record = hit::encode_parts(h.uv, wo, light, deposit / parts, &ts.chart);
+        let record = hit::encode_parts(h.uv, wo, light, *direct, deposit / parts, &ts.chart);
         for _ in 0..parts as u32 {
             out.push((h.surface, record));
         }
@@ -469,6 +471,8 @@ fn shaded_hit(
             }
         }
     };
+    // A scattering event: later hits of this photon are indirect light.
+    *direct = false;
     *rho *= weight * factor;
     // Guard: as the plain path, a dead or non-finite photon carries nothing further.
     if rho.max_element() <= 0.0 || !rho.is_finite() {
