@@ -227,11 +227,7 @@ async fn run(svc: &Arc<Service>, job: JobRow) {
     if still_there && svc.jobs.shutdown.is_cancelled() && result.is_err() {
         // Stopped by the shutdown: the job stays `running` in the database, so the next
         // start queues it again and it traces what its batch did not commit.
-        svc.jobs
-            .running
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(&id);
+        leave_running(svc, &id).await;
         return;
     }
     match (&result, still_there) {
@@ -256,13 +252,20 @@ async fn run(svc: &Arc<Service>, job: JobRow) {
         };
         let _ = svc.db.set_status(&id, status, reason).await;
     }
+    leave_running(svc, &id).await;
+}
+
+/// Unregisters scene `id`'s job, then removes the scene's folder if its row is gone: a
+/// `DELETE` that saw the job running left the folder to it, and one that comes after this
+/// sees no job and removes the folder itself.
+async fn leave_running(svc: &Service, id: &str) {
     svc.jobs
         .running
         .lock()
         .unwrap_or_else(|p| p.into_inner())
-        .remove(&id);
-    if !still_there {
-        let _ = std::fs::remove_dir_all(scene_dir(&svc.data, &id));
+        .remove(id);
+    if matches!(svc.db.scene(id).await, Ok(None)) {
+        let _ = std::fs::remove_dir_all(scene_dir(&svc.data, id));
     }
 }
 
@@ -307,7 +310,10 @@ async fn record_version(svc: &Service, id: &str, stats: &SolveStats) {
         stats: serde_json::to_string(stats).unwrap_or_default(),
     };
     if let Err(e) = svc.db.insert_version(&v).await {
-        tracing::error!(error = %e, "recording a version failed");
+        // A scene deleted as its job finished takes its versions with it: not an error.
+        if matches!(svc.db.scene(id).await, Ok(Some(_))) {
+            tracing::error!(error = %e, "recording a version failed");
+        }
     }
 }
 
