@@ -218,6 +218,7 @@ fn opts() -> MgfOptions {
     MgfOptions {
         max_surfaces: 20_000,
         max_include_depth: 8,
+        ..MgfOptions::default()
     }
 }
 

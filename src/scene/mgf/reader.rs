@@ -265,14 +265,14 @@ impl Reader<'_> {
     /// Counts one executed line or array instance against the budget.
     fn spend(&mut self, file: &FileData, line: u32) -> Result<(), MgfError> {
         self.executed += 1;
-        if self.executed.is_multiple_of(super::CANCEL_CHECK_LINES) {
-            if let Err(c) = self.opts.cancel.state() {
-                return Err(MgfError::new(
-                    &file.name,
-                    line,
-                    format!("reading stopped: {c}"),
-                ));
-            }
+        if self.executed.is_multiple_of(super::CANCEL_CHECK_LINES)
+            && let Err(c) = self.opts.cancel.state()
+        {
+            return Err(MgfError::new(
+                &file.name,
+                line,
+                format!("reading stopped: {c}"),
+            ));
         }
         if self.executed > self.line_budget {
             return Err(MgfError::new(
