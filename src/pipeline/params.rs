@@ -149,49 +149,8 @@ impl MeshParams {
 }
 
 /// Parameters of the reconstruction phase: kernel width, grid spacing, border correction
-/// and the grouping of coplanar polygons (PAPER-NOTES.md formulas 2 and 6).
-///
-/// The defaults were measured (`cargo test --release --test reconstruct -- --ignored
-/// --nocapture measure_`), at 1e6 photons:
-///
-/// **C1** (RMS of the relative error of E at the grid points, C2 = C1/2; "bright": where E
-/// exceeds half its peak; Cornell, with C2 = C1/3: relative RMSE of the rendered image of
-/// `../shared/scenes/cornell-box/cornell.mgf` against the Mitsuba reference
-/// `../shared/refs/cornell_cam1.exr`, 16 spp, meshing and render noise included):
-///
-/// | C1 | point light 1 m over 4x4 m: all / bright | 0.2 m lamp 0.5 m over 4x4 m: all / bright | spot on 1 m square (flat E): all | Cornell image |
-/// |---|---|---|---|---|
-/// | 14 | 7.10% / 2.67% | 16.1% / 1.43% | 4.84% | 0.0535 |
-/// | 20 | 5.35% / 2.02% | 12.0% / 1.31% | 3.47% | 0.0496 |
-/// | 28 | 4.25% / 1.89% | 9.26% / 1.89% | 2.58% | **0.0486** |
-/// | 40 (paper) | 3.62% / 2.58% | 7.31% / 3.51% | 1.84% | 0.0506 |
-/// | 56 | 4.14% / 4.37% | 6.65% / 5.97% | 1.38% | 0.0557 |
-///
-/// Small C1 is noisy (the dim far parts of the planes), large C1 blurs the peaks (the
-/// lamp's peak is 3% low at C1 = 40, 5% at 56) and the Cornell box's shadows and corners.
-/// C1 = 28 (about 2500 hits per kernel) is the best image and the best sum of the bright
-/// errors; the paper's 40 wins only where E is flat.
-///
-/// **C2** at C1 = 40 (the lamp's bright region; the grid's own error is 3.5%):
-/// bilinear interpolation between grid points adds 2.5% RMS at d = h/2 (C2 = C1/2, the
-/// paper's), 1.6% at h/3, 1.0% at h/5; the Cornell image is 0.0490 at h/2, 0.0486 at h/3
-/// and h/5. Default h/3: the grid costs 2.25x the points of h/2 and about 28 points per hit.
-///
-/// **Border** (C1 = 40, C2 = C1/2; the band within h of the sides of a 1 m square; mean
-/// relative error, then RMS; uniform: synthetic E = 1, 4 seeds; point: a point light 0.5 m
-/// over the square's centre, E at the corners 19% of the peak, 2 seeds):
-///
-/// | correction | uniform corner | uniform edge | point corner | point edge | Cornell image (C1 = 28) |
-/// |---|---|---|---|---|---|
-/// | none | -53% / 56% | -31% / 37% | -34% / 41% | -19% / 27% | 0.0774 |
-/// | paper (per-hit scaling) | -39% / 44% | -22% / 29% | -21% / 30% | -11% / 20% | 0.0635 |
-/// | renormalise | +0.1% / 3.1% | -0.2% / 2.0% | +7.9% / 9.5% | +4.3% / 6.5% | 0.0492 |
-/// | local linear, no cap | -0.5% / 5.7% | -0.1% / 3.2% | +2.2% / 5.5% | +0.3% / 3.7% | 0.0487 |
-/// | local linear, cap 2 (default) | -0.1% / 4.0% | -0.2% / 2.5% | +4.7% / 6.8% | +1.6% / 4.0% | 0.0486 |
-///
-/// (interior: 1.6% RMS for every correction). The cap trades a little of local linear's
-/// slope correction at corners for half its variance there; at C1 = 20 it lowers the corner
-/// RMS from 11% to 7% (uniform) and from 15% to 8% (point).
+/// and the grouping of coplanar polygons (PAPER-NOTES.md formulas 2 and 6). The defaults
+/// were chosen by measurement: `docs/tuning.md`, "Reconstruction defaults".
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ReconstructParams {
@@ -329,66 +288,12 @@ pub struct ReconstructParams {
     pub glossy_table_spacing: f64,
 }
 
-/// How the glossy defaults were chosen (`cargo test --test glossy -- --ignored --nocapture
-/// measure_`): the paper's figure 3/4 scene (red and blue 0.6 m emitters 1.5 m over a
-/// glossy plane, rs 0.8, 3e5 photons, about 2.4e5 hits on the plane), the highlight peak of
-/// the D grid against the direct-lighting integral, red / blue, C4 = C3 / 2:
-///
-/// | C3 | h' (rad) | alpha 0.2 | alpha 0.1 | alpha 0.05 |
-/// |---|---|---|---|---|
-/// | 50 | 0.26 | -20.3% | | |
-/// | 25 | 0.13 | -8.8% / -8.8% | -25.3% / -27.8% | -38.0% / -43.5% |
-/// | 15 | 0.077 | -6.3% / -7.0% | -16.6% / -20.8% | -24.2% / -32.4% |
-///
-/// (halving the D lattice spacing to h/4 changed nothing: -8.1% / -8.6% at C3 = 25, 0.2).
-/// The error is a function of alpha / h': about -7% at 2.6, -9% at 1.6, -19% at 1.3, -27% at
-/// 0.7. Hence `glossy_trace_ratio` = 1.5 (D only where alpha >= 1.5 h', within about 15%)
-/// and C3 = 25 (the paper's 75..200 flattens every lobe under alpha 0.3 at these photon
-/// counts; smaller C3 costs hemisphere cells, memory and noise). `glossy_trace_alpha` =
-/// 0.02 is a floor where no affordable photon count makes h' small enough.
-/// The alpha = 0.5 plane under uniform radiance (`tests/glossy.rs`, 4e5 photons) reflects
-/// 0.9956 of the analytic albedo at C3 = 25 (1.0045 at C3 = 50).
+/// How the glossy defaults were chosen (the study this names): `docs/tuning.md`,
+/// "Glossy defaults".
 pub const GLOSSY_MEASUREMENTS: &str = "tests/glossy.rs measure_glossy_defaults";
 
-/// How the adaptive-width defaults were chosen, at 1e6 photons. The Cornell box image
-/// (256x256 against `../shared/refs/cornell_cam1.exr`, relative RMSE, trace seeds 1, 2, 3;
-/// a scratch driver of `solve` and `render`), C1 the narrowest width, spacing `d = h / 2`
-/// unless said:
-///
-/// | setting | 16 spp | 1 spp | reconstruct (s, no error estimate) |
-/// |---|---|---|---|
-/// | one width, C1 = 28, d = h/3 (the former default) | 0.0279 / 0.0275 / 0.0275 | 0.0320 / 0.0320 / 0.0315 | 0.54 / 0.68 / 0.56 |
-/// | one width, C1 = 20 | 0.0287 / 0.0283 / 0.0284 | 0.0329 / 0.0329 / 0.0328 | |
-/// | one width, C1 = 10 | 0.0448 / 0.0440 / 0.0445 | 0.0504 / 0.0495 / 0.0500 | |
-/// | C1 = 10, 3 scales, target 0.02, gamma 1.5 (**default**) | 0.0247 / 0.0238 / 0.0236 | 0.0292 / 0.0286 / 0.0283 | 0.75 / 0.65 / 0.59 |
-/// | the same, every hit splatted at every scale (no merging per bin) | 0.0246 / 0.0237 / 0.0236 | 0.0292 / 0.0285 / 0.0283 | 0.82 / 0.80 / 0.90 |
-/// | the same, gamma 2, d = h/3 | 0.0256 / 0.0245 / 0.0245 | 0.0302 / 0.0292 / 0.0290 | |
-/// | the same, 4 scales | 0.0248 / 0.0237 / 0.0237 | 0.0294 / 0.0286 / 0.0284 | 0.73 / 0.59 / 0.62 |
-/// | the same, wider scales at spacing 0.75 h | 0.0253 / 0.0243 / 0.0244 | | |
-///
-/// The ladder keeps the narrow kernel where E has structure (shadows, the corners of the
-/// room) and the wide one where it is flat: better than any single width. The closed-form
-/// scenes of `tests/reconstruct.rs` (`measure_adaptive`; RMS error at corners / edges /
-/// interior / all, the bands within each setting's h of the sides, so the default's bands
-/// are 2.8 times narrower than C1 = 28's):
-///
-/// | scene | one width, C1 = 28 | one width, C1 = 10 | default | 4 scales |
-/// |---|---|---|---|---|
-/// | 0.2 m lamp over 2x2 m (corners at 1% of the peak) | 11.3 / 6.9 / 1.6 / 3.2% | 42.6 / 22.8 / 8.4 / 9.9% | 21.6 / 8.6 / 1.3 / 2.6% | 10.4 / 4.5 / 1.5 / 1.9% |
-/// | point light 1 m over 4x4 m | 2.9 / 2.1 / 0.56 / 1.2% | 12.1 / 5.8 / 1.2 / 2.2% | 2.0 / 1.3 / 0.90 / 0.94% | 4.3 / 3.2 / 1.3 / 1.6% |
-/// | flat spot on 1 m square | 0.55 / 0.50 / 0.08 / 0.22% | 2.8 / 2.2 / 0.52 / 0.75% | 1.3 / 0.68 / 0.07 / 0.20% | 0.72 / 0.36 / 0.07 / 0.12% |
-///
-/// Capping the wider scales' local linear variance as the narrowest's (`border_variance_cap`
-/// 2) left a first-order bias at corners that grows with h: +6.9% at the point light's
-/// corners and +8.1% at the lamp's, against -0.9% and +0.7% uncapped; so the wider scales
-/// are uncapped (measured before hits were merged per bin for the wider scales). Four
-/// scales halve the lamp's corner error but double the point light's (the widest kernel's
-/// curvature bias at its corners, -4.1%) for the same Cornell image, so the default is
-/// three. Merging per bin (h_k / 12) made the wider scales nearly free; near borders it
-/// moves the wide estimate by a few tenths of a percent (the spot's edges -0.31% against
-/// -0.03%). The corners of the lamp (1% of
-/// its peak, a quarter kernel of hits) stay the worst place: about 20 hits per narrowest
-/// kernel there.
+/// How the adaptive-width defaults were chosen (the study this names): `docs/tuning.md`,
+/// "Adaptive kernel widths".
 pub const ADAPTIVE_MEASUREMENTS: &str = "tests/reconstruct.rs measure_adaptive";
 
 /// How direct light (photons straight from a light, [`crate::pipeline::trace::hit::Hit::direct`])
