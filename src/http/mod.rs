@@ -77,8 +77,7 @@ pub fn app(state: AppState) -> Router {
         r = r.route(path, mr);
     }
     // The JSON error mapping wraps the body limit, so that its 413 has the JSON shape too.
-    let body_timeout =
-        std::time::Duration::from_secs_f64(state.svc.limits().body_timeout_s.clamp(0.001, 1e6));
+    let body_timeout = crate::service::limits::seconds(state.svc.limits().body_timeout_s);
     r.fallback(no_route)
         .layer(DefaultBodyLimit::max(limit))
         .layer(RequestBodyLimitLayer::new(limit))
@@ -133,7 +132,7 @@ pub const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(3
 /// # Errors
 /// I/O errors.
 pub async fn serve(listener: tokio::net::TcpListener, st: AppState) -> anyhow::Result<()> {
-    let secs = |s: f64| std::time::Duration::from_secs_f64(s.clamp(0.001, 1e6));
+    let secs = crate::service::limits::seconds;
     let limits = st.svc.limits();
     let bounds = listen::ListenLimits {
         max_connections: limits.max_connections,

@@ -190,16 +190,11 @@ async fn run(svc: &Arc<Service>, job: JobRow) {
         .unwrap_or_else(|p| p.into_inner())
         .insert(id.clone(), cancel.clone());
     let Ok(Some(row)) = svc.db.scene(&id).await else {
-        svc.jobs
-            .running
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(&id);
         let _ = svc
             .db
             .finish_job(job.id, Some("the scene was deleted"))
             .await;
-        let _ = std::fs::remove_dir_all(scene_dir(&svc.data, &id));
+        leave_running(svc, &id).await;
         return;
     };
     let _ = svc.db.set_status(&id, SceneStatus::Tracing, None).await;

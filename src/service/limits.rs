@@ -56,6 +56,12 @@ pub struct Limits {
     pub workers: usize,
 }
 
+/// A limit given in seconds as a duration, clamped to [1 ms, 1e6 s] so that zero, negative,
+/// NaN or huge flags never make `Duration::from_secs_f64` panic or a timeout fire at once.
+pub fn seconds(s: f64) -> std::time::Duration {
+    std::time::Duration::from_secs_f64(if s.is_nan() { 1e6 } else { s.clamp(0.001, 1e6) })
+}
+
 impl Default for Limits {
     fn default() -> Self {
         Limits {

@@ -798,7 +798,7 @@ impl Service {
         let version = loaded.version;
         // Cancelled when this future is dropped (the client went away), when the time limit
         // passes, or by the shutdown.
-        let timeout = Duration::from_secs_f64(self.limits.render_timeout_s.clamp(0.001, 1e6));
+        let timeout = super::limits::seconds(self.limits.render_timeout_s);
         let guard = CancelOnDrop(self.shutdown.child_until(Instant::now() + timeout));
         let cancel = guard.0.clone();
         let bytes = tokio::task::spawn_blocking(move || {
