@@ -308,3 +308,80 @@ fn renders_beyond_the_slots_and_the_queue_get_503_with_retry_after() {
     ));
     assert_eq!(s, 200);
 }
+
+/// The property names of the JSON schema that `doc` gives for `method path`'s `status`
+/// answer, following its `$ref`.
+fn documented_keys(doc: &Value, method: &str, path: &str, status: &str) -> BTreeSet<String> {
+    let schema =
+        &doc["paths"][path][method]["responses"][status]["content"]["application/json"]["schema"];
+    let name = schema["$ref"]
+        .as_str()
+        .unwrap_or_else(|| panic!("{method} {path} {status}: no schema reference: {schema}"))
+        .trim_start_matches("#/components/schemas/");
+    doc["components"]["schemas"][name]["properties"]
+        .as_object()
+        .unwrap_or_else(|| panic!("schema {name} has no properties"))
+        .keys()
+        .cloned()
+        .collect()
+}
+
+fn keys(v: &Value) -> BTreeSet<String> {
+    v.as_object().unwrap().keys().cloned().collect()
+}
+
+#[test]
+fn the_answers_have_exactly_the_shapes_the_openapi_document_gives_them() {
+    let srv = Server::start(&temp_data("shapes"), &[]);
+    let (_, doc) = srv.get_json("/openapi.json");
+    let id = srv.post_mgf(CORNELL, "photons=20000");
+    let status = srv.wait_version(&id, 1);
+    assert_eq!(
+        keys(&status),
+        documented_keys(&doc, "get", "/scenes/{id}", "200")
+    );
+    let (_, health) = srv.get_json("/healthz");
+    assert_eq!(
+        keys(&health),
+        documented_keys(&doc, "get", "/healthz", "200")
+    );
+    let (_, conv) = srv.get_json(&format!("/scenes/{id}/convergence"));
+    assert_eq!(
+        keys(&conv),
+        documented_keys(&doc, "get", "/scenes/{id}/convergence", "200")
+    );
+    let (s, queued) = srv.send_json(
+        Method::POST,
+        &format!("/scenes/{id}/photons"),
+        r#"{"count": 20000}"#,
+    );
+    assert_eq!(s, 202);
+    assert_eq!(
+        keys(&queued),
+        documented_keys(&doc, "post", "/scenes/{id}/photons", "202")
+    );
+    let (s, err) = srv.get_json("/scenes/nope");
+    assert_eq!(s, 404);
+    assert_eq!(
+        keys(&err),
+        documented_keys(&doc, "get", "/scenes/{id}", "404")
+    );
+    // Every documented query parameter of an image is one the parser knows.
+    let params = doc["paths"]["/scenes/{id}/image"]["get"]["parameters"]
+        .as_array()
+        .unwrap();
+    let query: Vec<&str> = params
+        .iter()
+        .filter(|p| p["in"] == "query")
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    assert!(
+        query.contains(&"eye") && query.contains(&"spp"),
+        "{query:?}"
+    );
+    for name in query {
+        let (_, e) = srv.get_json(&format!("/scenes/{id}/image?{CORNELL_CAM}&{name}=%01"));
+        let message = e["error"]["message"].as_str().unwrap_or("");
+        assert!(!message.contains("unknown query"), "{name}: {message}");
+    }
+}

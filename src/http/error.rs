@@ -4,10 +4,32 @@
 
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use serde_json::{Value, json};
+use serde::Serialize;
+use serde_json::Value;
+use utoipa::ToSchema;
 
 use crate::service::ServiceError;
 use crate::service::error::BusyWith;
+
+/// The body of every error answer.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ErrorBody {
+    /// The error.
+    pub error: ErrorDetail,
+}
+
+/// What went wrong.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ErrorDetail {
+    /// Stable machine-readable code (`bad_request`, `not_found`, `invalid`, `scene_invalid`,
+    /// `no_version`, `busy`, `queue_full`, ...).
+    pub code: &'static str,
+    /// Structured details (file and line of a parse error, limits).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub details: Option<Value>,
+    /// What went wrong, for people.
+    pub message: String,
+}
 
 /// An error answer.
 #[derive(Debug)]
@@ -118,11 +140,14 @@ impl From<ServiceError> for ApiError {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        let mut body = json!({ "code": self.code, "message": self.message });
-        if let Some(d) = self.details {
-            body["details"] = d;
-        }
-        let mut res = (self.status, axum::Json(json!({ "error": body }))).into_response();
+        let body = ErrorBody {
+            error: ErrorDetail {
+                code: self.code,
+                details: self.details,
+                message: self.message,
+            },
+        };
+        let mut res = (self.status, axum::Json(body)).into_response();
         if let Some(s) = self.retry_after {
             res.headers_mut()
                 .insert(header::RETRY_AFTER, HeaderValue::from(s));

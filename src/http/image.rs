@@ -13,28 +13,53 @@ use crate::scene::Camera;
 use crate::service::render::{Encoding, ExrCompression, RenderRequest, View};
 
 use super::AppState;
-use super::error::ApiError;
-use super::image_cache::{CachedImage, ImageCache, normalized_query};
-use super::query::{only_known, parse_param, query_pairs, vec3};
+use utoipa::IntoParams;
 
-const IMAGE_PARAMS: &[&str] = &[
-    "eye",
-    "look",
-    "up",
-    "fov",
-    "width",
-    "height",
-    "spp",
-    "format",
-    "compression",
-    "exposure",
-    "view",
-    "seed",
-];
+use super::error::{ApiError, ErrorBody};
+use super::image_cache::{CachedImage, ImageCache, normalized_query};
+use super::query::{known_names, only_known, parse_param, query_pairs, vec3};
+
+/// The query of `GET /scenes/{id}/image`, as the OpenAPI document describes it; the parser
+/// accepts exactly these names.
+#[derive(IntoParams)]
+#[into_params(parameter_in = Query)]
+#[expect(
+    dead_code,
+    reason = "describes the query for the OpenAPI document; parse() reads the pairs so that \
+              each bad value gets an error naming it"
+)]
+pub struct ImageQuery {
+    /// The eye, `x,y,z` in scene units.
+    #[param(example = "278,273,-800")]
+    eye: String,
+    /// The point looked at, `x,y,z`.
+    #[param(example = "278,273,0")]
+    look: String,
+    /// Up, `x,y,z` (default 0,1,0).
+    up: Option<String>,
+    /// Vertical field of view, degrees in (0, 180) (default 40).
+    fov: Option<f64>,
+    /// Pixels (default 512).
+    width: Option<u32>,
+    /// Pixels (default 512).
+    height: Option<u32>,
+    /// Samples per pixel (default 4).
+    spp: Option<u32>,
+    /// png (default) or exr.
+    format: Option<String>,
+    /// EXR only: none (default, fastest), rle, zip or piz (smallest).
+    compression: Option<String>,
+    /// PNG only: auto (default) or a positive factor.
+    exposure: Option<String>,
+    /// beauty (default), irradiance, hits or mesh.
+    view: Option<String>,
+    /// Pixel sampling seed (default 1).
+    seed: Option<u64>,
+}
 
 /// The render request and encoding of an image query (defaults as the CLI's `render`).
 fn parse(q: &HashMap<String, String>) -> Result<(RenderRequest, Encoding), ApiError> {
-    only_known(q, IMAGE_PARAMS)?;
+    only_known(q, &known_names(ImageQuery::into_params(|| None)))?;
     let three = "three finite numbers x,y,z";
     let eye = parse_param(q, "eye", vec3, three)?
         .ok_or_else(|| ApiError::bad_request("query parameter eye=x,y,z is required"))?;
@@ -150,6 +175,17 @@ fn not_modified(headers: &HeaderMap, tag: &str) -> bool {
 }
 
 /// `GET /scenes/{id}/image`.
+#[utoipa::path(get, path = "/scenes/{id}/image", tag = "scenes",
+    summary = "Render the latest complete version for any camera",
+    params(("id" = String, Path, description = "The scene's id"), ImageQuery),
+    responses(
+        (status = 200, description = "The image, with an ETag; X-Photonstore-Cache is hit when \
+            a repeated request was answered from the server's image cache",
+            content((Vec<u8> = "image/png"), (Vec<u8> = "image/x-exr"))),
+        (status = 304, description = "Not modified (If-None-Match)"),
+        (status = 400, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 414, body = ErrorBody),
+        (status = 500, body = ErrorBody), (status = 503, body = ErrorBody)))]
 pub async fn image(
     State(st): State<AppState>,
     Path(id): Path<String>,

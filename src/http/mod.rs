@@ -97,17 +97,36 @@ async fn no_route() -> ApiError {
     )
 }
 
+/// The answer of `GET /healthz`.
+#[derive(Debug, serde::Serialize, utoipa::ToSchema)]
+pub struct HealthBody {
+    /// Jobs running now.
+    pub jobs_running: usize,
+    /// Estimated bytes of the loaded solutions (bounded by `serve --version-cache-bytes`).
+    pub loaded_bytes: u64,
+    /// Solutions loaded in memory (the cache of loaded versions).
+    pub loaded_versions: usize,
+    /// Renders running or waiting for a slot.
+    pub renders_pending: usize,
+    /// `ok`.
+    pub status: &'static str,
+}
+
+/// `GET /healthz`: the service answers and its database too.
+#[utoipa::path(get, path = "/healthz", tag = "service",
+    summary = "Liveness (and the database answers), with what is loaded and running",
+    responses((status = 200, body = HealthBody), (status = 500, body = error::ErrorBody)))]
 async fn healthz(
     axum::extract::State(st): axum::extract::State<AppState>,
-) -> Result<axum::Json<serde_json::Value>, ApiError> {
+) -> Result<axum::Json<HealthBody>, ApiError> {
     let h = st.svc.health().await?;
-    Ok(axum::Json(serde_json::json!({
-        "status": "ok",
-        "loaded_versions": h.loaded_versions,
-        "loaded_bytes": h.loaded_bytes,
-        "jobs_running": h.jobs_running,
-        "renders_pending": h.renders_pending,
-    })))
+    Ok(axum::Json(HealthBody {
+        jobs_running: h.jobs_running,
+        loaded_bytes: h.loaded_bytes,
+        loaded_versions: h.loaded_versions,
+        renders_pending: h.renders_pending,
+        status: "ok",
+    }))
 }
 
 /// Opens the service on the data folder (database, migrations, workers) and returns the

@@ -23,12 +23,18 @@ pub fn query_pairs(raw: Option<&str>) -> Result<HashMap<String, String>, ApiErro
     Ok(out)
 }
 
+/// The names of a documented query (an [`utoipa::IntoParams`] type's parameters), so that
+/// the parser accepts exactly what the OpenAPI document lists.
+pub fn known_names(params: Vec<utoipa::openapi::path::Parameter>) -> Vec<String> {
+    params.into_iter().map(|p| p.name).collect()
+}
+
 /// Rejects query parameters outside `known`.
-pub fn only_known(q: &HashMap<String, String>, known: &[&str]) -> Result<(), ApiError> {
+pub fn only_known(q: &HashMap<String, String>, known: &[String]) -> Result<(), ApiError> {
     let mut unknown: Vec<&str> = q
         .keys()
         .map(String::as_str)
-        .filter(|k| !known.contains(k))
+        .filter(|k| !known.iter().any(|n| n == k))
         .collect();
     unknown.sort_unstable();
     match unknown.first() {

@@ -6,7 +6,7 @@ use axum::http::{StatusCode, header};
 use axum::response::{Html, IntoResponse, Response};
 use serde_json::json;
 
-use super::error::ApiError;
+use super::error::{ApiError, ErrorBody};
 
 const INDEX: &str = include_str!("../../static/index.html");
 const ASSETS: &[(&str, &str, &str)] = &[
@@ -48,11 +48,16 @@ pub const BUNDLED: &[(&str, &str, &str, &str, &str)] = &[
 ];
 
 /// `GET /`.
+#[utoipa::path(get, path = "/", tag = "viewer", summary = "The web viewer",
+    responses((status = 200, description = "HTML", content_type = "text/html")))]
 pub async fn index() -> Html<&'static str> {
     Html(INDEX)
 }
 
 /// `GET /static/{file}`.
+#[utoipa::path(get, path = "/static/{file}", tag = "viewer", summary = "Viewer assets",
+    params(("file" = String, Path, description = "File name")),
+    responses((status = 200, description = "The file"), (status = 404, body = ErrorBody)))]
 pub async fn asset(Path(file): Path<String>) -> Result<Response, ApiError> {
     ASSETS
         .iter()
@@ -62,6 +67,9 @@ pub async fn asset(Path(file): Path<String>) -> Result<Response, ApiError> {
 }
 
 /// `GET /bundled`: the bundled scenes.
+#[utoipa::path(get, path = "/bundled", tag = "viewer", summary = "Scenes shipped with the service",
+    responses((status = 200, description = "{scenes: [{name, file, content_type, url, camera}]}",
+        body = serde_json::Value)))]
 pub async fn bundled_list() -> axum::Json<serde_json::Value> {
     let list: Vec<_> = BUNDLED
         .iter()
@@ -74,6 +82,9 @@ pub async fn bundled_list() -> axum::Json<serde_json::Value> {
 }
 
 /// `GET /bundled/{name}`: a bundled scene's file.
+#[utoipa::path(get, path = "/bundled/{name}", tag = "viewer", summary = "A bundled scene file",
+    params(("name" = String, Path, description = "Bundled scene name")),
+    responses((status = 200, description = "MGF or JSON scene"), (status = 404, body = ErrorBody)))]
 pub async fn bundled_file(Path(name): Path<String>) -> Result<Response, ApiError> {
     BUNDLED
         .iter()

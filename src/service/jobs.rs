@@ -37,7 +37,7 @@ pub struct JobPayload {
 }
 
 /// Progress of the phase a scene's running job is in.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct Progress {
     /// The phase.
     pub phase: Phase,

@@ -97,7 +97,7 @@ pub struct Created {
 }
 
 /// What `/healthz` reports besides "ok".
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct Health {
     /// Solutions loaded in memory (the cache of loaded versions).
     pub loaded_versions: usize,
@@ -110,7 +110,7 @@ pub struct Health {
 }
 
 /// A job just queued.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct Queued {
     /// The scene's id.
     pub id: String,
@@ -132,7 +132,7 @@ pub struct LightChange {
 }
 
 /// A relighting just queued.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct Relit {
     /// The scene's id.
     pub id: String,
@@ -145,7 +145,7 @@ pub struct Relit {
 }
 
 /// One light of a scene's status.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct LightStatus {
     /// Its name.
     pub name: String,
@@ -158,7 +158,7 @@ pub struct LightStatus {
 }
 
 /// Wall seconds of the latest version.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct VersionSeconds {
     /// Its trace phase.
     pub trace: f64,
@@ -171,7 +171,7 @@ pub struct VersionSeconds {
 }
 
 /// Stored bytes of a scene.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct StorageBytes {
     /// Hit files of the latest version.
     pub hits: i64,
@@ -183,7 +183,7 @@ pub struct StorageBytes {
 }
 
 /// A scene's status: `GET /scenes/{id}`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct SceneView {
     /// Its id.
     pub id: String,
@@ -224,7 +224,7 @@ pub struct SceneView {
 }
 
 /// One version of a scene's convergence history.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct ConvergencePoint {
     /// The version.
     pub version: i64,
@@ -237,7 +237,7 @@ pub struct ConvergencePoint {
 }
 
 /// A scene's convergence history: `GET /scenes/{id}/convergence`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct Convergence {
     /// The scene.
     pub id: String,

@@ -73,7 +73,9 @@ pub fn now() -> f64 {
 /// A scene's status: the `status` column, and the `status` of the service's answers
 /// (where a running job's phase stands in for `tracing`). Stored and serialised as the
 /// lowercase names.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, sqlx::Type)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, sqlx::Type, utoipa::ToSchema,
+)]
 #[serde(rename_all = "lowercase")]
 #[sqlx(rename_all = "lowercase")]
 pub enum SceneStatus {

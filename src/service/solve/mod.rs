@@ -51,7 +51,7 @@ pub struct SolveParams {
 }
 
 /// One thing the solution leaves out because the scene does not need it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct LeftOut {
     /// What was left out.
     pub what: String,
@@ -187,7 +187,7 @@ pub enum SolveError {
 }
 
 /// A phase of a running solve, as progress reports and scene statuses name it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Phase {
     /// Particle tracing.
