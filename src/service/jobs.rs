@@ -313,7 +313,7 @@ async fn record_version(svc: &Service, id: &str, stats: &SolveStats) {
 }
 
 /// The error estimate a version reports: the split-half relative standard error of E,
-/// area-weighted over the scene ([`crate::service::error_estimate`]); `None` when the solve
+/// area-weighted over the scene ([`crate::pipeline::error_estimate`]); `None` when the solve
 /// skipped it.
 fn error_estimate(stats: &SolveStats) -> Option<f64> {
     stats

@@ -6,7 +6,6 @@
 //! point ([`render`]) are shared with the command line and the tools.
 
 pub mod error;
-pub mod error_estimate;
 pub mod jobs;
 pub mod limits;
 pub mod render;

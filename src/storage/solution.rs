@@ -77,7 +77,7 @@ pub struct SideEntry {
     /// Photons emitted per light when the file was computed.
     pub emitted_at: Vec<u64>,
     /// Split-half relative standard error of E on this side
-    /// ([`crate::service::error_estimate`]); `None` when not estimated.
+    /// ([`crate::pipeline::error_estimate`]); `None` when not estimated.
     #[serde(default)]
     pub rel_std_error: Option<f64>,
     /// Bytes of the E function file (0 without one). Absent in older manifests.

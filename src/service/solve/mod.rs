@@ -32,8 +32,8 @@ use crate::scene::{Material, Scene, json};
 use crate::storage::StorageError;
 use crate::storage::solution::{SolutionManifest, SolutionStore};
 
-use super::error_estimate::{ConvergenceRow, ErrorEstimate};
 use super::trace_job::{TraceJobError, open_store, trace_into};
+use crate::pipeline::error_estimate::ErrorEstimate;
 
 /// Every parameter of a solution.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -45,7 +45,7 @@ pub struct SolveParams {
     pub reconstruct: ReconstructParams,
     /// Meshing.
     pub mesh: MeshParams,
-    /// Skip the split-half error estimate ([`crate::service::error_estimate`]; it costs about a
+    /// Skip the split-half error estimate ([`crate::pipeline::error_estimate`]; it costs about a
     /// quarter of the reconstruct phase). Default false: every version carries one.
     pub no_error_estimate: bool,
 }
@@ -59,6 +59,21 @@ pub struct LeftOut {
     pub count: u64,
     /// Why.
     pub reason: String,
+}
+
+/// One row of a solution's convergence history (for the service's
+/// `GET /scenes/{id}/convergence`): one per published version.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ConvergenceRow {
+    /// Solution version.
+    pub version: u64,
+    /// Photons emitted in all by that version.
+    pub photons: u64,
+    /// Seconds of trace + reconstruct + mesh summed over this and earlier versions.
+    pub cumulative_seconds: f64,
+    /// The split-half relative standard error of E ([`ErrorEstimate::rel_std_error`]),
+    /// `None` when the version has none.
+    pub rel_std_error: Option<f64>,
 }
 
 /// Wall seconds per phase.

@@ -1,11 +1,12 @@
 //! Phase 4: the manifest of the new version (kept sides carried over, new ones in place),
 //! its statistics, and the atomic publication.
 
+use super::ConvergenceRow;
+use crate::pipeline::error_estimate::{self, ErrorEstimate};
 use crate::pipeline::params::ReconstructParams;
 use crate::pipeline::reconstruct::ChartGroup;
 use crate::pipeline::trace::hit::HIT_BYTES;
 use crate::scene::Scene;
-use crate::service::error_estimate::{self, ConvergenceRow, ErrorEstimate};
 use crate::storage::hits::HitStore;
 use crate::storage::solution::{GroupEntry, MANIFEST_VERSION, SolutionManifest, SolutionStore};
 

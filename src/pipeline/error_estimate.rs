@@ -17,9 +17,8 @@
 //! hits' powers signed by their half: the reconstruction accumulates it in the same splat
 //! as F (two more sums per grid point,
 //! [`crate::pipeline::reconstruct::SplitHalf`]), on F's own grid, instead of running two
-//! more reconstructions. (Until 2026-12 the halves were two more reconstructions on a
-//! grid 3 times coarser, each choosing its own adaptive widths from its noisier data: 40%
-//! of the reconstruct phase's thread time on the Cornell box.)
+//! more reconstructions, each of which would choose its own adaptive widths from its
+//! noisier data.
 //!
 //! # What it captures and what it does not
 //!
@@ -36,7 +35,7 @@
 
 use serde::{Deserialize, Serialize};
 
-pub use crate::pipeline::reconstruct::half_of;
+pub use super::reconstruct::half_of;
 
 /// The scene-wide estimate stored in a version's stats.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -83,19 +82,4 @@ pub fn combine(sides: &[(Vec<u32>, bool, f64, Option<f64>)]) -> ErrorEstimate {
     all.truncate(10);
     e.worst = all;
     e
-}
-
-/// One row of a solution's convergence history (for the service's
-/// `GET /scenes/{id}/convergence`): one per published version.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ConvergenceRow {
-    /// Solution version.
-    pub version: u64,
-    /// Photons emitted in all by that version.
-    pub photons: u64,
-    /// Seconds of trace + reconstruct + mesh summed over this and earlier versions.
-    pub cumulative_seconds: f64,
-    /// The split-half relative standard error of E ([`ErrorEstimate::rel_std_error`]),
-    /// `None` when the version has none.
-    pub rel_std_error: Option<f64>,
 }
