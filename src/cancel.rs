@@ -121,10 +121,51 @@ impl CancelToken {
     }
 }
 
+/// Cancels its token when dropped ([`CancelToken::drop_guard`]): work tied to a request
+/// future stops when the future is dropped (the client disconnected), on every path out.
+#[derive(Debug)]
+#[must_use = "the token is cancelled as soon as the guard is dropped"]
+pub struct DropGuard(CancelToken);
+
+impl DropGuard {
+    /// A clone of the guarded token, for the work to check.
+    pub fn token(&self) -> CancelToken {
+        self.0.clone()
+    }
+}
+
+impl Drop for DropGuard {
+    fn drop(&mut self) {
+        self.0.cancel();
+    }
+}
+
+impl CancelToken {
+    /// A guard that cancels this token when it is dropped.
+    pub fn drop_guard(self) -> DropGuard {
+        DropGuard(self)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::time::Duration;
+
+    #[test]
+    fn a_drop_guard_cancels_its_token_when_dropped_and_not_before() {
+        let root = CancelToken::new();
+        let guard = root.child().drop_guard();
+        let work = guard.token();
+        assert!(!work.is_cancelled());
+        let unwound = std::panic::catch_unwind(move || {
+            let _guard = guard;
+            panic!("the request handler failed");
+        });
+        assert!(unwound.is_err());
+        assert_eq!(work.check(), Err(Cancelled::Requested));
+        assert!(!root.is_cancelled(), "the guard cancels its own token only");
+    }
 
     #[test]
     fn never_is_never_cancelled() {

@@ -248,6 +248,45 @@ fn loaded_solutions_stay_within_their_byte_bound() {
     assert!(h["loaded_bytes"].as_u64().unwrap_or(0) > 0, "{h}");
 }
 
+/// Item 6 (latency under load): after a version is published, every client's next render
+/// needed it, and each read it from storage on its own.
+#[test]
+fn concurrent_first_renders_of_a_version_share_one_load() {
+    let srv = Server::start(&temp_data("hostile-one-load"), &[]);
+    let id = srv.post_mgf(CORNELL, "photons=20000");
+    srv.wait_version(&id, 1);
+    let loads = |srv: &Server| {
+        srv.get_json("/healthz").1["version_loads"]
+            .as_u64()
+            .unwrap()
+    };
+    assert_eq!(loads(&srv), 0);
+    std::thread::scope(|s| {
+        let handles: Vec<_> = (0..6)
+            .map(|i| {
+                let path =
+                    format!("/scenes/{id}/image?{CORNELL_CAM}&width=16&height=16&spp=1&seed={i}");
+                let srv = &srv;
+                s.spawn(move || srv.get_bytes(&path).0)
+            })
+            .collect();
+        for h in handles {
+            assert_eq!(h.join().unwrap(), 200);
+        }
+    });
+    assert_eq!(loads(&srv), 1, "six concurrent renders of version 1");
+    let (s, _) = srv.send_json(
+        Method::POST,
+        &format!("/scenes/{id}/photons"),
+        r#"{"count": 20000}"#,
+    );
+    assert_eq!(s, 202);
+    srv.wait_version(&id, 2);
+    let path = format!("/scenes/{id}/image?{CORNELL_CAM}&width=16&height=16&spp=1");
+    assert_eq!(srv.get_bytes(&path).0, 200);
+    assert_eq!(loads(&srv), 2, "a new version is loaded once more");
+}
+
 /// Item 7: half-sent requests stayed open for ever, and enough of them made `/healthz`
 /// unreachable.
 #[test]
@@ -381,7 +420,8 @@ fn json_and_mgf_accept_one_numeric_range_and_overflows_say_so() {
     assert!(message(&v).contains("overflows"), "{v}");
 }
 
-/// Item 12: a 200 KB query got a 414 with an empty body.
+/// Item 12: a 200 KB query got a 414 with an empty body; a kept-alive connection's later
+/// request too.
 #[test]
 fn an_overlong_request_line_gets_the_json_error_shape() {
     let srv = Server::start(&temp_data("hostile-uri"), &[]);
@@ -389,6 +429,34 @@ fn an_overlong_request_line_gets_the_json_error_shape() {
     let mut c = TcpStream::connect(srv.base.trim_start_matches("http://")).unwrap();
     let q = "a".repeat(200_000);
     let _ = c.write_all(format!("GET /scenes?q={q} HTTP/1.1\r\nHost: x\r\n\r\n").as_bytes());
+    let mut answer = String::new();
+    c.read_to_string(&mut answer).unwrap();
+    assert!(answer.starts_with("HTTP/1.1 414"), "{:.200}", answer);
+    let body = answer.split("\r\n\r\n").nth(1).unwrap_or_default();
+    let v: Value = serde_json::from_str(body).expect("a JSON body");
+    assert_eq!(v["error"]["code"], "uri_too_long", "{v}");
+
+    // The same for a later request on a kept-alive connection.
+    let mut c = TcpStream::connect(srv.base.trim_start_matches("http://")).unwrap();
+    c.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        .unwrap();
+    let mut first = Vec::new();
+    let mut byte = [0u8; 1];
+    // The first answer, up to the end of its JSON body (`/healthz` is one object).
+    while !first.ends_with(b"}") {
+        assert_eq!(c.read(&mut byte).unwrap(), 1, "the connection closed early");
+        first.push(byte[0]);
+    }
+    assert!(
+        first.starts_with(b"HTTP/1.1 200"),
+        "{}",
+        String::from_utf8_lossy(&first)
+    );
+    // Over the 16 KiB limit but under the 64 KiB that `http::Uri` parses at all (above it,
+    // hyper answers its own 414 without a body).
+    let q = "b".repeat(30_000);
+    c.write_all(format!("GET /scenes?q={q} HTTP/1.1\r\nHost: x\r\n\r\n").as_bytes())
+        .unwrap();
     let mut answer = String::new();
     c.read_to_string(&mut answer).unwrap();
     assert!(answer.starts_with("HTTP/1.1 414"), "{:.200}", answer);

@@ -11,11 +11,17 @@ use std::task::{Context, Poll};
 use std::time::Duration;
 
 use axum::Router;
+use axum::extract::Request;
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
 use hyper_util::rt::{TokioIo, TokioTimer};
 use hyper_util::server::graceful::GracefulShutdown;
 use hyper_util::service::TowerToHyperService;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
+
+use super::error::ApiError;
 
 /// The bounds of the accept loop.
 #[derive(Debug, Clone, Copy)]
@@ -122,15 +128,7 @@ async fn check_request_line(
         .position(|w| w == b"\r\n")
         .unwrap_or(head.len());
     if line > limits.max_uri_bytes {
-        let body = serde_json::json!({ "error": {
-            "code": "uri_too_long",
-            "message": format!(
-                "the request line has more than {} bytes; send long input as a request body",
-                limits.max_uri_bytes
-            ),
-            "details": { "limit": limits.max_uri_bytes },
-        }})
-        .to_string();
+        let body = uri_too_long_body(limits.max_uri_bytes);
         let answer = format!(
             "HTTP/1.1 414 URI Too Long\r\ncontent-type: application/json\r\n\
              content-length: {}\r\nconnection: close\r\n\r\n{body}",
@@ -145,6 +143,34 @@ async fn check_request_line(
         pos: 0,
         inner: stream,
     })
+}
+
+/// The JSON error of an over-long request line, as [`ApiError`] shapes every error.
+fn uri_too_long_error(limit: usize) -> ApiError {
+    ApiError::new(
+        StatusCode::URI_TOO_LONG,
+        "uri_too_long",
+        format!("the request line has more than {limit} bytes; send long input as a request body"),
+    )
+    .with_details(serde_json::json!({ "limit": limit }))
+}
+
+fn uri_too_long_body(limit: usize) -> String {
+    serde_json::to_string(&uri_too_long_error(limit).body()).unwrap_or_default()
+}
+
+/// Middleware: the same 414 for a later request on a kept-alive connection, whose request
+/// line [`check_request_line`] does not see. A URI over 64 KiB never reaches it: hyper
+/// answers those with its own 414 (no body) and closes.
+pub async fn reject_long_uri(limit: usize, req: Request, next: Next) -> Response {
+    let len = req.uri().path_and_query().map_or(0, |pq| pq.as_str().len());
+    if len > limit {
+        let mut res = uri_too_long_error(limit).into_response();
+        res.headers_mut()
+            .insert(header::CONNECTION, HeaderValue::from_static("close"));
+        return res;
+    }
+    next.run(req).await
 }
 
 /// A stream that yields `head[pos..]` before its inner stream's bytes.

@@ -78,6 +78,7 @@ pub fn app(state: AppState) -> Router {
     }
     // The JSON error mapping wraps the body limit, so that its 413 has the JSON shape too.
     let body_timeout = crate::service::limits::seconds(state.svc.limits().body_timeout_s);
+    let max_uri = state.svc.limits().max_uri_bytes;
     r.fallback(no_route)
         .layer(DefaultBodyLimit::max(limit))
         .layer(RequestBodyLimitLayer::new(limit))
@@ -85,6 +86,9 @@ pub fn app(state: AppState) -> Router {
             body_timeout,
         ))
         .layer(axum::middleware::map_response(error::json_errors))
+        .layer(axum::middleware::from_fn(move |req, next| {
+            listen::reject_long_uri(max_uri, req, next)
+        }))
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
 }
@@ -110,6 +114,9 @@ pub struct HealthBody {
     pub renders_pending: usize,
     /// `ok`.
     pub status: &'static str,
+    /// Loads of a version from storage so far (concurrent requests for one version share
+    /// one load).
+    pub version_loads: u64,
 }
 
 /// `GET /healthz`: the service answers and its database too.
@@ -126,6 +133,7 @@ async fn healthz(
         loaded_versions: h.loaded_versions,
         renders_pending: h.renders_pending,
         status: "ok",
+        version_loads: h.version_loads,
     }))
 }
 

@@ -208,11 +208,18 @@ impl Encoding {
     }
 }
 
+/// One load of a version, shared by the requests waiting for it.
+type LoadCell = tokio::sync::OnceCell<Arc<LoadedVersion>>;
+
 /// Loaded versions by scene id, the newest complete one each, bounded by their estimated
 /// bytes (least recently used first out).
 pub struct VersionCache {
     state: Mutex<CacheState>,
     capacity: u64,
+    /// Loads in flight, one per (scene, version), shared by every request that waits on it.
+    loading: Mutex<HashMap<(String, u64), Arc<LoadCell>>>,
+    /// Loads started since the cache was made (its misses).
+    loads: std::sync::atomic::AtomicU64,
 }
 
 #[derive(Default)]
@@ -230,7 +237,55 @@ impl VersionCache {
         VersionCache {
             state: Mutex::new(CacheState::default()),
             capacity,
+            loading: Mutex::new(HashMap::new()),
+            loads: std::sync::atomic::AtomicU64::new(0),
         }
+    }
+
+    /// The cached version of `id` when it is at least `version`, or else the result of one
+    /// `load` shared by every concurrent caller asking for that version: after a version is
+    /// published, every client's next render needs it at once, and each reading the files
+    /// on its own multiplied the wait by the number of clients. A caller whose future is
+    /// dropped mid-load hands the load to the next waiter (tokio's `OnceCell`); a failed
+    /// load is tried again by the next waiter. `load` is expected to [`VersionCache::put`]
+    /// what it loaded.
+    ///
+    /// # Errors
+    /// `load`'s.
+    pub async fn get_or_load<E, Fut>(
+        &self,
+        id: &str,
+        version: u64,
+        load: impl FnOnce() -> Fut,
+    ) -> Result<Arc<LoadedVersion>, E>
+    where
+        Fut: std::future::Future<Output = Result<Arc<LoadedVersion>, E>>,
+    {
+        if let Some(l) = self.get(id, version) {
+            return Ok(l);
+        }
+        let key = (id.to_string(), version);
+        let cell = self
+            .loading
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .entry(key.clone())
+            .or_default()
+            .clone();
+        let loaded = cell
+            .get_or_try_init(|| {
+                self.loads
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                load()
+            })
+            .await
+            .cloned();
+        // The first caller to finish forgets the load; callers still waiting hold the cell.
+        let mut loading = self.loading.lock().unwrap_or_else(|p| p.into_inner());
+        if loading.get(&key).is_some_and(|c| Arc::ptr_eq(c, &cell)) {
+            loading.remove(&key);
+        }
+        loaded
     }
 
     /// The cached version of `id` when it is at least `version` (marks it used).
@@ -281,6 +336,12 @@ impl VersionCache {
         if let Some((old, _)) = st.map.remove(id) {
             st.bytes -= old.bytes;
         }
+    }
+
+    /// Loads started so far (the cache's misses; concurrent requests for one version
+    /// count once).
+    pub fn loads(&self) -> u64 {
+        self.loads.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Versions cached and their estimated bytes.

@@ -103,6 +103,9 @@ pub struct Health {
     pub loaded_versions: usize,
     /// Their estimated bytes (bounded by `serve --version-cache-bytes`).
     pub loaded_bytes: u64,
+    /// Loads of a version from storage so far (concurrent requests for one version share
+    /// one load).
+    pub version_loads: u64,
     /// Jobs running now.
     pub jobs_running: usize,
     /// Renders running or waiting for a slot.
@@ -376,6 +379,7 @@ impl Service {
         Ok(Health {
             loaded_versions,
             loaded_bytes,
+            version_loads: self.versions.loads(),
             jobs_running: self.jobs.running_count(),
             renders_pending: self.renders_pending.load(Ordering::Relaxed),
         })
@@ -447,8 +451,8 @@ impl Service {
         let default_name = upload.stem();
         // Stopped when this request's future is dropped (the client went away) or by the
         // shutdown.
-        let guard = CancelOnDrop(self.shutdown.child());
-        let cancel = guard.0.clone();
+        let guard = self.shutdown.child().drop_guard();
+        let cancel = guard.token();
         let (scene, warnings) =
             tokio::task::spawn_blocking(move || upload.read(max_surfaces, &cancel))
                 .await
@@ -799,8 +803,11 @@ impl Service {
         // Cancelled when this future is dropped (the client went away), when the time limit
         // passes, or by the shutdown.
         let timeout = super::limits::seconds(self.limits.render_timeout_s);
-        let guard = CancelOnDrop(self.shutdown.child_until(Instant::now() + timeout));
-        let cancel = guard.0.clone();
+        let guard = self
+            .shutdown
+            .child_until(Instant::now() + timeout)
+            .drop_guard();
+        let cancel = guard.token();
         let bytes = tokio::task::spawn_blocking(move || {
             let _permit = permit;
             let _pending = pending;
@@ -824,9 +831,17 @@ impl Service {
     /// The loaded latest version of scene `id`, from memory or from its folder.
     async fn loaded(&self, id: &str) -> Result<Arc<LoadedVersion>, ServiceError> {
         let version = self.current_version(id).await?;
-        if let Some(l) = self.versions.get(id, version) {
-            return Ok(l);
-        }
+        self.versions
+            .get_or_load(id, version, || self.load_version(id, version))
+            .await
+    }
+
+    /// Reads scene `id`'s newest version (at least `version`) and caches it.
+    async fn load_version(
+        &self,
+        id: &str,
+        version: u64,
+    ) -> Result<Arc<LoadedVersion>, ServiceError> {
         let open = || {
             let dir = scene_dir(&self.data, id);
             tokio::task::spawn_blocking(move || LoadedVersion::open(&dir))
@@ -1047,18 +1062,6 @@ fn to_json<T: Serialize + ?Sized>(v: &T) -> Result<String, ServiceError> {
     serde_json::to_string(v).map_err(|e| ServiceError::Pipeline(format!("encoding JSON: {e}")))
 }
 
-/// A solution that cannot be loaded: damaged files are reported as such (the data on the
-/// server is bad), a missing version as [`ServiceError::NoVersion`].
-/// Cancels its token when dropped: a render whose request future is dropped (the client
-/// disconnected) stops.
-struct CancelOnDrop(CancelToken);
-
-impl Drop for CancelOnDrop {
-    fn drop(&mut self) {
-        self.0.cancel();
-    }
-}
-
 /// The answer for a render its token stopped: past its time limit (503, try smaller), or
 /// stopped by the shutdown or a client that left (nobody reads it).
 fn render_stopped(c: crate::cancel::Cancelled, timeout: Duration) -> ServiceError {
@@ -1076,6 +1079,8 @@ fn render_stopped(c: crate::cancel::Cancelled, timeout: Duration) -> ServiceErro
     }
 }
 
+/// A solution that cannot be loaded: damaged files are reported as such (the data on the
+/// server is bad), a missing version as [`ServiceError::NoVersion`].
 fn load_error(id: &str, e: SolveError) -> ServiceError {
     match e {
         SolveError::NoVersion(_) => ServiceError::NoVersion {
