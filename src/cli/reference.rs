@@ -12,6 +12,7 @@ use crate::service::render::ExrCompression;
 pub struct Args {
     /// Path to a .mgf or .json scene.
     pub scene: PathBuf,
+    /// The camera.
     #[command(flatten)]
     pub view: CameraArgs,
     /// Samples per pixel.

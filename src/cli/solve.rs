@@ -204,6 +204,7 @@ pub struct RenderArgs {
     /// Photons when solving on the fly.
     #[arg(long, default_value_t = 1_000_000)]
     pub photons: u64,
+    /// The camera.
     #[command(flatten)]
     pub view: CameraArgs,
     /// Samples per pixel.

@@ -38,20 +38,32 @@ pub const MAX_BYTES: usize = 1 << 30;
 pub enum JsonError {
     /// The file could not be read.
     #[error("{file}: cannot read: {reason}")]
-    Io { file: String, reason: String },
+    Io {
+        /// The file.
+        file: String,
+        /// The operating system's reason.
+        reason: String,
+    },
     /// The text is not valid JSON or does not match the schema.
     #[error("{file}:{line}:{column}: {message}")]
     Syntax {
+        /// The file.
         file: String,
+        /// Line, from 1.
         line: usize,
+        /// Column, from 1.
         column: usize,
+        /// The parser's message.
         message: String,
     },
     /// A field has a value the model rejects.
     #[error("{file}: {path}: {message}")]
     Invalid {
+        /// The file.
         file: String,
+        /// Where in the document (`surfaces[3].material`).
         path: String,
+        /// What is wrong.
         message: String,
     },
 }

@@ -105,38 +105,62 @@ impl MaterialClass {
 pub enum MaterialError {
     /// A field is NaN or infinite.
     #[error("material '{name}': field {field} is not finite")]
-    NotFinite { name: String, field: &'static str },
+    NotFinite {
+        /// The material's name.
+        name: String,
+        /// The field.
+        field: &'static str,
+    },
     /// A field is below its lower bound.
     #[error("material '{name}': field {field} = {value} must be >= {min}")]
     Negative {
+        /// The material's name.
         name: String,
+        /// The field.
         field: &'static str,
+        /// Its value.
         value: f64,
+        /// The bound.
         min: f64,
     },
     /// A reflectance or transmittance exceeds 1.
     #[error("material '{name}': field {field} = {value} exceeds 1")]
     AboveOne {
+        /// The material's name.
         name: String,
+        /// The field.
         field: &'static str,
+        /// Its value.
         value: f64,
     },
     /// rd + td + rs + ts exceeds 1 in some channel (energy would be created).
     #[error("material '{name}': rd + td + rs + ts = {sum} exceeds 1 in channel {channel}")]
     EnergySum {
+        /// The material's name.
         name: String,
+        /// rd + td + rs + ts in that channel.
         sum: f64,
+        /// The channel (0 red, 1 green, 2 blue).
         channel: usize,
     },
     /// The index of refraction is not positive.
     #[error("material '{name}': ior = {value} must be > 1e-6")]
-    Ior { name: String, value: f64 },
+    Ior {
+        /// The material's name.
+        name: String,
+        /// The index given.
+        value: f64,
+    },
+    /// The two Ward roughnesses must both be zero or both be positive.
     #[error(
         "material '{name}': alpha_r = {alpha_r} and alpha_r_v = {alpha_r_v} must both be 0 (a mirror) or both be positive (an anisotropic lobe)"
     )]
     Anisotropy {
+        /// The material's name.
         name: String,
+        /// Roughness along u.
         alpha_r: f64,
+        /// Roughness along v.
         alpha_r_v: f64,
     },
 }

@@ -62,27 +62,49 @@ pub enum SceneError {
         "surface {surface} ('{name}') uses material index {material}, but there are {count} materials"
     )]
     MissingMaterial {
+        /// The surface's index.
         surface: usize,
+        /// Its name.
         name: String,
+        /// The material index it names.
         material: u32,
+        /// Materials in the scene.
         count: usize,
     },
     /// A surface's shape is invalid.
     #[error("surface {surface} ('{name}'): {error}")]
     Shape {
+        /// The surface's index.
         surface: usize,
+        /// Its name.
         name: String,
+        /// What is wrong with the shape.
         error: surface::ShapeError,
     },
     /// A light's parameters are invalid.
     #[error("light '{name}': {message}")]
-    Light { name: String, message: String },
+    Light {
+        /// The light's name.
+        name: String,
+        /// What is wrong.
+        message: String,
+    },
     /// Two lights or two cameras share a name.
     #[error("duplicate {what} name '{name}'")]
-    DuplicateName { what: &'static str, name: String },
+    DuplicateName {
+        /// `light` or `camera`.
+        what: &'static str,
+        /// The shared name.
+        name: String,
+    },
     /// A camera is invalid.
     #[error("camera '{name}': {message}")]
-    Camera { name: String, message: String },
+    Camera {
+        /// The camera's name.
+        name: String,
+        /// What is wrong.
+        message: String,
+    },
     /// Point and spot lights only: area lights are derived from emitting surfaces.
     #[error("light '{0}': area lights come from emitting materials and cannot be listed")]
     ExplicitAreaLight(String),

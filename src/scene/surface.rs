@@ -154,7 +154,12 @@ pub enum ShapeError {
     },
     /// Shading normals do not match the vertices.
     #[error("polygon has {normals} normals for {vertices} vertices")]
-    NormalCount { normals: usize, vertices: usize },
+    NormalCount {
+        /// Normals given.
+        normals: usize,
+        /// Vertices of the polygon.
+        vertices: usize,
+    },
     /// The polygon cannot be triangulated: too large, self-crossing or self-overlapping.
     #[error(transparent)]
     Polygon(#[from] PolygonError),

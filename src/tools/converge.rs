@@ -39,6 +39,7 @@ use crate::service::solve::{self, PhaseSeconds, SolveParams};
 pub struct Args {
     /// Path to a .mgf or .json scene.
     pub scene: PathBuf,
+    /// The camera.
     #[command(flatten)]
     pub view: CameraArgs,
     /// Reference EXR of this camera; without it one is rendered with the reference
