@@ -1,6 +1,7 @@
 //! The four phases of the method (PAPER-NOTES.md): particle tracing, reconstruction,
 //! meshing, rendering. Pure numeric code over the scene model; storage is at the edges.
 
+pub mod export;
 pub mod glossy_table;
 pub mod grid;
 pub mod mesh;
