@@ -27,6 +27,9 @@ enum Command {
     Solve(cli::solve::SolveArgs),
     /// Add photons to a stored solution (all lights, or one) and publish the next version.
     Refine(cli::solve::RefineArgs),
+    /// Export the current version of a stored solution as glTF 2.0 binary (GLB) with the
+    /// light baked into the vertex colours (linear radiance; see the README).
+    Export(cli::export::Args),
     /// Render an image: of a stored solution (--solution DIR), or of a scene solved on the
     /// fly with --photons.
     Render(cli::solve::RenderArgs),
@@ -58,6 +61,7 @@ fn main() -> ExitCode {
         Command::Trace(a) => cli::solve::trace(a),
         Command::Solve(a) => cli::solve::solve(a),
         Command::Refine(a) => cli::solve::refine(a),
+        Command::Export(a) => cli::export::run(a),
         Command::Render(a) => cli::solve::render(a),
         Command::Compare(a) => cli::solve::compare(a),
         Command::Bench(a) => tools::bench::run(a),

@@ -308,3 +308,64 @@ fn renders_beyond_the_slots_and_the_queue_get_503_with_retry_after() {
     ));
     assert_eq!(s, 200);
 }
+
+#[test]
+fn the_latest_version_exports_as_glb_and_other_versions_are_refused() {
+    let srv = Server::start(&temp_data("export"), &[]);
+    let id = srv.post_mgf(CORNELL, "photons=100000&name=cornell");
+    srv.wait_version(&id, 1);
+    let r = srv
+        .http
+        .get(srv.url(&format!("/scenes/{id}/export.glb?version=1")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert_eq!(r.headers()["content-type"], "model/gltf-binary");
+    let glb = r.bytes().unwrap();
+    let g = gltf::Gltf::from_slice(&glb).expect("a GLB");
+    assert!(
+        g.meshes()
+            .next()
+            .is_some_and(|m| m.primitives().count() > 1)
+    );
+    let extras = g.document.as_json().asset.extras.as_ref().unwrap().get();
+    let extras: Value = serde_json::from_str(extras).unwrap();
+    assert_eq!(extras["units"], "metres");
+    assert_eq!(extras["version"], 1);
+    assert_eq!(extras["exposure"], 1.0);
+    // An exposure is baked in; a version that is not stored, a bad exposure, an unknown
+    // parameter and an unknown scene are refused with a clear error.
+    let (s, half) = srv.get_bytes(&format!("/scenes/{id}/export.glb?exposure=0.5"));
+    assert_eq!(s, 200);
+    let g = gltf::Gltf::from_slice(&half).expect("a GLB");
+    let half_extras = g.document.as_json().asset.extras.as_ref().unwrap().get();
+    let half_extras: Value = serde_json::from_str(half_extras).unwrap();
+    assert_eq!(half_extras["exposure"], 0.5);
+    // COLOR_0 is stored over the file's colour scale, the largest baked channel and at
+    // least 1: half the exposure halves it, down to 1.
+    let (full_scale, half_scale) = (
+        extras["colour_scale"].as_f64().unwrap(),
+        half_extras["colour_scale"].as_f64().unwrap(),
+    );
+    assert!(full_scale > 1.0, "{full_scale}");
+    let want = (full_scale * 0.5).max(1.0);
+    assert!(
+        (half_scale - want).abs() < 1e-6 * want,
+        "{half_scale} {full_scale}"
+    );
+    for (q, status) in [
+        ("version=2", 409),
+        ("exposure=-1", 400),
+        ("exposure=abc", 400),
+        ("colour=red", 400),
+    ] {
+        let (s, body) = srv.get_json(&format!("/scenes/{id}/export.glb?{q}"));
+        assert_eq!(s, status, "{q}: {body}");
+        assert!(
+            body["error"]["message"].as_str().unwrap().len() > 10,
+            "{body}"
+        );
+    }
+    let (s, _) = srv.get_json("/scenes/nope/export.glb");
+    assert_eq!(s, 404);
+}

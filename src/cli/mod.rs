@@ -3,6 +3,7 @@
 //! arguments (every vector accepts negative numbers: `--eye -1,2,3`), image output and
 //! progress on standard error.
 
+pub mod export;
 pub mod progress;
 pub mod reference;
 pub mod scene;

@@ -6,6 +6,7 @@
 //! suite holds the OpenAPI document ([`openapi::document`]) to it, so neither can drift.
 
 pub mod error;
+pub mod export;
 pub mod image;
 pub mod image_cache;
 pub mod listen;
@@ -51,6 +52,7 @@ pub fn routes() -> Vec<(&'static str, &'static str, MethodRouter<AppState>)> {
         ("get", "/scenes/{id}", get(scenes::get_one)),
         ("delete", "/scenes/{id}", delete(scenes::delete)),
         ("get", "/scenes/{id}/image", get(image::image)),
+        ("get", "/scenes/{id}/export.glb", get(export::export_glb)),
         ("post", "/scenes/{id}/photons", post(scenes::add_photons)),
         (
             "patch",

@@ -77,6 +77,13 @@ pub fn document() -> Value {
                 "responses": { "200": { "description": "image/png or image/x-exr, with an ETag; X-Photonstore-Cache is hit when a repeated request was answered from the server's image cache" },
                                "304": { "description": "not modified (If-None-Match)" },
                                "400": err(), "404": err(), "409": err(), "500": err(), "503": err(), "414": err() } } },
+            "/scenes/{id}/export.glb": { "get": {
+                "summary": "The latest complete version as glTF 2.0 binary, light baked per vertex (linear radiance in COLOR_0; see the README)",
+                "parameters": [ id_param(),
+                    q("version", "integer", "must be the latest complete version (409 otherwise)"),
+                    q("exposure", "number", "display scale baked into colours and emission (1)") ],
+                "responses": { "200": { "description": "model/gltf-binary" },
+                               "400": err(), "404": err(), "409": err(), "500": err() } } },
             "/scenes/{id}/photons": { "post": {
                 "summary": "Queue a refinement: {count, light?}",
                 "parameters": [ id_param() ],

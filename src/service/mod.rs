@@ -7,6 +7,7 @@
 
 pub mod error;
 pub mod error_estimate;
+pub mod export;
 pub mod jobs;
 pub mod limits;
 pub mod render;

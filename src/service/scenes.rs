@@ -821,6 +821,73 @@ impl Service {
         })
     }
 
+    /// Exports scene `id`'s latest complete version as GLB with `exposure` baked in
+    /// ([`super::export::export_loaded`]). Only the latest version's files are stored, so a
+    /// `version` asked for must name it. The export holds a render slot: it costs what a
+    /// render does, and waits and is refused as renders are.
+    ///
+    /// # Errors
+    /// [`ServiceError::BadRequest`] for an exposure that is not a positive number;
+    /// [`ServiceError::NoVersion`] before the first version or for a version not stored;
+    /// [`ServiceError::Busy`]; [`ServiceError::Invalid`] for a scene too large for one GLB.
+    pub async fn export_glb(
+        &self,
+        id: &str,
+        version: Option<u64>,
+        exposure: f64,
+    ) -> Result<super::export::ExportedGlb, ServiceError> {
+        if !(exposure.is_finite() && exposure > 0.0) {
+            return Err(ServiceError::bad_request(format!(
+                "exposure = {exposure}: expected a positive number"
+            )));
+        }
+        let pending = PendingRender::enter(&self.renders_pending);
+        let (slots, queue) = (self.limits.render_slots, self.limits.render_queue);
+        if pending.count > slots.max(1) + queue {
+            return Err(ServiceError::Busy {
+                message: format!(
+                    "{slots} renders are running and {queue} waiting; try again shortly"
+                ),
+                what: BusyWith::Renders,
+                retry_after_s: 1,
+            });
+        }
+        let permit = self
+            .render_slots
+            .clone()
+            .acquire_owned()
+            .await
+            .map_err(|e| ServiceError::Pipeline(format!("render slots: {e}")))?;
+        let loaded = self.loaded(id).await?;
+        if let Some(v) = version.filter(|v| *v != loaded.version) {
+            return Err(ServiceError::NoVersion {
+                message: format!(
+                    "scene '{id}' stores version {} only; version {v} is not available",
+                    loaded.version
+                ),
+            });
+        }
+        let version = loaded.version;
+        let glb = tokio::task::spawn_blocking(move || {
+            let _permit = permit;
+            let _pending = pending;
+            super::export::export_loaded(&loaded, exposure)
+        })
+        .await
+        .map_err(|e| ServiceError::Pipeline(format!("the export panicked: {e}")))?
+        .map_err(|e| match e {
+            crate::pipeline::export::ExportError::Exposure(_)
+            | crate::pipeline::export::ExportError::TooLarge(_) => {
+                ServiceError::invalid(e.to_string())
+            }
+            other => ServiceError::Pipeline(other.to_string()),
+        })?;
+        Ok(super::export::ExportedGlb {
+            version,
+            glb: glb.glb,
+        })
+    }
+
     /// The loaded latest version of scene `id`, from memory or from its folder.
     async fn loaded(&self, id: &str) -> Result<Arc<LoadedVersion>, ServiceError> {
         let version = self.current_version(id).await?;

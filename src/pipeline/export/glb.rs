@@ -16,8 +16,8 @@ fn mean(v: glam::DVec3) -> f64 {
     (v.x + v.y + v.z) / 3.0
 }
 
-/// The glTF material for a scene material (and whether its sheets emit), times `exposure`
-/// for the emission:
+/// The glTF material for a scene material (and whether its sheets emit), with the emitted
+/// radiance times `emission_scale` (the exposure over the file's colour scale):
 ///
 /// - emitting: emissive = L / s with `KHR_materials_emissive_strength` s = max channel of
 ///   L (where above 1), base colour black (a viewer shows the emission; the baked
@@ -30,7 +30,7 @@ fn mean(v: glam::DVec3) -> f64 {
 ///   with ts, `KHR_materials_transmission` (factor = max channel of ts) and
 ///   `KHR_materials_ior`. A PBR viewer lights these with its own lights; the baked diffuse
 ///   part stays in `COLOR_0`.
-pub fn gltf_material(m: &Material, emits: bool, exposure: f64) -> json::Material {
+pub fn gltf_material(m: &Material, emits: bool, emission_scale: f64) -> json::Material {
     let mut out = json::Material {
         name: Some(m.name.clone()),
         double_sided: false,
@@ -39,7 +39,7 @@ pub fn gltf_material(m: &Material, emits: bool, exposure: f64) -> json::Material
     let mut ext = json::extensions::material::Material::default();
     let specular = m.rs.max_element() > 0.0 || m.ts.max_element() > 0.0;
     if emits {
-        let l = m.emission * exposure;
+        let l = m.emission * emission_scale;
         let s = l.max_element();
         let (factor, strength) = if s > 1.0 { (l / s, s) } else { (l, 1.0) };
         out.emissive_factor = json::material::EmissiveFactor(factor.as_vec3().to_array());
@@ -182,11 +182,12 @@ fn accessor(
     })
 }
 
-/// Writes the merged sheets (one primitive per material key) as GLB.
+/// Writes the merged sheets (one primitive per material key, colours already in 0..1) as
+/// GLB, emission times `emission_scale`.
 pub fn write(
     scene: &Scene,
     merged: &BTreeMap<MaterialKey, Sheet>,
-    exposure: f64,
+    emission_scale: f64,
     extras: serde_json::Map<String, serde_json::Value>,
 ) -> Result<Export, ExportError> {
     let mut root = json::Root {
@@ -207,7 +208,7 @@ pub fn write(
     let (mut vertices, mut triangles) = (0, 0);
     for (key, sh) in merged {
         let m = &scene.materials[key.material as usize];
-        let material = gltf_material(m, key.emits, exposure);
+        let material = gltf_material(m, key.emits, emission_scale);
         for e in extensions_of(&material) {
             if !used.contains(&e) {
                 used.push(e);

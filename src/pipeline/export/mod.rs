@@ -4,7 +4,10 @@
 //! side's sheet ([`sheet`]): the surface triangulated at the resolution of that side's
 //! Garland-Heckbert mesh. `COLOR_0` (linear float RGB) holds the side's outgoing diffuse
 //! radiance, rd/pi E of the side plus td/pi E of the other side, in W/sr/m^2 times the
-//! exposure. Materials: see [`gltf_material`] (the README states the approximation).
+//! exposure, divided by one scale for the whole file (`colour_scale` in the asset's
+//! `extras`, the largest baked channel and at least 1), because glTF keeps `COLOR_0` in
+//! 0..1. Emission is divided by the same scale. Materials: see [`gltf_material`] (the
+//! README states the approximation).
 //!
 //! Two-sided surfaces become two sheets, each single-sided (`doubleSided: false`, so a
 //! viewer culls the one facing away) and moved a little toward the side it faces
@@ -179,24 +182,40 @@ pub fn export_glb<F: IrradianceField>(
                 .extend(sh.triangles.iter().map(|t| t.map(|k| k + base as u32)));
         }
     }
+    // glTF requires float COLOR_0 in 0..1 (the validator's ACCESSOR_NON_CLAMPED): every
+    // baked value is divided by one scale, the largest channel of any vertex (at least 1,
+    // so that an export whose exposure already fits is stored as it is).
+    let colour_scale = merged
+        .values()
+        .flat_map(|sh| sh.colours.iter().flatten())
+        .fold(1.0f64, |m, &c| m.max(f64::from(c)));
+    let inv = 1.0 / colour_scale;
+    for sh in merged.values_mut() {
+        for c in sh.colours.iter_mut().flatten() {
+            *c = (f64::from(*c) * inv).clamp(0.0, 1.0) as f32;
+        }
+    }
     let mut extras = serde_json::Map::new();
     extras.insert("generator".into(), "photonstore".into());
     extras.insert("units".into(), "metres".into());
     extras.insert(
         "colour".into(),
-        "COLOR_0 is the baked outgoing diffuse radiance (rd/pi E, plus td/pi E of the other \
-         side), linear RGB in W/sr/m^2 (nominal CRT primaries, equal-energy white) times \
-         exposure; emissive x KHR_materials_emissive_strength is the emitted radiance times \
-         exposure; a surface shows COLOR_0 + emission"
+        "COLOR_0 x colour_scale is the baked outgoing diffuse radiance (rd/pi E, plus td/pi \
+         E of the other side) times exposure, linear RGB in W/sr/m^2 (nominal CRT \
+         primaries, equal-energy white); emissiveFactor x KHR_materials_emissive_strength x \
+         colour_scale is the emitted radiance times exposure; a surface shows COLOR_0 + \
+         emission. glTF keeps COLOR_0 in 0..1, so colour_scale is the largest baked channel \
+         (at least 1): a viewer that ignores it shows the brightest diffuse point white"
             .into(),
     );
+    extras.insert("colour_scale".into(), colour_scale.into());
     extras.insert("exposure".into(), opts.exposure.into());
     extras.insert("sheet_offset_m".into(), offset.into());
     extras.insert("segments".into(), opts.segments.into());
     for (k, v) in &opts.extras {
         extras.insert(k.clone(), v.clone());
     }
-    glb::write(scene, &merged, opts.exposure, extras)
+    glb::write(scene, &merged, opts.exposure * inv, extras)
 }
 
 /// How far each sheet moves toward the side it faces: 1e-5 of the scene's bounding-box

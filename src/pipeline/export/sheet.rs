@@ -170,7 +170,7 @@ pub fn build(
         let g = (world[1] - world[0]).cross(world[2] - world[0]);
         let n_side = shape.normal_at_in(&frame, centre) * side_sign;
         // Collapsed triangles (a pole, an apex, a sliver from two nearly equal points).
-        if !(g.length_squared() > 0.0) || !g.is_finite() {
+        if !g.is_finite() || g.length_squared() <= 0.0 {
             continue;
         }
         let mut tri = [0u32; 3];

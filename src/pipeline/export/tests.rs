@@ -126,8 +126,11 @@ fn scene(two_sided: bool) -> Scene {
     .unwrap()
 }
 
-/// The sheets of one material key, read back from the GLB through the `gltf` crate.
+/// The sheets of one material key, read back from the GLB through the `gltf` crate, with
+/// colours and emissive strength times the file's `colour_scale` (physical units again);
+/// `stored_max` is the largest channel as stored.
 struct Read {
+    stored_max: f32,
     positions: Vec<[f32; 3]>,
     colours: Vec<[f32; 3]>,
     triangles: Vec<[u32; 3]>,
@@ -139,21 +142,28 @@ struct Read {
 fn read(glb: &[u8]) -> Vec<Read> {
     let g = gltf::Gltf::from_slice(glb).expect("a valid GLB");
     let bin = g.blob.as_deref().expect("a BIN chunk");
+    let extras = g.document.as_json().asset.extras.as_ref().unwrap().get();
+    let extras: serde_json::Value = serde_json::from_str(extras).unwrap();
+    let scale = extras["colour_scale"].as_f64().expect("colour_scale") as f32;
+    assert!(scale >= 1.0, "{scale}");
     let mut out = Vec::new();
     for mesh in g.meshes() {
         for p in mesh.primitives() {
             let r = p.reader(|_| Some(bin));
             let positions: Vec<[f32; 3]> = r.read_positions().unwrap().collect();
-            let colours: Vec<[f32; 3]> = r.read_colors(0).unwrap().into_rgb_f32().collect();
+            let stored: Vec<[f32; 3]> = r.read_colors(0).unwrap().into_rgb_f32().collect();
+            let stored_max = stored.iter().flatten().fold(0.0f32, |m, &c| m.max(c));
+            let colours = stored.iter().map(|c| c.map(|x| x * scale)).collect();
             let idx: Vec<u32> = r.read_indices().unwrap().into_u32().collect();
             let m = p.material();
             out.push(Read {
+                stored_max,
                 positions,
                 colours,
                 triangles: idx.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
                 material: m.name().unwrap_or("").to_string(),
                 emissive: m.emissive_factor(),
-                strength: m.emissive_strength().unwrap_or(1.0),
+                strength: m.emissive_strength().unwrap_or(1.0) * scale,
             });
         }
     }
@@ -233,6 +243,9 @@ fn a_two_sided_surface_becomes_two_offset_sheets_with_their_own_light() {
     let e = export_glb(&s, &field, &ExportOptions::default()).unwrap();
     let prims = read(&e.glb);
     let floor = prims.iter().find(|p| p.material == "white").unwrap();
+    // The back's 9 / pi * 0.5 is above 1: stored divided by the file's scale, in 0..1,
+    // with the largest channel at 1.
+    assert_eq!(floor.stored_max, 1.0);
     let (mut up, mut down) = (0.0, 0.0);
     for t in &floor.triangles {
         let n = normal_of(floor, *t);
