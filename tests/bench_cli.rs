@@ -66,6 +66,9 @@ fn bench_reports_every_required_key() {
         "render_ms_512_16spp",
         "bytes_per_hit",
         "solution_bytes",
+        "export_ms",
+        "export_bytes",
+        "export_triangles",
         "peak_rss_bytes",
         "pipeline_s",
     ] {

@@ -166,6 +166,12 @@ pub struct PipelineRun {
     pub render_1spp_s: f64,
     /// 512 x 512 at 16 spp, s (`None` when not asked for).
     pub render_16spp_s: Option<f64>,
+    /// The glTF export of the loaded version (exposure 1), s.
+    pub export_s: f64,
+    /// Bytes of the GLB.
+    pub export_bytes: u64,
+    /// Vertices and triangles of the GLB.
+    pub export_geometry: (u64, u64),
     /// Bytes of one stored hit record.
     pub record_bytes: usize,
     /// Bytes of the hit files.
@@ -382,6 +388,13 @@ pub fn run_pipeline(
         last = Some(img);
     }
     run.rss.render = peak_rss_bytes();
+    // The glTF export of the same loaded version (not one of the four phases).
+    let t = Instant::now();
+    let glb = crate::service::export::export_loaded(&loaded, 1.0)
+        .map_err(|e| BenchError::Invalid(format!("the glTF export: {e}")))?;
+    run.export_s = t.elapsed().as_secs_f64();
+    run.export_bytes = glb.glb.len() as u64;
+    run.export_geometry = (glb.vertices as u64, glb.triangles as u64);
     if let Some(r) = &render.reference {
         for spp in NEW_VIEW_SPP {
             let (img, s) = timed_render(&loaded, &r.camera, spp)?;
@@ -507,6 +520,14 @@ pub struct SceneReport {
     pub hit_bytes: u64,
     /// Bytes of the stored solution (function files and manifest; hits excluded).
     pub solution_bytes: u64,
+    /// The glTF export of the stored version (`photonstore export`), ms.
+    pub export_ms: f64,
+    /// Bytes of the exported GLB.
+    pub export_bytes: u64,
+    /// Vertices of the exported GLB.
+    pub export_vertices: u64,
+    /// Triangles of the exported GLB.
+    pub export_triangles: u64,
     /// Grid points reconstructed.
     pub grid_points: u64,
     /// Mesh vertices stored.
@@ -683,6 +704,10 @@ pub fn bench_scene(
         hit_file_bytes_per_hit: last.hit_bytes as f64 / last.hits.max(1) as f64,
         hit_bytes: last.hit_bytes,
         solution_bytes: last.solution_bytes,
+        export_ms: 1e3 * med(&|r| r.export_s),
+        export_bytes: last.export_bytes,
+        export_vertices: last.export_geometry.0,
+        export_triangles: last.export_geometry.1,
         grid_points: last.grid_points,
         mesh_vertices: last.mesh_vertices,
         mesh_triangles: last.mesh_triangles,
@@ -930,6 +955,16 @@ pub fn table(r: &SceneReport) -> String {
                 mb(r.hit_bytes),
                 mb(r.solution_bytes),
                 r.mesh_vertices
+            ),
+        ),
+        (
+            "glTF export".into(),
+            format!(
+                "{:.1} ms, {:.2} MB ({} vertices, {} triangles)",
+                r.export_ms,
+                mb(r.export_bytes),
+                r.export_vertices,
+                r.export_triangles
             ),
         ),
         (
