@@ -26,6 +26,7 @@ use utoipa::OpenApi;
         super::scenes::get_one,
         super::scenes::delete,
         super::image::image,
+        super::export::export_glb,
         super::scenes::add_photons,
         super::scenes::relight,
         super::scenes::convergence,

@@ -2,6 +2,7 @@
 //! meshing, rendering. Pure numeric code over the scene model; storage is at the edges.
 
 pub mod error_estimate;
+pub mod export;
 pub mod glossy_table;
 pub mod grid;
 pub mod mesh;

@@ -6,6 +6,7 @@
 //! point ([`render`]) are shared with the command line and the tools.
 
 pub mod error;
+pub mod export;
 pub mod jobs;
 pub mod limits;
 pub mod render;
