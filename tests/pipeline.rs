@@ -233,8 +233,10 @@ fn hinted_irradiance_lookups_equal_the_plain_ones() {
 
 #[test]
 fn furnace_solution_renders_near_the_closed_form() {
-    // Every inner face of the furnace sees radiance L_e / (1 - rd) = 2 (E = 2 pi); density
-    // estimation with border correction on a closed box should get within a few percent.
+    // Every inner face of the furnace sees radiance L_e / (1 - rd) = 2 (E = 2 pi): pi of
+    // it direct, exact up to the edges and corners (tests/reconstruct.rs), the rest a density
+    // estimate with border correction, whose error is largest where three faces meet (the
+    // worst pixel sees a corner of the box).
     let scene = load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/furnace.json"));
     let dir = tmp("furnace");
     solve(
@@ -248,15 +250,21 @@ fn furnace_solution_renders_near_the_closed_form() {
     let img = render(&dir, &scene.cameras[0].camera, 4);
     let mean = img.mean();
     for c in mean {
-        assert!((c - 2.0).abs() < 0.04, "mean radiance {mean:?}, want 2");
+        assert!((c - 2.0).abs() < 0.01, "mean radiance {mean:?}, want 2");
     }
-    let worst = img
+    let (at, worst) = img
         .pixels
         .iter()
         .map(|p| (p[0] as f64 - 2.0).abs())
-        .fold(0.0, f64::max);
+        .enumerate()
+        .fold((0, 0.0), |a, (i, e)| if e > a.1 { (i, e) } else { a });
+    eprintln!(
+        "furnace: worst at pixel {} {}",
+        at % img.width as usize,
+        at / img.width as usize
+    );
     eprintln!("furnace: mean {mean:?}, worst pixel off by {worst:.4}");
-    assert!(worst < 0.2, "a pixel is off by {worst}");
+    assert!(worst < 0.25, "a pixel is off by {worst}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -313,4 +321,138 @@ fn a_batch_committed_but_never_published_is_picked_up_by_the_next_run() {
     assert_eq!(a.to_exr().unwrap(), b.to_exr().unwrap(), "images differ");
     std::fs::remove_dir_all(&clean).unwrap();
     std::fs::remove_dir_all(&crashed).unwrap();
+}
+
+#[test]
+fn exact_direct_light_solutions_do_not_depend_on_the_thread_count() {
+    // The default solve (exact direct light) of a lit box with blocks: one thread and three
+    // give the same image to the byte (every grid point's shadow-ray set has its own stream).
+    let scene = load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/cornell-measured.mgf"));
+    let run = |threads: usize| {
+        let dir = tmp(&format!("threads-{threads}"));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            solve(
+                &scene,
+                &SolveParams::default(),
+                &dir,
+                Budget::All { count: 60_000 },
+                vec![],
+            )
+        })
+        .unwrap();
+        let img = render(&dir, &cornell_camera(), 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+        img.to_exr().unwrap()
+    };
+    assert!(run(1) == run(3), "images differ between 1 and 3 threads");
+}
+
+#[test]
+fn a_point_light_solved_with_exact_direct_light_follows_the_inverse_square_law() {
+    // A bulb 1 m over a grey square, nothing else: E = I h / (h^2 + r^2)^1.5 at every
+    // point, no scattered light. The stored E at points of the plane must follow it; what
+    // is left is the stored grid's interpolation of the curved falloff at the spacing the
+    // photon count sets (6% at 2e4 photons, 2.8% at 2e5, largest at the corners).
+    let scene = photonstore::scene::json::read_bytes(
+        "bulb.json",
+        br#"{"format":"photonstore-scene","version":1,
+        "materials":[{"name":"w","rd":[0.5,0.5,0.5],"two_sided":false}],
+        "surfaces":[{"name":"floor","material":"w","shape":{"type":"polygon","vertices":[[-1,0,-1],[-1,0,1],[1,0,1],[1,0,-1]]}}],
+        "lights":[{"name":"bulb","type":"point","position":[0,1,0],"intensity":[1,1,1]}]}"#,
+    )
+    .unwrap()
+    .scene;
+    let dir = tmp("bulb-exact");
+    solve(
+        &scene,
+        &SolveParams::default(),
+        &dir,
+        Budget::All { count: 200_000 },
+        vec![],
+    )
+    .unwrap();
+    let mut worst = 0.0f64;
+    for (k, e) in floor_irradiance(&dir, 0.9).into_iter().enumerate() {
+        let (x, z) = floor_point(k, 0.9);
+        let want = 1.0 / (1.0 + x * x + z * z).powf(1.5);
+        worst = worst.max((e / want - 1.0).abs());
+    }
+    eprintln!("point light: worst relative error of E {worst:.5}");
+    assert!(worst < 0.04, "E off the inverse-square law by {worst}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_scene_lit_only_through_glass_keeps_its_light_with_exact_direct_light() {
+    // The lamp shines down through a clear pane under it: no shadow ray reaches the floor
+    // (glass blocks them; that light has scattered), so the density estimate carries it
+    // all. The floor must still receive the lamp's light through the pane: its mean E
+    // equals the same solve's under the paper's method to within their noise.
+    let scene = photonstore::scene::json::read_bytes(
+        "pane.json",
+        br#"{"format":"photonstore-scene","version":1,
+        "materials":[{"name":"w","rd":[0.5,0.5,0.5],"two_sided":false},
+                     {"name":"glass","ts":[1,1,1],"ior":1.5},
+                     {"name":"lamp","emission":[5,5,5],"two_sided":false}],
+        "surfaces":[{"name":"floor","material":"w","shape":{"type":"polygon","vertices":[[-2,0,-2],[-2,0,2],[2,0,2],[2,0,-2]]}},
+                    {"name":"pane","material":"glass","shape":{"type":"polygon","vertices":[[-3,1.5,-3],[-3,1.5,3],[3,1.5,3],[3,1.5,-3]]}},
+                    {"name":"lamp","material":"lamp","shape":{"type":"polygon","vertices":[[-0.5,2,-0.5],[0.5,2,-0.5],[0.5,2,0.5],[-0.5,2,0.5]]}}]}"#,
+    )
+    .unwrap()
+    .scene;
+    let floor_mean = |direct: &str| {
+        let dir = tmp(&format!("pane-{direct}"));
+        let mut params = SolveParams::default();
+        params.reconstruct.direct =
+            photonstore::pipeline::params::DirectLight::parse(direct).unwrap();
+        solve(
+            &scene,
+            &params,
+            &dir,
+            Budget::All { count: 100_000 },
+            vec![],
+        )
+        .unwrap();
+        let mean = floor_irradiance(&dir, 1.5).iter().sum::<f64>() / 64.0;
+        std::fs::remove_dir_all(&dir).unwrap();
+        mean
+    };
+    let (exact, density) = (floor_mean("exact"), floor_mean("density"));
+    eprintln!("through glass: floor mean E exact {exact} density {density}");
+    assert!(
+        exact > 0.0 && (exact / density - 1.0).abs() < 0.02,
+        "{exact} vs {density}"
+    );
+}
+
+/// Point `k` of an 8 x 8 lattice over `[-half, half]^2` of the plane y = 0.
+fn floor_point(k: usize, half: f64) -> (f64, f64) {
+    let t = |i: usize| -half + 2.0 * half * i as f64 / 7.0;
+    (t(k % 8), t(k / 8))
+}
+
+/// The stored E (green) seen from above at the 64 [`floor_point`]s of the solution in `dir`.
+fn floor_irradiance(dir: &Path, half: f64) -> Vec<f64> {
+    use photonstore::pipeline::render::IrradianceField;
+    let sol = Solution::open(dir).unwrap();
+    let accel = SceneAccel::new(&sol.scene);
+    (0..64)
+        .map(|k| {
+            let (x, z) = floor_point(k, half);
+            let h = accel
+                .closest_hit(
+                    &sol.scene,
+                    glam::DVec3::new(x, 1.0, z),
+                    glam::DVec3::NEG_Y,
+                    0.0,
+                    f64::INFINITY,
+                )
+                .unwrap();
+            sol.irradiance(h.surface, h.front, h.uv, h.point).y
+        })
+        .collect()
 }

@@ -1561,3 +1561,73 @@ fn measure_cornell_c1() {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
+
+/// Exact direct light from a polygon lamp: where nothing occludes, the closed form alone,
+/// whatever the number of shadow rays (their visibility ratio is 1).
+#[test]
+fn exact_direct_light_of_a_polygon_lamp_is_lamberts_closed_form() {
+    use photonstore::pipeline::reconstruct::direct::{DirectLighting, SurfacePoint};
+    let (scene, truth) = lamp_over_plane(0.5, 1.0, 2.0);
+    let accel = SceneAccel::new(&scene);
+    let lighting = DirectLighting::new(&scene, &accel);
+    let mut worst = 0.0f64;
+    for (k, (x, z)) in [(0.0, 0.0), (0.5, 0.5), (0.3, -0.1), (1.7, 1.9), (-1.2, 0.4)]
+        .into_iter()
+        .enumerate()
+    {
+        let at = SurfacePoint {
+            p: DVec3::new(x, 0.0, z),
+            n: DVec3::Y,
+            ng: DVec3::Y,
+        };
+        let want = truth(at.p);
+        for samples in [1, 32] {
+            let got = lighting.irradiance(0, &at, samples, (1, 2, k as u64)).x;
+            worst = worst.max((got / want - 1.0).abs());
+        }
+    }
+    assert!(worst < 1e-6, "closed form off by {worst}");
+    // Behind the one-sided lamp (above it, facing up) nothing arrives.
+    let above = SurfacePoint {
+        p: DVec3::new(0.0, 1.5, 0.0),
+        n: DVec3::NEG_Y,
+        ng: DVec3::NEG_Y,
+    };
+    assert_eq!(lighting.irradiance(0, &above, 32, (1, 2, 9)), DVec3::ZERO);
+}
+
+/// Inside the furnace box (every inner face emitting L = 1) every point of a face sees
+/// emitters over its whole hemisphere: direct irradiance pi, also on the shared edges and
+/// corners, where the 1/r^2 integrand of the other face starts at zero distance.
+#[test]
+fn exact_direct_light_in_the_furnace_is_pi_up_to_the_edges_and_corners() {
+    use photonstore::pipeline::reconstruct::direct::{DirectLighting, SurfacePoint};
+    let scene = common::load("scenes/furnace.json");
+    let accel = SceneAccel::new(&scene);
+    let lighting = DirectLighting::new(&scene, &accel);
+    let mut worst = 0.0f64;
+    let points = [
+        (0.5, 0.5),
+        (0.0, 0.5),
+        (1e-4, 0.5),
+        (0.5, 1.0 - 1e-6),
+        (0.0, 0.0),
+        (1.0, 1.0),
+        (1e-3, 1e-3),
+        (0.999, 0.2),
+    ];
+    for (k, (x, z)) in points.into_iter().enumerate() {
+        // The bottom face, y = 0, seen from inside.
+        let at = SurfacePoint {
+            p: DVec3::new(x, 0.0, z),
+            n: DVec3::Y,
+            ng: DVec3::Y,
+        };
+        let e: f64 = (0..lighting.len())
+            .map(|l| lighting.irradiance(l, &at, 32, (1, 3, k as u64)).x)
+            .sum();
+        assert!(e.is_finite(), "{e} at {x} {z}");
+        worst = worst.max((e / PI - 1.0).abs());
+    }
+    assert!(worst < 1e-3, "direct irradiance off pi by {worst}");
+}

@@ -268,15 +268,16 @@ pub struct ReconstructParams {
     /// width h' get no D either (the kernel would flatten the lobe; h' shrinks as photons
     /// are added, so more photons let D carry sharper lobes). See [`GLOSSY_MEASUREMENTS`].
     pub glossy_trace_ratio: f64,
-    /// How the light that arrives straight from the lights enters E: estimated from its hits
-    /// with the rest (`density`, the paper's, the default), or computed with shadow rays at
-    /// the grid points (`exact`; not yet the default: at the shared edge of two emitting
-    /// faces its point samples of the 1/r^2 integrand spike, see docs/validation/cornell.md).
-    /// Parameters stored without it are the paper's.
+    /// How the light that arrives straight from the lights enters E: computed at the grid
+    /// points (`exact`, the default: Lambert's closed form for polygon lights times a
+    /// shadow-ray visibility ratio, shadow-ray samples for other lights), or estimated from
+    /// its hits with the rest (`density`, the paper's; see docs/validation/cornell.md).
+    /// Parameters stored without it are the paper's (their solutions were made so).
     #[serde(default = "DirectLight::stored_default")]
     pub direct: DirectLight,
     /// With `direct = exact`: shadow rays per light and grid point toward an area light
-    /// (a rotated Hammersley set over its area; point and spot lights take one).
+    /// (a rotated Hammersley set over its area, the visibility ratio of a polygon light;
+    /// point and spot lights take one).
     pub direct_samples: u32,
     /// Build the glossy table (formula 5 precomputed over outgoing directions,
     /// [`crate::pipeline::glossy_table`]) of every side with D, so that rendering looks the
@@ -364,7 +365,7 @@ impl Default for ReconstructParams {
             max_directional_points: 1 << 22,
             glossy_trace_alpha: 0.02,
             glossy_trace_ratio: 1.5,
-            direct: DirectLight::Density,
+            direct: DirectLight::Exact,
             direct_samples: 32,
             glossy_table: true,
             glossy_table_spacing: 0.5,

@@ -47,6 +47,7 @@ use serde::{Deserialize, Serialize};
 use crate::geom::frame::Frame;
 use crate::geom::rng::Rng;
 use crate::material::{Bsdf, ScatterEvent, Ward};
+use crate::pipeline::reconstruct::direct::{EmitterTriangles, segment_visible};
 use crate::pipeline::render::{Image, PinholeCamera, multi_jitter};
 use crate::scene::accel::{SceneAccel, SurfaceHit};
 use crate::scene::{LightKind, Scene};
@@ -98,14 +99,8 @@ pub struct ReferenceStats {
 
 /// A light prepared for sampling.
 enum LightSampler {
-    Area {
-        surface: usize,
-        tris: Vec<[DVec3; 3]>,
-        /// Cumulative areas normalised to end at 1.
-        cdf: Vec<f64>,
-        /// Total area of the triangulation, m^2 (> 0: lights with zero area are dropped).
-        area: f64,
-    },
+    /// An emitting surface's triangulation (lights with zero area are dropped).
+    Area(EmitterTriangles),
     Point {
         position: DVec3,
         intensity: DVec3,
@@ -217,34 +212,15 @@ impl<'a> PathTracer<'a> {
             let sampler = match &light.kind {
                 LightKind::Area { surface } => {
                     let s = *surface as usize;
-                    let tris: Vec<[DVec3; 3]> = accel
-                        .surface_triangles(s)
-                        .map(|t| accel.triangle(t))
-                        .collect();
-                    let mut cdf = Vec::with_capacity(tris.len());
-                    let mut area = 0.0;
-                    for t in &tris {
-                        area += 0.5 * (t[1] - t[0]).cross(t[2] - t[0]).length();
-                        cdf.push(area);
-                    }
-                    // Guard: an f32 triangulation of zero area cannot be sampled by area.
-                    if !(area > 0.0 && area.is_finite()) {
+                    let Some(tris) = EmitterTriangles::new(accel, s) else {
                         warnings.push(format!(
                             "light '{}': its triangulation has no area; not sampled",
                             light.name
                         ));
                         continue;
-                    }
-                    for c in &mut cdf {
-                        *c /= area;
-                    }
+                    };
                     area_light_of[s] = Some(lights.len());
-                    LightSampler::Area {
-                        surface: s,
-                        tris,
-                        cdf,
-                        area,
-                    }
+                    LightSampler::Area(tris)
                 }
                 LightKind::Point {
                     position,
@@ -381,39 +357,13 @@ impl<'a> PathTracer<'a> {
     /// `true` when nothing that exists from the side the ray meets lies between `o` and
     /// `target` (both already offset off their surfaces).
     fn visible(&self, o: DVec3, target: DVec3) -> bool {
-        let v = target - o;
-        let dist = v.length();
-        // Guard: coincident points are mutually visible; the direction needs dist > 0.
-        if !(dist > 0.0) {
-            return true;
-        }
-        let d = v / dist;
-        if !self.accel.occluded(o, d, 0.0, dist) {
-            return true;
-        }
-        // Something is in the way: visible only if every blocker is a non-existent back.
-        let mut from = o;
-        for _ in 0..64 {
-            let rest = (target - from).dot(d);
-            if rest <= 0.0 {
-                return true;
-            }
-            let Some(h) = self.accel.closest_hit(self.scene, from, d, 0.0, rest) else {
-                return true;
-            };
-            let m = self.scene.surfaces[h.surface as usize].material as usize;
-            if self.bsdfs[m].exists_from(h.front) {
-                return false;
-            }
-            from = self.accel.offset_from(&h, d);
-        }
-        false
+        segment_visible(self.scene, self.accel, &self.bsdfs, o, target, 0.0)
     }
 
     /// Solid-angle pdf with which next-event estimation picks the point `p` (normal `n`,
     /// at distance `dist` along unit `d` from the shading point) on area light `li`.
     fn light_pdf(&self, li: usize, d: DVec3, dist: f64, n: DVec3) -> f64 {
-        let LightSampler::Area { area, .. } = &self.lights[li] else {
+        let LightSampler::Area(EmitterTriangles { area, .. }) = &self.lights[li] else {
             return 0.0;
         };
         let cos = d.dot(n).abs();
@@ -440,18 +390,14 @@ impl<'a> PathTracer<'a> {
         let u3 = rng.next_f64();
         let mi = self.scene.surfaces[h.surface as usize].material as usize;
         let (target, le, pdf_sa_light, is_delta, target_ng) = match &self.lights[li] {
-            LightSampler::Area {
-                surface, tris, cdf, ..
-            } => {
-                let t = cdf.partition_point(|&c| c <= u3).min(tris.len() - 1);
-                let tri = tris[t];
-                let su = u2.x.sqrt();
-                let (w1, w2) = (su * (1.0 - u2.y), su * u2.y);
-                let p = tri[0] * (1.0 - w1 - w2) + tri[1] * w1 + tri[2] * w2;
+            LightSampler::Area(tris) => {
+                let (t, _) = tris.pick(u3);
+                let p = tris.point(t, u2.x, u2.y);
+                let surface = &tris.surface;
                 let shape = &self.scene.surfaces[*surface].shape;
                 let fr = self.accel.frame(*surface);
                 let n = shape.normal_at_in(fr, shape.uv_of_in(fr, p));
-                let ng = (tri[1] - tri[0]).cross(tri[2] - tri[0]);
+                let ng = tris.triangle_normal(t);
                 let v = p - h.point;
                 let dist = v.length();
                 if !(dist > 0.0) {

@@ -4,11 +4,11 @@
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use glam::{DVec2, DVec3};
+use glam::DVec3;
 use rayon::prelude::*;
 
 use crate::pipeline::params::DirectLight;
-use crate::pipeline::reconstruct::direct::{DirectLighting, point_and_normal};
+use crate::pipeline::reconstruct::direct::{DirectLighting, DirectPass};
 use crate::scene::accel::SceneAccel;
 use crate::storage::hits::DIRECT_FLAG_VERSION;
 
@@ -65,6 +65,12 @@ pub(super) fn reconstruct_sides(
     // The shadow rays of exact direct light, on the tracer's triangulation.
     let accel = exact.then(|| SceneAccel::build(scene, params.trace.segments));
     let lighting = accel.as_ref().map(|a| DirectLighting::new(scene, a));
+    let direct = lighting.as_ref().map(|lighting| DirectPass {
+        lighting,
+        light_scale: &plan.light_scale,
+        seed: params.trace.seed,
+        samples: params.reconstruct.direct_samples,
+    });
     let read_err = Mutex::new(None);
     let done = AtomicU64::new(0);
     let n_jobs = plan.jobs.len() as u64;
@@ -134,18 +140,8 @@ pub(super) fn reconstruct_sides(
                             )
                             .ok()?;
                             drop(samples);
-                            if let Some(l) = lighting.as_ref().filter(|_| exact) {
-                                add_direct(
-                                    scene,
-                                    &groups[g],
-                                    g,
-                                    front,
-                                    l,
-                                    plan,
-                                    params,
-                                    direct_mean,
-                                    &mut rec,
-                                );
+                            if let Some(pass) = direct.as_ref().filter(|_| exact) {
+                                pass.add_to(scene, &groups[g], g, front, direct_mean, &mut rec);
                             }
                             Some(reconstructed_side(rec, lights, &plan.emitted, params))
                         },
@@ -247,109 +243,6 @@ fn direct_hits_mean(hits: &[(u32, Vec<Hit>)], front: bool, ppp: &[DVec3]) -> DVe
         .filter_map(|h| ppp.get(h.light as usize).map(|p| *p * h.rho))
         .filter(|phi| phi.is_finite())
         .sum()
-}
-
-/// Seed-independent stream of the direct-light rotations (no photon stream reaches it).
-const DIRECT_STREAM: u64 = 0xD1EC_7000_0000_0000;
-
-/// Adds exact direct irradiance to side `front` of group `g`: at every grid point inside
-/// the surface with [`DirectLighting::irradiance`] (each light at its power and scale
-/// factor), copied from the nearest inside point to the points off it (which only steer
-/// interpolation at the border). Without a grid, the mean of the side's direct hits
-/// stands in, as the density estimate's mean does.
-#[allow(clippy::too_many_arguments)]
-fn add_direct(
-    scene: &Scene,
-    group: &ChartGroup,
-    g: usize,
-    front: bool,
-    lighting: &DirectLighting<'_>,
-    plan: &Plan,
-    params: &SolveParams,
-    direct_mean: DVec3,
-    rec: &mut Reconstruction,
-) {
-    let Some(grid) = rec.grid.as_mut() else {
-        rec.mean_irradiance += direct_mean;
-        return;
-    };
-    let (nu, nv) = (grid.nu, grid.nv);
-    let stream = DIRECT_STREAM + 2 * g as u64 + u64::from(!front);
-    let seed = params.trace.seed;
-    let samples = params.reconstruct.direct_samples;
-    let inside = &grid.inside;
-    let bounds = grid.bounds;
-    let spacing = grid.spacing();
-    let values: Vec<DVec3> = (0..nu * nv)
-        .into_par_iter()
-        .map(|k| {
-            if !inside[k] {
-                return DVec3::ZERO;
-            }
-            let (i, j) = (k % nu, k / nu);
-            let uv = bounds.min + DVec2::new(i as f64, j as f64) * spacing;
-            let (p, n) = point_and_normal(scene, group, uv, front);
-            let at = lighting.on_surface(&group.surfaces, p, n);
-            (0..lighting.len())
-                .map(|l| {
-                    lighting.irradiance(l, &at, samples, (seed, stream, k as u64))
-                        * plan.light_scale.get(l).copied().unwrap_or(1.0)
-                })
-                .sum()
-        })
-        .collect();
-    let values = fill_outside(&values, inside, nu, nv);
-    let (mut sum, mut count) = (DVec3::ZERO, 0usize);
-    for (k, v) in values.iter().enumerate() {
-        if inside[k] {
-            sum += *v;
-            count += 1;
-        }
-        let x = &mut grid.values[k];
-        for c in 0..3 {
-            // Guard: a non-finite direct value never reaches a stored grid.
-            let e = if v[c].is_finite() { v[c] } else { 0.0 };
-            x[c] = (f64::from(x[c]) + e) as f32;
-        }
-    }
-    // The grid's mean over its inside points; the hits' mean where none is inside.
-    rec.mean_irradiance += if count > 0 {
-        sum / count as f64
-    } else {
-        direct_mean
-    };
-}
-
-/// `values` with every point off the surface set to its nearest inside point's (grid
-/// steps, breadth first from all inside points in index order: deterministic).
-fn fill_outside(values: &[DVec3], inside: &[bool], nu: usize, nv: usize) -> Vec<DVec3> {
-    let mut out = values.to_vec();
-    let mut seen: Vec<bool> = inside.to_vec();
-    let mut queue: std::collections::VecDeque<usize> =
-        (0..nu * nv).filter(|&k| inside[k]).collect();
-    while let Some(k) = queue.pop_front() {
-        let (i, j) = (k % nu, k / nu);
-        let mut next = |m: usize| {
-            if !seen[m] {
-                seen[m] = true;
-                out[m] = out[k];
-                queue.push_back(m);
-            }
-        };
-        if i > 0 {
-            next(k - 1);
-        }
-        if i + 1 < nu {
-            next(k + 1);
-        }
-        if j > 0 {
-            next(k - nu);
-        }
-        if j + 1 < nv {
-            next(k + nu);
-        }
-    }
-    out
 }
 
 /// The stored entry of one side from its reconstruction.
