@@ -613,6 +613,17 @@ impl DirectPass<'_> {
             })
             .collect();
         let values = fill_outside(&values, inside, nu, nv);
+        // The split-half error is the density estimate's (the direct part is the same in
+        // both halves): relative to E, it shrinks by the density part's share of E.
+        let channel_sum = |grid: &crate::pipeline::grid::Grid| -> f64 {
+            grid.values
+                .iter()
+                .zip(&grid.inside)
+                .filter(|(_, inside)| **inside)
+                .map(|(x, _)| f64::from(x[0]) + f64::from(x[1]) + f64::from(x[2]))
+                .sum()
+        };
+        let density_sum = channel_sum(grid);
         let (mut sum, mut count) = (DVec3::ZERO, 0usize);
         for (k, v) in values.iter().enumerate() {
             if inside[k] {
@@ -624,6 +635,14 @@ impl DirectPass<'_> {
                 // Guard: a non-finite direct value never reaches a stored grid.
                 let e = if v[c].is_finite() { v[c] } else { 0.0 };
                 x[c] = (f64::from(x[c]) + e) as f32;
+            }
+        }
+        let total_sum = channel_sum(grid);
+        if let Some(sh) = rec.split_half.as_mut() {
+            // Guard: a black total (or a non-finite one) keeps the density's estimate.
+            let share = density_sum / total_sum;
+            if total_sum > 0.0 && share.is_finite() {
+                sh.rel_std_error *= share;
             }
         }
         // The grid's mean over its inside points; the hits' mean where none is inside.
