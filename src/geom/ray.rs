@@ -162,7 +162,13 @@ fn offset_off_unit_normal(p: Vec3, n: Vec3, dir: Vec3) -> Vec3 {
 /// already flipped to the side of the new ray: coordinates below [`OFFSET_ORIGIN`] move
 /// by `OFFSET_FLOAT_SCALE * n_i` m, larger ones by `trunc(OFFSET_INT_SCALE * n_i)` ULPs
 /// away from or toward zero as `n_i` points. One coordinate at a time.
-#[cfg_attr(all(target_arch = "x86_64", not(test)), allow(dead_code))]
+#[cfg_attr(
+    all(target_arch = "x86_64", not(test)),
+    expect(
+        dead_code,
+        reason = "the portable form, used off x86-64 and by the tests"
+    )
+)]
 fn offset_along_scalar(p: Vec3, n: Vec3) -> Vec3 {
     let offset = |p: f32, n: f32| -> f32 {
         if p.abs() < OFFSET_ORIGIN {

@@ -587,7 +587,10 @@ pub fn references(
 ///
 /// # Errors
 /// Solve, render or reference errors.
-#[allow(clippy::too_many_arguments)]
+#[expect(
+    clippy::too_many_arguments,
+    reason = "one method's scoring over a set: the set, its references and the method's settings"
+)]
 pub fn score_method(
     scene: &Scene,
     set: &ValidationSet,

@@ -156,7 +156,6 @@ fn f32_bytes(v: &[[f32; 3]]) -> Vec<u8> {
     v.iter().flatten().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-#[allow(clippy::too_many_arguments)]
 fn accessor(
     root: &mut json::Root,
     view: json::Index<json::buffer::View>,

@@ -468,7 +468,6 @@ impl MomentTable {
 /// Kernel moments over a flat polygon region at grid point (i, j), by quadrature over the
 /// cell mask, normalised by the same quadrature over the whole support (which cancels the
 /// quadrature's own error to first order and gives the area factor).
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn flat_moments(
     mask: &CellMask,
     table: &MomentTable,

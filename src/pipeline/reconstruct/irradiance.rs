@@ -776,7 +776,10 @@ impl Splat<'_> {
     }
 
     /// Splats sample `s` into one row at v-offset `dv` (sample minus row) with scale su.
-    #[allow(clippy::too_many_arguments)]
+    #[expect(
+        clippy::too_many_arguments,
+        reason = "the splat's inner row: inlined, its inputs are the caller's loop variables"
+    )]
     #[inline(always)]
     fn row(
         &self,

@@ -510,7 +510,10 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     /// Gems IV, 1994): stratified on an m x n grid and, at the same time, each sample alone
     /// in its row and column of the fine m*n x m*n grid, so that edges in any direction (the
     /// light's, in the Cornell box) are estimated with resolution 1/count along both axes.
-    #[allow(clippy::too_many_arguments)]
+    #[expect(
+        clippy::too_many_arguments,
+        reason = "the first pass's per-pixel inputs, passed as the row loop holds them"
+    )]
     fn estimate(
         &self,
         camera: &PinholeCamera,
@@ -588,7 +591,10 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     /// number: the radiance is affine in the coordinates there, so that is their sum up to
     /// rounding. A resampled pixel is an edge across a few triangles, so its 16 to 256
     /// full lookups become a few, and the rest are a containment test each.
-    #[allow(clippy::too_many_arguments)]
+    #[expect(
+        clippy::too_many_arguments,
+        reason = "the second pass's per-pixel inputs, passed as the row loop holds them"
+    )]
     fn resampled_mean(
         &self,
         camera: &PinholeCamera,
@@ -661,7 +667,10 @@ impl<'a, F: IrradianceField> RenderContext<'a, F> {
     /// corner on its other side, so only an edge that enters and leaves through the same
     /// side of the pixel (a polygon's corner poking in) is missed when the first-pass
     /// samples missed it too.
-    #[allow(clippy::too_many_arguments)]
+    #[expect(
+        clippy::too_many_arguments,
+        reason = "the second pass's per-pixel inputs, passed as the row loop holds them"
+    )]
     fn edge_inside(
         &self,
         camera: &PinholeCamera,
@@ -1194,7 +1203,10 @@ const FIRST_HIT_SLOTS: usize = 16;
 /// What a stripe knows of a triangle that camera rays met (from the bins). Kept inline, not
 /// boxed, whatever the variants' sizes: the slots live in a stripe's fixed array and are
 /// read for every camera sample.
-#[allow(clippy::large_enum_variant)]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "the slots live in a stripe's fixed array and are read for every camera sample: unboxed"
+)]
 #[derive(Clone, Copy, Debug)]
 enum FirstHit<'f> {
     /// Nothing cached in this slot.
@@ -1397,8 +1409,14 @@ struct NearEdge {
 ///
 /// The second pass evaluates this row by row: [`mixed_around_row`] for the first test,
 /// then [`resampling_near_edge`]; this form is the reference the tests hold them to.
-#[allow(clippy::too_many_arguments)]
-#[cfg_attr(not(test), allow(dead_code))]
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the reference form of the resampling test, with the row loop's inputs"
+)]
+#[cfg_attr(
+    not(test),
+    expect(dead_code, reason = "the tests' reference for the row-by-row form")
+)]
 #[inline]
 fn resampling(
     bounds: &[[f32; 2]],
@@ -1418,7 +1436,6 @@ fn resampling(
 }
 
 /// [`resampling`] of a pixel whose neighbourhood saw more than one surface.
-#[allow(clippy::too_many_arguments)]
 #[inline(never)]
 fn resampling_near_edge(
     bounds: &[[f32; 2]],

@@ -39,8 +39,10 @@ pub struct Emitter {
 }
 
 #[derive(Debug, Clone)]
-// One emitter per light: the size of the flat emitter's prepared frames does not matter.
-#[allow(clippy::large_enum_variant)]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "One emitter per light: the size of the flat emitter's prepared frames does not matter"
+)]
 enum EmitterKind {
     Area {
         surface: usize,

@@ -109,8 +109,10 @@ impl ChartQuantiser {
 
     /// `(u, v)` quantised onto the rectangle: clamped to its edges, NaN to the lower edge.
     #[inline]
-    // max/min, not clamp: clamp passes NaN through, max turns it into the lower edge.
-    #[allow(clippy::manual_clamp)]
+    #[expect(
+        clippy::manual_clamp,
+        reason = "max/min, not clamp: clamp passes NaN through, max turns it into the lower edge"
+    )]
     fn quantise(&self, uv: DVec2) -> (u16, u16) {
         // f64::max returns the number where the other operand is NaN: NaN becomes 0.
         let q = |x: f64, lo: f64, s: f64| round_to_u16(((x - lo) * s).max(0.0).min(65535.0));
@@ -165,8 +167,10 @@ const DIR_BACK: u32 = 1 << 31;
 
 /// Encodes a unit direction (local frame) as the side bit plus its hemi-octahedral
 /// coordinates. The front is `z >= 0` (so `-0.0` is the front, as [`Hit::front`] decodes).
-// max/min, not clamp: clamp passes NaN through, max turns it into -1.
-#[allow(clippy::manual_clamp)]
+#[expect(
+    clippy::manual_clamp,
+    reason = "max/min, not clamp: clamp passes NaN through, max turns it into -1"
+)]
 fn encode_dir(d: DVec3) -> u32 {
     let back = d.z < 0.0 || d.z.is_nan();
     let l1 = d.x.abs() + d.y.abs() + d.z.abs();

@@ -377,7 +377,10 @@ const RECORD_PARTS_MAX: f64 = SHADING_FACTOR_MAX / RECORD_RHO_MAX;
 ///
 /// Returns the next direction (world, not unit) with `rho` updated, or `None` when the
 /// photon ends (counted).
-#[allow(clippy::too_many_arguments)]
+#[expect(
+    clippy::too_many_arguments,
+    reason = "one photon's state at a hit, passed as it is used in the hot loop rather than bundled per call"
+)]
 #[inline(never)]
 fn shaded_hit(
     ctx: &TraceContext,
