@@ -49,6 +49,9 @@ enum Command {
     /// Start the HTTP service: creates the data folder and its SQLite database, runs the
     /// migrations, resumes interrupted jobs, serves the API and the viewer.
     Serve(cli::serve::Args),
+    /// Run jobs of the scale-out mode (`--database postgres://... --store s3://...`):
+    /// claims leased jobs, publishes versions, serves no HTTP.
+    Worker(cli::serve::WorkerArgs),
 }
 
 fn main() -> ExitCode {
@@ -65,6 +68,7 @@ fn main() -> ExitCode {
         Command::Validate(a) => tools::validate::run(a),
         Command::Converge(a) => tools::converge::run(a),
         Command::Serve(a) => cli::serve::run(a),
+        Command::Worker(a) => cli::serve::worker(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

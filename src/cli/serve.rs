@@ -1,10 +1,54 @@
-//! `serve`: the HTTP service on the embedded default (SQLite and blob files in a folder).
+//! `serve`: the HTTP service, on the embedded default (SQLite and blob files in a folder) or
+//! scaled out (`--database postgres://... --store s3://...`, the data folder then being this
+//! process's cache); `worker`: jobs of the scaled-out mode, without HTTP.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 
-use crate::service::Limits;
+use crate::service::{Limits, ScaleOutConfig, Service};
+
+/// Where the scale-out mode keeps its state (both or neither).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ScaleArgs {
+    /// PostgreSQL database of the scale-out mode (`postgres://user:pw@host:port/db`);
+    /// without it, SQLite in the data folder (the embedded default).
+    #[arg(long, requires = "store")]
+    pub database: Option<String>,
+    /// Object store of the scale-out mode: `s3://bucket/prefix` (endpoint and credentials
+    /// from AWS_ENDPOINT_URL, AWS_REGION, AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY;
+    /// AWS_ALLOW_HTTP=true for a local server) or `file:///folder`.
+    #[arg(long, requires = "database")]
+    pub store: Option<String>,
+    /// Seconds a claimed job's lease lasts unrenewed (its worker renews it every quarter of
+    /// that; a dead worker's job is claimed again after it).
+    #[arg(long, default_value_t = 30.0)]
+    pub lease_s: f64,
+}
+
+impl ScaleArgs {
+    fn config(&self, data: &std::path::Path) -> Option<ScaleOutConfig> {
+        Some(ScaleOutConfig {
+            database: self.database.clone()?,
+            store: self.store.clone()?,
+            cache: data.to_path_buf(),
+            lease_s: self.lease_s,
+        })
+    }
+}
+
+/// `photonstore worker`.
+#[derive(Debug, clap::Args)]
+pub struct WorkerArgs {
+    /// This process's cache folder (versions fetched from the store, work folders).
+    #[arg(long, default_value = "./worker-cache")]
+    pub data: PathBuf,
+    /// Jobs run at once by this process (each on every core).
+    #[arg(long, default_value_t = 1)]
+    pub workers: usize,
+    #[command(flatten)]
+    pub scale: ScaleArgs,
+}
 
 /// `photonstore serve`.
 #[derive(Debug, clap::Args)]
@@ -12,9 +56,12 @@ pub struct Args {
     /// Address to listen on.
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub addr: String,
-    /// Data folder (SQLite database and blob files).
+    /// Data folder (SQLite database and blob files); with --database and --store, this
+    /// process's cache folder.
     #[arg(long, default_value = "./data")]
     pub data: PathBuf,
+    #[command(flatten)]
+    pub scale: ScaleArgs,
     /// Largest request body, bytes.
     #[arg(long, default_value_t = Limits::default().max_body_bytes)]
     pub max_body_bytes: usize,
@@ -116,7 +163,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .init();
     let rt = tokio::runtime::Runtime::new()?;
     let result = rt.block_on(async {
-        let st = crate::http::state(a.data, limits).await?;
+        let st = match a.scale.config(&a.data) {
+            Some(cfg) => crate::http::state_for(Service::open_scaled(cfg, limits).await?),
+            None => crate::http::state(a.data, limits).await?,
+        };
         let listener = tokio::net::TcpListener::bind(&a.addr)
             .await
             .with_context(|| format!("binding {}", a.addr))?;
@@ -126,6 +176,42 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     });
     // A blocking task that missed its cancellation must not keep the process alive: the
     // store is consistent at any point (batches commit atomically, versions publish last).
+    rt.shutdown_timeout(crate::http::SHUTDOWN_GRACE);
+    result
+}
+
+/// Runs leased jobs until SIGINT or SIGTERM; a job stopped by the signal is left to its
+/// lease (another worker claims it once the lease expires, or at once if this process
+/// comes back first).
+///
+/// # Errors
+/// Start-up errors (the database, the store, the cache folder).
+pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let Some(cfg) = a.scale.config(&a.data) else {
+        anyhow::bail!("photonstore worker needs --database postgres://... and --store URL");
+    };
+    let limits = Limits {
+        workers: a.workers.max(1),
+        ..Limits::default()
+    };
+    let rt = tokio::runtime::Runtime::new()?;
+    let result: anyhow::Result<()> = rt.block_on(async {
+        let svc = Service::open_scaled(cfg, limits).await?;
+        println!("worker {} running", svc.worker_id().unwrap_or("?"));
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+        svc.shutdown(crate::http::SHUTDOWN_GRACE).await;
+        Ok(())
+    });
     rt.shutdown_timeout(crate::http::SHUTDOWN_GRACE);
     result
 }

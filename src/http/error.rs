@@ -103,6 +103,7 @@ impl From<ServiceError> for ApiError {
                 let code = match what {
                     BusyWith::Renders => "busy",
                     BusyWith::Jobs => "queue_full",
+                    BusyWith::Storage => "storage_unavailable",
                 };
                 let mut e = ApiError::new(S::SERVICE_UNAVAILABLE, code, message);
                 e.retry_after = Some(retry_after_s);

@@ -121,6 +121,13 @@ pub async fn state(data: PathBuf, limits: Limits) -> anyhow::Result<AppState> {
     Ok(AppState { svc, images })
 }
 
+/// The state over a service opened by the caller (the scale-out mode's
+/// `Service::open_scaled`).
+pub fn state_for(svc: Arc<Service>) -> AppState {
+    let images = Arc::new(image_cache::ImageCache::new(svc.limits().image_cache_bytes));
+    AppState { svc, images }
+}
+
 /// Seconds the shutdown gives running jobs and renders, then open connections, to stop.
 pub const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(3);
 

@@ -107,7 +107,7 @@ pub enum ServiceError {
     },
     /// The storage failed (database or files) for a reason the client cannot fix.
     #[error(transparent)]
-    Storage(#[from] StorageError),
+    Storage(StorageError),
     /// A pipeline phase or a worker failed for a reason the client cannot fix.
     #[error("{0}")]
     Pipeline(String),
@@ -120,6 +120,25 @@ pub enum BusyWith {
     Renders,
     /// The job queue.
     Jobs,
+    /// The database or the object store does not answer now (scale-out mode: a
+    /// restarting PostgreSQL, an unreachable store): nothing was changed.
+    Storage,
+}
+
+impl From<StorageError> for ServiceError {
+    /// A storage that cannot be reached now is a 503 the client may retry; any other
+    /// storage failure stays [`ServiceError::Storage`].
+    fn from(e: StorageError) -> ServiceError {
+        if e.is_unavailable() {
+            ServiceError::Busy {
+                message: format!("storage unavailable, try again shortly: {e}"),
+                what: BusyWith::Storage,
+                retry_after_s: 2,
+            }
+        } else {
+            ServiceError::Storage(e)
+        }
+    }
 }
 
 impl ServiceError {

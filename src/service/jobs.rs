@@ -137,7 +137,39 @@ impl Jobs {
         })
     }
 
-    fn set_progress(&self, id: &str, phase: Phase, done: u64, total: u64) {
+    /// Registers scene `id`'s running job under `token` (what `cancel`, `is_running` and the
+    /// shutdown's wait see).
+    pub(super) fn enter(&self, id: &str, token: CancelToken) {
+        self.running
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(id.to_string(), token);
+    }
+
+    /// Unregisters scene `id`'s job and its progress.
+    pub(super) fn leave(&self, id: &str) {
+        self.progress
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(id);
+        self.running
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(id);
+    }
+
+    /// The token every job's token is a child of.
+    pub(super) fn shutdown_token(&self) -> &CancelToken {
+        &self.shutdown
+    }
+
+    /// Waits for a wake-up or `poll`, whichever comes first.
+    pub(super) async fn idle(&self, poll: Duration) {
+        let notified = self.wake.notified();
+        let _ = tokio::time::timeout(poll, notified).await;
+    }
+
+    pub(super) fn set_progress(&self, id: &str, phase: Phase, done: u64, total: u64) {
         let mut map = self.progress.lock().unwrap_or_else(|p| p.into_inner());
         match map.get_mut(id) {
             Some(p) if p.phase == phase => {
@@ -160,8 +192,12 @@ impl Jobs {
 }
 
 /// A worker: claims the next job whose scene has none running, runs it, and waits for a
-/// wake-up (or polls) when the queue is empty.
+/// wake-up (or polls) when the queue is empty. In the scale-out mode it claims leased jobs
+/// instead ([`super::scale::leased_worker`]).
 pub async fn worker(svc: Arc<Service>) {
+    if svc.scale.is_some() {
+        return super::scale::leased_worker(svc).await;
+    }
     while !svc.jobs.shutdown.is_cancelled() {
         let notified = svc.jobs.wake.notified();
         match svc.db.claim_job().await {
@@ -204,7 +240,8 @@ async fn run(svc: &Arc<Service>, job: JobRow) {
         let progress = |phase: Phase, done: u64, total: u64| {
             worker.jobs.set_progress(&sid, phase, done, total);
         };
-        let run = || run_job(&worker.data, &sid, &params, &job.payload, &progress, cancel);
+        let dir = scene_dir(&worker.data, &sid);
+        let run = || run_job(&dir, &params, &job.payload, &progress, cancel);
         match job_pool() {
             Some(pool) => pool.install(run),
             None => run(),
@@ -283,13 +320,24 @@ fn job_pool() -> Option<&'static rayon::ThreadPool> {
 
 /// Records a published version's row (its seconds summed with the earlier versions').
 async fn record_version(svc: &Service, id: &str, stats: &SolveStats) {
+    let v = version_row(svc, id, stats).await;
+    if let Err(e) = svc.db.insert_version(&v).await {
+        // A scene deleted as its job finished takes its versions with it: not an error.
+        if matches!(svc.db.scene(id).await, Ok(Some(_))) {
+            tracing::error!(error = %e, "recording a version failed");
+        }
+    }
+}
+
+/// The row of the version a job published (its seconds summed with the earlier versions').
+pub(super) async fn version_row(svc: &Service, id: &str, stats: &SolveStats) -> VersionRow {
     let versions = svc.db.versions(id).await.unwrap_or_default();
     let before: f64 = versions
         .iter()
         .rfind(|v| v.version < stats.version as i64)
         .map_or(0.0, |v| v.cumulative_s);
     let s = &stats.seconds;
-    let v = VersionRow {
+    VersionRow {
         scene_id: id.to_string(),
         version: stats.version as i64,
         created_at: now(),
@@ -303,12 +351,6 @@ async fn record_version(svc: &Service, id: &str, stats: &SolveStats) {
         solution_bytes: stats.solution_bytes as i64,
         hit_bytes: stats.hit_bytes as i64,
         stats: serde_json::to_string(stats).unwrap_or_default(),
-    };
-    if let Err(e) = svc.db.insert_version(&v).await {
-        // A scene deleted as its job finished takes its versions with it: not an error.
-        if matches!(svc.db.scene(id).await, Ok(Some(_))) {
-            tracing::error!(error = %e, "recording a version failed");
-        }
     }
 }
 
@@ -323,12 +365,11 @@ fn error_estimate(stats: &SolveStats) -> Option<f64> {
         .filter(|x| x.is_finite())
 }
 
-/// Runs one job to completion on the calling (blocking) thread: the photon count goes from
-/// the job's payload to the solve, which opens the hit store once and traces what is
-/// missing of the job's target.
-fn run_job(
-    data: &Path,
-    id: &str,
+/// Runs one job to completion on the calling (blocking) thread, in the solution folder
+/// `dir`: the photon count goes from the job's payload to the solve, which opens the hit
+/// store once and traces what is missing of the job's target.
+pub(super) fn run_job(
+    dir: &Path,
     params: &str,
     payload: &str,
     progress: &(dyn Fn(Phase, u64, u64) + Sync),
@@ -338,7 +379,7 @@ fn run_job(
         serde_json::from_str(payload).map_err(|e| format!("job payload unreadable: {e}"))?;
     let params: SolveParams =
         serde_json::from_str(params).map_err(|e| format!("parameters unreadable: {e}"))?;
-    let scene = load_upload(data, id)?;
+    let scene = load_upload(dir)?;
     let budget = match job.light {
         Some(light) => Budget::Light {
             light,
@@ -352,13 +393,5 @@ fn run_job(
         progress: Some(progress),
         cancel,
     };
-    solve::solve_with(
-        &scene,
-        &params,
-        &scene_dir(data, id),
-        budget,
-        Vec::new(),
-        &opts,
-    )
-    .map_err(|e| e.to_string())
+    solve::solve_with(&scene, &params, dir, budget, Vec::new(), &opts).map_err(|e| e.to_string())
 }

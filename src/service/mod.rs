@@ -10,6 +10,7 @@ pub mod error_estimate;
 pub mod jobs;
 pub mod limits;
 pub mod render;
+pub mod scale;
 pub mod scenes;
 pub mod solution;
 pub mod solve;
@@ -18,4 +19,5 @@ pub mod upload;
 
 pub use error::ServiceError;
 pub use limits::Limits;
+pub use scale::ScaleOutConfig;
 pub use scenes::Service;

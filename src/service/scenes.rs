@@ -24,6 +24,7 @@ use super::error::{BusyWith, Details, ServiceError};
 use super::jobs::{self, JobPayload, Jobs, Progress};
 use super::limits::Limits;
 use super::render::{Encoding, LoadedVersion, RenderError, RenderRequest, VersionCache};
+use super::scale::{ScaleOut, ScaleOutConfig};
 use super::solve::{LeftOut, SolveError, SolveParams, SolveStats};
 use super::trace_job::check_batch;
 use super::upload::{Preset, Upload, new_id};
@@ -37,14 +38,13 @@ pub fn scene_dir(data: &Path, id: &str) -> PathBuf {
 /// folder has no `scene.json`).
 pub const UPLOAD_FILE: &str = "upload.json";
 
-/// Loads the stored scene of `id`: the solution folder's `scene.json`, the one copy of the
-/// expanded scene.
+/// Loads the stored scene of the solution folder `dir`: its `scene.json`, the one copy of
+/// the expanded scene.
 ///
 /// # Errors
 /// A message when the file is missing or unreadable.
-pub fn load_upload(data: &Path, id: &str) -> Result<Scene, String> {
-    let dir = scene_dir(data, id);
-    let store = SolutionStore::open_existing(&dir).map_err(|e| e.to_string())?;
+pub fn load_upload(dir: &Path) -> Result<Scene, String> {
+    let store = SolutionStore::open_existing(dir).map_err(|e| e.to_string())?;
     let (name, bytes) = match store.read_scene().map_err(|e| e.to_string())? {
         Some(b) => ("scene.json", b),
         None => {
@@ -278,6 +278,9 @@ pub struct Service {
     shutdown: CancelToken,
     /// The data folder's exclusive lock, held while the service lives.
     _lock: DataLock,
+    /// The scale-out mode's object store and worker identity; `None` in the embedded mode
+    /// (SQLite and the data folder), which is then exactly what it always was.
+    pub(crate) scale: Option<ScaleOut>,
 }
 
 impl Service {
@@ -292,18 +295,7 @@ impl Service {
         std::fs::create_dir_all(&scenes).map_err(crate::storage::error::io_error(&scenes))?;
         let lock = DataLock::acquire(&data)?;
         let db = Db::open(&data).await?;
-        let shutdown = CancelToken::new();
-        let svc = Arc::new(Service {
-            db,
-            data,
-            jobs: Jobs::new(shutdown.clone()),
-            versions: VersionCache::new(limits.version_cache_bytes),
-            render_slots: Arc::new(tokio::sync::Semaphore::new(limits.render_slots.max(1))),
-            renders_pending: Arc::new(AtomicUsize::new(0)),
-            limits,
-            shutdown,
-            _lock: lock,
-        });
+        let svc = Service::assemble(db, data, limits, lock, None);
         let requeued = svc.db.requeue_running().await?;
         if requeued > 0 {
             tracing::info!(requeued, "resuming jobs interrupted by the last stop");
@@ -319,6 +311,66 @@ impl Service {
             tokio::spawn(jobs::worker(svc.clone()));
         }
         Ok(svc)
+    }
+
+    /// Opens the scale-out mode: the PostgreSQL database at `cfg.database` (migrations
+    /// run), the object store at `cfg.store`, and `cfg.cache` as this process's own local
+    /// cache (locked like a data folder; everything in it can be fetched again). Starts
+    /// `limits.workers` leased workers (0 for an API server that runs no jobs). Nothing is
+    /// queued again at start: a job whose worker died is claimed again when its lease
+    /// expires.
+    ///
+    /// # Errors
+    /// Storage errors; [`ServiceError::Invalid`] for a database URL that is not PostgreSQL.
+    pub async fn open_scaled(
+        cfg: ScaleOutConfig,
+        limits: Limits,
+    ) -> Result<Arc<Service>, ServiceError> {
+        if !(cfg.database.starts_with("postgres://") || cfg.database.starts_with("postgresql://")) {
+            return Err(ServiceError::invalid(format!(
+                "--database {}: the scale-out mode runs on PostgreSQL (postgres://...); \
+                 leave --database out for the embedded SQLite default",
+                cfg.database
+            )));
+        }
+        let scale = ScaleOut::open(&cfg)?;
+        let scenes = cfg.cache.join("scenes");
+        std::fs::create_dir_all(&scenes).map_err(crate::storage::error::io_error(&scenes))?;
+        let lock = DataLock::acquire(&cfg.cache)?;
+        let db = Db::connect_postgres(&cfg.database).await?;
+        let svc = Service::assemble(db, cfg.cache, limits, lock, Some(scale));
+        // The cache of a process that stopped is stale: start from the store.
+        for sub in ["scenes", "work"] {
+            let dir = svc.data.join(sub);
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(&dir).map_err(crate::storage::error::io_error(&dir))?;
+        }
+        for _ in 0..svc.limits.workers {
+            tokio::spawn(jobs::worker(svc.clone()));
+        }
+        Ok(svc)
+    }
+
+    fn assemble(
+        db: Db,
+        data: PathBuf,
+        limits: Limits,
+        lock: DataLock,
+        scale: Option<ScaleOut>,
+    ) -> Arc<Service> {
+        let shutdown = CancelToken::new();
+        Arc::new(Service {
+            db,
+            data,
+            jobs: Jobs::new(shutdown.clone()),
+            versions: VersionCache::new(limits.version_cache_bytes),
+            render_slots: Arc::new(tokio::sync::Semaphore::new(limits.render_slots.max(1))),
+            renders_pending: Arc::new(AtomicUsize::new(0)),
+            limits,
+            shutdown,
+            _lock: lock,
+            scale,
+        })
     }
 
     /// Stops the service: workers claim nothing more, running jobs and renders are
@@ -355,6 +407,11 @@ impl Service {
         Ok(swept)
     }
 
+    /// The scale-out worker identity of this process (`None` in the embedded mode).
+    pub fn worker_id(&self) -> Option<&str> {
+        self.scale.as_ref().map(|s| s.owner.as_str())
+    }
+
     /// The limits the service enforces.
     pub fn limits(&self) -> &Limits {
         &self.limits
@@ -372,6 +429,9 @@ impl Service {
     /// [`ServiceError::Storage`].
     pub async fn health(&self) -> Result<Health, ServiceError> {
         self.db.ping().await?;
+        if let Some(scale) = &self.scale {
+            scale.blobs.ping().await?;
+        }
         let (loaded_versions, loaded_bytes) = self.versions.usage();
         Ok(Health {
             loaded_versions,
@@ -478,6 +538,10 @@ impl Service {
         let id = new_id(&content_hash);
         let dir = scene_dir(&self.data, &id);
         SolutionStore::open(&dir)?.write_scene(scene_json.as_bytes())?;
+        if let Some(scale) = &self.scale {
+            // The store holds the scene before the row that names it.
+            scale.put_scene(&dir, &id).await?;
+        }
         let lights: Vec<StoredLight> = scene
             .lights
             .iter()
@@ -514,6 +578,9 @@ impl Service {
             Ok(Admission::Admitted) => {}
             refused => {
                 let _ = std::fs::remove_dir_all(&dir);
+                if let Some(scale) = &self.scale {
+                    let _ = scale.remove_scene(&id).await;
+                }
                 match refused? {
                     Admission::TooManyScenes => {
                         return Err(ServiceError::TooManyScenes {
@@ -587,6 +654,15 @@ impl Service {
         }
         self.jobs.cancel(id);
         self.versions.remove(id);
+        if let Some(scale) = &self.scale {
+            // A worker elsewhere sees its lease gone at its next renewal, stops, and
+            // deletes what it uploaded; this process's cache is only a cache.
+            scale.remove_scene(id).await?;
+            if !self.jobs.is_running(id) {
+                let _ = std::fs::remove_dir_all(scene_dir(&self.data, id));
+            }
+            return Ok(());
+        }
         if !self.jobs.is_running(id) {
             let _ = std::fs::remove_dir_all(scene_dir(&self.data, id));
         }
@@ -827,8 +903,12 @@ impl Service {
         if let Some(l) = self.versions.get(id, version) {
             return Ok(l);
         }
+        let dir = match &self.scale {
+            Some(scale) => scale.version_dir(self, id, version).await?,
+            None => scene_dir(&self.data, id),
+        };
         let open = || {
-            let dir = scene_dir(&self.data, id);
+            let dir = dir.clone();
             tokio::task::spawn_blocking(move || LoadedVersion::open(&dir))
         };
         let mut l = open()
@@ -874,6 +954,10 @@ impl Service {
     async fn describe(&self, row: &SceneRow) -> Result<SceneView, ServiceError> {
         let versions = self.db.versions(&row.id).await?;
         let mut view = describe(row, versions.last(), self.jobs.progress(&row.id));
+        if self.scale.is_some() {
+            // The objects of the latest version (the local folder is only a cache).
+            return Ok(view);
+        }
         let dir = scene_dir(&self.data, &row.id);
         let on_disk = tokio::task::spawn_blocking(move || folder_bytes(&dir))
             .await
