@@ -208,10 +208,13 @@ fn three_workers_run_the_life_cycle_survive_a_kill_and_match_the_embedded_bytes(
         }
         assert!(v["status"] != "failed", "{v}");
         let (st, b) = api.get_bytes(&exr_path);
-        if v["version"].as_i64() == Some(1) {
+        // Compared only when version 1 was current before and after the image request (the
+        // retried job may publish version 2 in between).
+        let after = api.get_json(&format!("/scenes/{id}")).1;
+        if v["version"].as_i64() == Some(1) && after["version"].as_i64() == Some(1) {
             assert_eq!(st, 200);
-            assert_eq!(
-                b, img1,
+            assert!(
+                b == img1,
                 "version 1 changed while its refinement was retried"
             );
             served += 1;
