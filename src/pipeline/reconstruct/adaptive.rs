@@ -77,7 +77,7 @@ const NO_VARIANCE_CAP: f64 = 1e9;
 /// Most scales (the validated range of [`ReconstructParams::adaptive_scales`]).
 pub(crate) const MAX_SCALES: usize = 6;
 
-/// The estimate of [`super::irradiance::reconstruct_domain`]: fixed-width where
+/// The estimate of [`super::reconstruct_domain`]: fixed-width where
 /// `adaptive_scales` is 1 or the surface cannot hold a wider scale, adaptive otherwise;
 /// with its split-half error estimate ([`super::irradiance::SplitHalf`]) at the width used
 /// at each point.

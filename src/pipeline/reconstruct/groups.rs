@@ -32,7 +32,8 @@ use glam::{DVec2, DVec3};
 
 use super::Reconstruction;
 use super::domain::Domain;
-use super::irradiance::{Sample, reconstruct_domain, side_samples};
+use super::irradiance::{Sample, side_samples};
+use super::reconstruct_domain;
 use crate::cancel::{CancelToken, Cancelled};
 use crate::pipeline::params::ReconstructParams;
 use crate::pipeline::trace::hit::Hit;

@@ -28,7 +28,6 @@ use crate::cancel::CancelToken;
 use crate::pipeline::grid::Grid;
 use crate::pipeline::params::ReconstructParams;
 use crate::pipeline::trace::hit::Hit;
-use crate::scene::surface::Shape;
 
 /// Grid rows per parallel band (fixed, so that the summation order does not depend on the
 /// thread count).
@@ -176,48 +175,6 @@ pub(crate) fn side_samples(
     dropped
 }
 
-/// Reconstructs the irradiance E (W/m^2 per channel) on one side of a surface from its hits
-/// (formula 2 with the kernel width and grid of formula 6, border-corrected as
-/// [`ReconstructParams::border`] says).
-///
-/// `front` selects the hits with `dir.z > 0` (else those with `dir.z <= 0`): a two-sided
-/// surface has one E per side, and photons of one side never reach the other's grid.
-/// `power_per_photon[i]` is `Phi_i / m_i` of light i (W per channel per emitted photon).
-///
-/// Never fails and never produces NaN: with fewer than [`ReconstructParams::min_hits`]
-/// hits, or a chart that cannot hold a grid, `grid` is `None` and `note` says why.
-pub fn reconstruct_irradiance(
-    shape: &Shape,
-    hits: &[Hit],
-    front: bool,
-    power_per_photon: &[DVec3],
-    params: &ReconstructParams,
-) -> Reconstruction {
-    let mut samples = Vec::new();
-    let dropped = side_samples(hits, front, false, power_per_photon, |uv| uv, &mut samples);
-    let domain = Domain::of_shape(shape);
-    let mut r = reconstruct_domain(&domain, &samples, params, &CancelToken::never());
-    if dropped > 0 {
-        r.add_note(format!(
-            "{dropped} hits dropped (light index without power, or non-finite values)"
-        ));
-    }
-    r
-}
-
-/// The estimator over a prepared domain: one kernel width (formula 6's), or several
-/// combined point by point where [`ReconstructParams::adaptive_scales`] asks
-/// ([`super::adaptive`]). Once `cancel` is cancelled the estimate stops early and its
-/// result is meaningless: the caller checks the token (sticky) and discards it.
-pub(crate) fn reconstruct_domain(
-    domain: &Domain,
-    samples: &[Sample],
-    params: &ReconstructParams,
-    cancel: &CancelToken,
-) -> Reconstruction {
-    super::adaptive::reconstruct_adaptive(domain, samples, params, cancel)
-}
-
 /// A fixed-width estimate ([`estimate_fixed`]) with what the adaptive width and the
 /// split-half error estimate need per grid point.
 pub(crate) struct FixedEstimate {
@@ -299,78 +256,15 @@ pub(crate) fn estimate_fixed(
         out.note = Some("no grid: the chart rectangle has zero width".into());
         return empty(out);
     }
-    let (h, kernel, npts) = (plan.h, params.kernel, lat.nu * lat.nv);
+    let (h, kernel) = (plan.h, params.kernel);
     let inside = inside_flags(domain, &lat);
 
-    // Which points need kernel moments (their support leaves the surface), and those.
-    let corrected = matches!(
-        params.border,
-        BorderCorrection::Renormalise | BorderCorrection::LocalLinear
-    );
-    let q = params.quadrature.max(2) as usize;
-    let mut moments: Vec<Option<Moments>> = vec![None; npts];
-    if corrected {
-        match domain.region {
-            Region::Polygons(_) => {
-                // Sub-cells per cell: q per kernel radius (at most 16).
-                let s = ((q as f64 * lat.du.max(lat.dv) / h).ceil() as usize).clamp(2, 16);
-                let mask = CellMask::build(domain, &lat, s);
-                let table = MomentTable::new(&lat, h, s, kernel);
-                let border: Vec<usize> = (0..npts)
-                    .into_par_iter()
-                    .filter(|&k| {
-                        let (ci0, ci1, cj0, cj1) =
-                            support_cells(&lat, lat.point(k % lat.nu, k / lat.nu), h);
-                        inside[k] && !mask.box_inside(ci0, ci1, cj0, cj1)
-                    })
-                    .collect();
-                let m: Vec<Moments> = border
-                    .par_iter()
-                    .map(|&k| flat_moments(&mask, &table, &lat, k % lat.nu, k / lat.nu, h, kernel))
-                    .collect();
-                for (k, m) in border.into_iter().zip(m) {
-                    moments[k] = Some(m);
-                }
-            }
-            Region::Rect => {
-                let rows: Vec<Moments> = (0..lat.nv)
-                    .into_par_iter()
-                    .map(|j| row_moments(domain, lat.point(0, j).y, h, kernel, 2 * q))
-                    .collect();
-                for (j, m) in rows.into_iter().enumerate() {
-                    for i in 0..lat.nu {
-                        moments[j * lat.nu + i] = Some(m);
-                    }
-                }
-            }
-        }
-    }
+    let moments = border_moments(domain, &lat, &inside, h, params);
     if cancel.is_cancelled() {
         return empty(out);
     }
-    // The linear weights: only local linear points with moments carry first-moment sums.
     let full = Moments::full(kernel);
-    let coef: Vec<Option<(DVec2, f64)>> = (0..npts)
-        .map(|k| {
-            inside[k]
-                .then(|| {
-                    moments[k]
-                        .unwrap_or(full)
-                        .coefficients(params.border, params.border_variance_cap)
-                })
-                .flatten()
-        })
-        .collect();
-    let mut s1_index = vec![NO_S1; npts];
-    let mut s1_count = 0u32;
-    for k in 0..npts {
-        if let Some((c, _)) = coef[k]
-            && c != DVec2::ZERO
-        {
-            s1_index[k] = s1_count;
-            s1_count += 1;
-        }
-    }
+    let (coef, s1_index, s1_count) = linear_weights(&moments, &inside, full, params);
 
     // The paper's correction scales each hit by its lattice points' ratio.
     let scaled: Vec<Sample>;
@@ -391,90 +285,16 @@ pub(crate) fn estimate_fixed(
         samples
     };
 
-    // Splat, band by band: each band owns its rows of both accumulators.
-    let buckets = RowBuckets::new(samples, &lat, domain.period_v.is_some());
-    let su_rows: Vec<f64> = (0..lat.nv).map(|j| domain.su(lat.point(0, j).y)).collect();
-    let mut acc0 = vec![[0.0f64; 4]; npts];
-    let mut acc1 = vec![[0.0f64; 8]; s1_count as usize];
-    // Guard: a zero su (pole, apex) has an infinite reciprocal: the whole row is in reach.
-    let inv_su_rows: Vec<f64> = su_rows
-        .iter()
-        .map(|&su| if su > 0.0 { 1.0 / su } else { f64::INFINITY })
-        .collect();
-    let splat = Splat {
-        lat: &lat,
-        su_rows: &su_rows,
-        inv_su_rows: &inv_su_rows,
-        s1_index: &s1_index,
-        h,
-        inv_h: 1.0 / h,
-        inv_du: 1.0 / lat.du,
-        kernel,
-        period_u: domain.period_u,
-        period_v: domain.period_v,
-    };
-    {
-        let mut bands: Vec<Band<'_>> = Vec::new();
-        let mut rest0: &mut [[f64; 4]] = &mut acc0;
-        let mut rest1: &mut [[f64; 8]] = &mut acc1;
-        let mut j0 = 0;
-        while j0 < lat.nv {
-            let j1 = (j0 + BAND_ROWS).min(lat.nv);
-            let (a, r0) = std::mem::take(&mut rest0).split_at_mut((j1 - j0) * lat.nu);
-            let count = s1_index[j0 * lat.nu..j1 * lat.nu]
-                .iter()
-                .filter(|&&x| x != NO_S1)
-                .count();
-            let (b1, r1) = std::mem::take(&mut rest1).split_at_mut(count);
-            bands.push((j0, a, b1));
-            rest0 = r0;
-            rest1 = r1;
-            j0 = j1;
-        }
-        bands.into_par_iter().for_each(|(j0, a0, a1)| {
-            if !cancel.is_cancelled() {
-                splat.band(a0, a1, j0, &buckets);
-            }
-        });
-    }
+    let (acc0, acc1) = splat_bands(
+        samples, domain, &lat, &s1_index, s1_count, h, kernel, cancel,
+    );
     if cancel.is_cancelled() {
         return empty(out);
     }
 
-    // The estimate at every point on the surface.
-    let inv_h2 = 1.0 / (h * h);
-    let mut values = vec![DVec3::ZERO; npts];
-    let mut variance = vec![0.0f64; npts];
-    let mut diff = vec![0.0f64; npts];
-    let mut valid = vec![false; npts];
-    for k in 0..npts {
-        let Some((c, denom)) = coef[k] else {
-            continue;
-        };
-        variance[k] = moments[k].unwrap_or(full).variance(c);
-        let a0 = &acc0[k];
-        let mut e = DVec3::new(a0[0], a0[1], a0[2]);
-        let mut d = a0[3];
-        if s1_index[k] != NO_S1 {
-            let a = &acc1[s1_index[k] as usize];
-            e -= DVec3::new(a[0], a[1], a[2]) * c.x + DVec3::new(a[3], a[4], a[5]) * c.y;
-            d -= a[6] * c.x + a[7] * c.y;
-        }
-        // Guard: denom >= 0.1 M0 >= 0.002 (or 1) by `coefficients`.
-        let scale = inv_h2 / denom;
-        values[k] = (e * scale).max(DVec3::ZERO);
-        // The difference is signed: no clamp.
-        diff[k] = d * scale;
-        valid[k] = true;
-    }
-    // A wrapping chart's last column (row) is its first.
-    let periods = (domain.period_u, domain.period_v);
-    copy_seams(&mut values, lat.nu, lat.nv, periods);
-    copy_seams(&mut variance, lat.nu, lat.nv, periods);
-    copy_seams(&mut diff, lat.nu, lat.nv, periods);
-    copy_seams(&mut valid, lat.nu, lat.nv, periods);
-    extrapolate(&mut variance, &valid, lat.nu, lat.nv);
-    extrapolate(&mut diff, &valid, lat.nu, lat.nv);
+    let (mut values, variance, diff, valid) = point_estimates(
+        &coef, &moments, full, &s1_index, &acc0, &acc1, &lat, h, domain,
+    );
     if !extrapolate(&mut values, &valid, lat.nu, lat.nv) {
         values.fill(mean);
         out.add_note(
@@ -509,6 +329,225 @@ pub(crate) fn estimate_fixed(
         variance,
         diff,
     }
+}
+
+/// The estimate at every grid point on the surface from the splatted sums (the local
+/// linear combination where a point has first-moment sums), with its variance factor and
+/// split-half difference; seams copied, and the variance and difference extrapolated off
+/// the surface. `valid` marks the points that got an estimate (the values are
+/// extrapolated by the caller, which must handle a grid with none).
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the sums and weights as the estimate has prepared them"
+)]
+fn point_estimates(
+    coef: &[LinearWeight],
+    moments: &[Option<Moments>],
+    full: Moments,
+    s1_index: &[u32],
+    acc0: &[[f64; 4]],
+    acc1: &[[f64; 8]],
+    lat: &Lattice,
+    h: f64,
+    domain: &Domain,
+) -> (Vec<DVec3>, Vec<f64>, Vec<f64>, Vec<bool>) {
+    let npts = lat.nu * lat.nv;
+    let inv_h2 = 1.0 / (h * h);
+    let mut values = vec![DVec3::ZERO; npts];
+    let mut variance = vec![0.0f64; npts];
+    let mut diff = vec![0.0f64; npts];
+    let mut valid = vec![false; npts];
+    for k in 0..npts {
+        let Some((c, denom)) = coef[k] else {
+            continue;
+        };
+        variance[k] = moments[k].unwrap_or(full).variance(c);
+        let a0 = &acc0[k];
+        let mut e = DVec3::new(a0[0], a0[1], a0[2]);
+        let mut d = a0[3];
+        if s1_index[k] != NO_S1 {
+            let a = &acc1[s1_index[k] as usize];
+            e -= DVec3::new(a[0], a[1], a[2]) * c.x + DVec3::new(a[3], a[4], a[5]) * c.y;
+            d -= a[6] * c.x + a[7] * c.y;
+        }
+        // Guard: denom >= 0.1 M0 >= 0.002 (or 1) by `coefficients`.
+        let scale = inv_h2 / denom;
+        values[k] = (e * scale).max(DVec3::ZERO);
+        // The difference is signed: no clamp.
+        diff[k] = d * scale;
+        valid[k] = true;
+    }
+    // A wrapping chart's last column (row) is its first.
+    let periods = (domain.period_u, domain.period_v);
+    copy_seams(&mut values, lat.nu, lat.nv, periods);
+    copy_seams(&mut variance, lat.nu, lat.nv, periods);
+    copy_seams(&mut diff, lat.nu, lat.nv, periods);
+    copy_seams(&mut valid, lat.nu, lat.nv, periods);
+    extrapolate(&mut variance, &valid, lat.nu, lat.nv);
+    extrapolate(&mut diff, &valid, lat.nu, lat.nv);
+    (values, variance, diff, valid)
+}
+
+/// The kernel moments of the grid points whose support leaves the surface (`None` where
+/// the whole kernel lies on it, or where no correction asks for them): exact sub-cell
+/// moments over the polygon mask, or per row on a rectangular chart.
+fn border_moments(
+    domain: &Domain,
+    lat: &Lattice,
+    inside: &[bool],
+    h: f64,
+    params: &ReconstructParams,
+) -> Vec<Option<Moments>> {
+    let (kernel, npts) = (params.kernel, lat.nu * lat.nv);
+    let corrected = matches!(
+        params.border,
+        BorderCorrection::Renormalise | BorderCorrection::LocalLinear
+    );
+    let q = params.quadrature.max(2) as usize;
+    let mut moments: Vec<Option<Moments>> = vec![None; npts];
+    if corrected {
+        match domain.region {
+            Region::Polygons(_) => {
+                // Sub-cells per cell: q per kernel radius (at most 16).
+                let s = ((q as f64 * lat.du.max(lat.dv) / h).ceil() as usize).clamp(2, 16);
+                let mask = CellMask::build(domain, lat, s);
+                let table = MomentTable::new(lat, h, s, kernel);
+                let border: Vec<usize> = (0..npts)
+                    .into_par_iter()
+                    .filter(|&k| {
+                        let (ci0, ci1, cj0, cj1) =
+                            support_cells(lat, lat.point(k % lat.nu, k / lat.nu), h);
+                        inside[k] && !mask.box_inside(ci0, ci1, cj0, cj1)
+                    })
+                    .collect();
+                let m: Vec<Moments> = border
+                    .par_iter()
+                    .map(|&k| flat_moments(&mask, &table, lat, k % lat.nu, k / lat.nu, h, kernel))
+                    .collect();
+                for (k, m) in border.into_iter().zip(m) {
+                    moments[k] = Some(m);
+                }
+            }
+            Region::Rect => {
+                let rows: Vec<Moments> = (0..lat.nv)
+                    .into_par_iter()
+                    .map(|j| row_moments(domain, lat.point(0, j).y, h, kernel, 2 * q))
+                    .collect();
+                for (j, m) in rows.into_iter().enumerate() {
+                    for i in 0..lat.nu {
+                        moments[j * lat.nu + i] = Some(m);
+                    }
+                }
+            }
+        }
+    }
+    moments
+}
+
+/// A point's local linear weights: the first-moment coefficients and the denominator
+/// (`None` off the surface).
+type LinearWeight = Option<(DVec2, f64)>;
+
+/// The local linear weights of each point on the surface (its moments, or the full
+/// kernel's), and the index of the points that carry first-moment sums: only local linear
+/// points with moments do.
+fn linear_weights(
+    moments: &[Option<Moments>],
+    inside: &[bool],
+    full: Moments,
+    params: &ReconstructParams,
+) -> (Vec<LinearWeight>, Vec<u32>, u32) {
+    let npts = inside.len();
+    let coef: Vec<Option<(DVec2, f64)>> = (0..npts)
+        .map(|k| {
+            inside[k]
+                .then(|| {
+                    moments[k]
+                        .unwrap_or(full)
+                        .coefficients(params.border, params.border_variance_cap)
+                })
+                .flatten()
+        })
+        .collect();
+    let mut s1_index = vec![NO_S1; npts];
+    let mut s1_count = 0u32;
+    for k in 0..npts {
+        if let Some((c, _)) = coef[k]
+            && c != DVec2::ZERO
+        {
+            s1_index[k] = s1_count;
+            s1_count += 1;
+        }
+    }
+
+    (coef, s1_index, s1_count)
+}
+
+/// Splats `samples` band by band ([`BAND_ROWS`] rows each, one rayon task per band, so that
+/// the sums run in an order fixed by the data): the zeroth-moment sums of every point and
+/// the first-moment sums of the points `s1_index` names. Stops early once `cancel` is
+/// cancelled (the caller checks it).
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the splat's inputs as the estimate has prepared them"
+)]
+fn splat_bands(
+    samples: &[Sample],
+    domain: &Domain,
+    lat: &Lattice,
+    s1_index: &[u32],
+    s1_count: u32,
+    h: f64,
+    kernel: super::kernel::KernelKind,
+    cancel: &CancelToken,
+) -> (Vec<[f64; 4]>, Vec<[f64; 8]>) {
+    let npts = lat.nu * lat.nv;
+    let buckets = RowBuckets::new(samples, lat, domain.period_v.is_some());
+    let su_rows: Vec<f64> = (0..lat.nv).map(|j| domain.su(lat.point(0, j).y)).collect();
+    let mut acc0 = vec![[0.0f64; 4]; npts];
+    let mut acc1 = vec![[0.0f64; 8]; s1_count as usize];
+    // Guard: a zero su (pole, apex) has an infinite reciprocal: the whole row is in reach.
+    let inv_su_rows: Vec<f64> = su_rows
+        .iter()
+        .map(|&su| if su > 0.0 { 1.0 / su } else { f64::INFINITY })
+        .collect();
+    let splat = Splat {
+        lat,
+        su_rows: &su_rows,
+        inv_su_rows: &inv_su_rows,
+        s1_index,
+        h,
+        inv_h: 1.0 / h,
+        inv_du: 1.0 / lat.du,
+        kernel,
+        period_u: domain.period_u,
+        period_v: domain.period_v,
+    };
+    {
+        let mut bands: Vec<Band<'_>> = Vec::new();
+        let mut rest0: &mut [[f64; 4]] = &mut acc0;
+        let mut rest1: &mut [[f64; 8]] = &mut acc1;
+        let mut j0 = 0;
+        while j0 < lat.nv {
+            let j1 = (j0 + BAND_ROWS).min(lat.nv);
+            let (a, r0) = std::mem::take(&mut rest0).split_at_mut((j1 - j0) * lat.nu);
+            let count = s1_index[j0 * lat.nu..j1 * lat.nu]
+                .iter()
+                .filter(|&&x| x != NO_S1)
+                .count();
+            let (b1, r1) = std::mem::take(&mut rest1).split_at_mut(count);
+            bands.push((j0, a, b1));
+            rest0 = r0;
+            rest1 = r1;
+            j0 = j1;
+        }
+        bands.into_par_iter().for_each(|(j0, a0, a1)| {
+            if !cancel.is_cancelled() {
+                splat.band(a0, a1, j0, &buckets);
+            }
+        });
+    }
+    (acc0, acc1)
 }
 
 /// One band's rows: first row, the S0 sums of its points, the S1 sums of those that have
@@ -881,6 +920,8 @@ mod tests {
     use super::*;
     use crate::geom::rng::Rng;
     use crate::pipeline::reconstruct::kernel::KernelKind;
+    use crate::pipeline::reconstruct::reconstruct_domain;
+    use crate::scene::surface::Shape;
 
     /// Formula 2 the obvious way: every hit against every grid point, distances in the
     /// chart's metric at the grid point, wrapped to the nearest image.

@@ -8,7 +8,7 @@
 //! | `domain.rs` | the chart domain: rectangle, periods, metric, the region on the surface |
 //! | `border.rs` | border correction (the paper's, renormalisation, local linear) and extrapolation off the surface |
 //! | `adaptive.rs` | adaptive kernel width: wider kernels where formula 6's h is too noisy, refused across features |
-//! | `irradiance.rs` | the splatting estimator and [`reconstruct_irradiance`] |
+//! | `irradiance.rs` | the splatting estimator at one kernel width (formula 6's), which `adaptive.rs` combines |
 //! | `direct.rs` | exact direct light: the irradiance from the lights with shadow rays at grid points |
 //! | `directional.rs` | the hemisphere grid and the directional irradiance D = L_i / E of glossy sides (formulas 3, 4, 7) |
 //! | `groups.rs` | grouping adjacent coplanar polygons into one chart ([`chart_groups`], [`reconstruct_group`]) |
@@ -32,10 +32,16 @@ pub use adaptive::AdaptiveSummary;
 pub(crate) use adaptive::MAX_SCALES;
 pub use border::BorderCorrection;
 pub use groups::{ChartGroup, chart_groups, reconstruct_group};
-pub use irradiance::{SplitHalf, half_of, reconstruct_irradiance};
+pub use irradiance::{SplitHalf, half_of};
 pub use kernel::KernelKind;
 
+use crate::cancel::CancelToken;
 use crate::pipeline::grid::Grid;
+use crate::pipeline::params::ReconstructParams;
+use crate::pipeline::trace::hit::Hit;
+use crate::scene::surface::Shape;
+use domain::Domain;
+use irradiance::{Sample, side_samples};
 
 /// The result of reconstructing one side of one surface (or group).
 #[derive(Debug, Clone, PartialEq)]
@@ -69,4 +75,46 @@ impl Reconstruction {
             None => s,
         });
     }
+}
+
+/// Reconstructs the irradiance E (W/m^2 per channel) on one side of a surface from its hits
+/// (formula 2 with the kernel width and grid of formula 6, border-corrected as
+/// [`ReconstructParams::border`] says).
+///
+/// `front` selects the hits with `dir.z > 0` (else those with `dir.z <= 0`): a two-sided
+/// surface has one E per side, and photons of one side never reach the other's grid.
+/// `power_per_photon[i]` is `Phi_i / m_i` of light i (W per channel per emitted photon).
+///
+/// Never fails and never produces NaN: with fewer than [`ReconstructParams::min_hits`]
+/// hits, or a chart that cannot hold a grid, `grid` is `None` and `note` says why.
+pub fn reconstruct_irradiance(
+    shape: &Shape,
+    hits: &[Hit],
+    front: bool,
+    power_per_photon: &[DVec3],
+    params: &ReconstructParams,
+) -> Reconstruction {
+    let mut samples = Vec::new();
+    let dropped = side_samples(hits, front, false, power_per_photon, |uv| uv, &mut samples);
+    let domain = Domain::of_shape(shape);
+    let mut r = reconstruct_domain(&domain, &samples, params, &CancelToken::never());
+    if dropped > 0 {
+        r.add_note(format!(
+            "{dropped} hits dropped (light index without power, or non-finite values)"
+        ));
+    }
+    r
+}
+
+/// The estimator over a prepared domain: one kernel width (formula 6's), or several
+/// combined point by point where [`ReconstructParams::adaptive_scales`] asks
+/// ([`adaptive`]). Once `cancel` is cancelled the estimate stops early and its
+/// result is meaningless: the caller checks the token (sticky) and discards it.
+pub(crate) fn reconstruct_domain(
+    domain: &Domain,
+    samples: &[Sample],
+    params: &ReconstructParams,
+    cancel: &CancelToken,
+) -> Reconstruction {
+    adaptive::reconstruct_adaptive(domain, samples, params, cancel)
 }
